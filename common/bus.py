@@ -1,0 +1,223 @@
+"""A small transport interface with two implementations: Zenoh, and an in-process bus.
+
+Services talk to a ``Bus``, never to Zenoh directly, so the same service code runs over real
+Zenoh (``ZenohBus``) and, in tests and notebooks, over ``MemoryBus``, which delivers in-process
+with the same key-expression matching and the same "callback must not block" discipline.
+
+Publication kinds map to Zenoh QoS:
+- ``stream`` (frames, poses, deltas): best effort, congestion control DROP, priority DATA; a
+  slow consumer loses old samples instead of slowing the producer.
+- ``command`` (actions, e-stop, status): reliable, congestion control BLOCK, INTERACTIVE_HIGH
+  priority, express (no batching delay).
+- ``state`` (telemetry, info): reliable, DROP, DATA_LOW.
+"""
+
+from __future__ import annotations
+
+import threading
+from dataclasses import dataclass
+from typing import Callable, Protocol
+
+import zenoh
+
+Callback = Callable[[str, bytes], None]
+PUB_KINDS = ("stream", "command", "state")
+
+
+class Publisher(Protocol):
+    def put(self, payload: bytes) -> None: ...
+    def matching(self) -> bool: ...
+
+
+class Bus(Protocol):
+    """What a service needs from a transport."""
+
+    def subscribe(self, key: str, callback: Callback) -> object: ...
+    def publisher(self, key: str, kind: str = "stream") -> Publisher: ...
+    def queryable(self, key: str, handler: Callable[[str, str], bytes | None]) -> object: ...
+    def get(self, key: str, timeout: float = 2.0) -> list[tuple[str, bytes]]: ...
+    def token(self, key: str) -> object: ...
+    def alive(self, key: str, timeout: float = 1.0) -> list[str]: ...
+    def watch_alive(self, key: str, callback: Callable[[str, bool], None]) -> object: ...
+
+
+def _qos(kind: str) -> dict:
+    if kind not in PUB_KINDS:
+        raise ValueError(f"publication kind {kind!r} is not one of {PUB_KINDS}")
+    if kind == "command":
+        return dict(reliability=zenoh.Reliability.RELIABLE, congestion_control=zenoh.CongestionControl.BLOCK,
+                    priority=zenoh.Priority.INTERACTIVE_HIGH, express=True)
+    if kind == "stream":
+        return dict(reliability=zenoh.Reliability.BEST_EFFORT, congestion_control=zenoh.CongestionControl.DROP,
+                    priority=zenoh.Priority.DATA)
+    return dict(reliability=zenoh.Reliability.RELIABLE, congestion_control=zenoh.CongestionControl.DROP,
+                priority=zenoh.Priority.DATA_LOW)
+
+
+class _ZenohPublisher:
+    def __init__(self, pub: zenoh.Publisher) -> None:
+        self._pub = pub
+
+    def put(self, payload: bytes) -> None:
+        self._pub.put(payload)
+
+    def matching(self) -> bool:
+        return bool(self._pub.matching_status.matching)
+
+
+class ZenohBus:
+    """``Bus`` over an open Zenoh session (the caller owns and closes the session)."""
+
+    def __init__(self, session: zenoh.Session) -> None:
+        self.session = session
+
+    def subscribe(self, key: str, callback: Callback) -> object:
+        def on_sample(sample: zenoh.Sample) -> None:
+            if sample.kind == zenoh.SampleKind.PUT:
+                callback(str(sample.key_expr), sample.payload.to_bytes())
+        return self.session.declare_subscriber(key, on_sample)
+
+    def publisher(self, key: str, kind: str = "stream") -> Publisher:
+        return _ZenohPublisher(self.session.declare_publisher(key, **_qos(kind)))
+
+    def queryable(self, key: str, handler: Callable[[str, str], bytes | None]) -> object:
+        # The reply is built in a worker thread: building a whole-map snapshot in the zenoh
+        # callback would stall the session's other callbacks.
+        def on_query(query: zenoh.Query) -> None:
+            def answer() -> None:
+                try:
+                    payload = handler(str(query.key_expr), str(query.parameters))
+                    if payload is not None:
+                        query.reply(query.key_expr, payload)
+                finally:
+                    query.drop()
+            threading.Thread(target=answer, daemon=True, name="query").start()
+        return self.session.declare_queryable(key, on_query)
+
+    def get(self, key: str, timeout: float = 2.0) -> list[tuple[str, bytes]]:
+        out = []
+        for reply in self.session.get(key, timeout=timeout):
+            if reply.ok is not None:
+                out.append((str(reply.ok.key_expr), reply.ok.payload.to_bytes()))
+        return out
+
+    def token(self, key: str) -> object:
+        return self.session.liveliness().declare_token(key)
+
+    def alive(self, key: str, timeout: float = 1.0) -> list[str]:
+        return sorted(str(r.ok.key_expr) for r in self.session.liveliness().get(key, timeout=timeout) if r.ok is not None)
+
+    def watch_alive(self, key: str, callback: Callable[[str, bool], None]) -> object:
+        def on_sample(sample: zenoh.Sample) -> None:
+            callback(str(sample.key_expr), sample.kind == zenoh.SampleKind.PUT)
+        return self.session.liveliness().declare_subscriber(key, on_sample, history=True)
+
+
+def key_matches(expr: str, key: str) -> bool:
+    return zenoh.KeyExpr(expr).intersects(zenoh.KeyExpr(key))
+
+
+@dataclass
+class _Sub:
+    key: str
+    callback: Callback
+
+
+class _MemoryPublisher:
+    def __init__(self, bus: "MemoryBus", key: str) -> None:
+        self._bus, self._key = bus, key
+
+    def put(self, payload: bytes) -> None:
+        self._bus.put(self._key, payload)
+
+    def matching(self) -> bool:
+        return any(key_matches(s.key, self._key) for s in list(self._bus._subs))
+
+
+class _Handle:
+    def __init__(self, undeclare: Callable[[], None]) -> None:
+        self._undeclare = undeclare
+
+    def undeclare(self) -> None:
+        self._undeclare()
+
+
+class MemoryBus:
+    """An in-process ``Bus``: delivery is synchronous in the publishing thread, like a Zenoh
+    callback, so services must hand work off exactly as they do over Zenoh. ``sent`` records
+    every put for assertions."""
+
+    def __init__(self) -> None:
+        self._subs: list[_Sub] = []
+        self._queryables: list[tuple[str, Callable[[str, str], bytes | None]]] = []
+        self._tokens: dict[int, str] = {}
+        self._watchers: list[tuple[str, Callable[[str, bool], None]]] = []
+        self._lock = threading.Lock()
+        self.sent: list[tuple[str, bytes]] = []
+
+    def subscribe(self, key: str, callback: Callback) -> object:
+        sub = _Sub(key, callback)
+        with self._lock:
+            self._subs.append(sub)
+        return _Handle(lambda: self._remove(self._subs, sub))
+
+    def _remove(self, items: list, item: object) -> None:
+        with self._lock:
+            if item in items:
+                items.remove(item)
+
+    def put(self, key: str, payload: bytes) -> None:
+        with self._lock:
+            self.sent.append((key, payload))
+            subs = [s for s in self._subs if key_matches(s.key, key)]
+        for s in subs:
+            s.callback(key, payload)
+
+    def publisher(self, key: str, kind: str = "stream") -> Publisher:
+        _qos(kind)
+        return _MemoryPublisher(self, key)
+
+    def queryable(self, key: str, handler: Callable[[str, str], bytes | None]) -> object:
+        item = (key, handler)
+        with self._lock:
+            self._queryables.append(item)
+        return _Handle(lambda: self._remove(self._queryables, item))
+
+    def get(self, key: str, timeout: float = 2.0) -> list[tuple[str, bytes]]:
+        key, _, params = key.partition("?")
+        out = []
+        for qkey, handler in list(self._queryables):
+            if key_matches(qkey, key):
+                payload = handler(qkey, params)
+                if payload is not None:
+                    out.append((qkey, payload))
+        return out
+
+    def token(self, key: str) -> object:
+        h = _Handle(lambda: self._drop_token(id(h)))
+        with self._lock:
+            self._tokens[id(h)] = key
+        for wkey, cb in list(self._watchers):
+            if key_matches(wkey, key):
+                cb(key, True)
+        return h
+
+    def _drop_token(self, ident: int) -> None:
+        with self._lock:
+            key = self._tokens.pop(ident, None)
+        if key:
+            for wkey, cb in list(self._watchers):
+                if key_matches(wkey, key):
+                    cb(key, False)
+
+    def alive(self, key: str, timeout: float = 1.0) -> list[str]:
+        return sorted(k for k in self._tokens.values() if key_matches(key, k))
+
+    def watch_alive(self, key: str, callback: Callable[[str, bool], None]) -> object:
+        item = (key, callback)
+        with self._lock:
+            self._watchers.append(item)
+            existing = [k for k in self._tokens.values() if key_matches(key, k)]
+        for k in existing:
+            callback(k, True)
+        return _Handle(lambda: self._remove(self._watchers, item))

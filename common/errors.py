@@ -1,0 +1,20 @@
+"""The project's typed errors.
+
+One error type per failure family, so that a service can catch exactly what it knows how to
+survive: a bad message is logged and dropped (``DecodeError``), a bad setting stops the service
+before it opens a session (``ConfigError``).
+"""
+
+from __future__ import annotations
+
+
+class StembotError(Exception):
+    """Base of every error the project raises on purpose."""
+
+
+class DecodeError(StembotError):
+    """A payload is not a valid message. The text names the message type and the bad field."""
+
+
+class ConfigError(StembotError):
+    """A configuration value is missing, of the wrong type or out of range."""

@@ -1,0 +1,381 @@
+"""The service runtime every service is built on.
+
+A ``Service`` owns: a liveliness token ``stembot/<robot>/alive/<name>``; latest-value inputs for
+streams (a slot of one: the callback keeps only the newest payload, the service's own thread
+decodes it, so there is never a backlog); ordered inputs for commands (a FIFO drained by one
+worker thread, so commands run in order and never inside a Zenoh callback); publishers declared
+once at start; periodic tasks; a ``ServiceInfo`` published every few seconds for
+``stembot status``; and shutdown on SIGINT/SIGTERM within ``shutdown_timeout_s``.
+
+A payload that does not decode is logged (rate-limited), counted and dropped; an exception in a
+handler is logged with its traceback and the service goes on. Both counts are in the service's
+stats.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import queue
+import signal
+import socket
+import threading
+import time
+from dataclasses import dataclass, field
+from typing import Any, Callable, Generic, Optional, TypeVar
+
+from common.bus import Bus
+from common.config import config_dict
+from common.errors import DecodeError
+from common.keys import TOPICS, Keys
+from common.log import RateLimitedLog, log_event
+from common.messages import Message, ServiceInfo, now_ns
+
+M = TypeVar("M", bound=Message)
+VERSION = "0.1.0"
+
+
+@dataclass
+class TopicStats:
+    """Counters of one input or output, for ServiceInfo and ``stembot status``."""
+
+    count: int = 0
+    bytes: int = 0
+    dropped: int = 0  # inputs: overwritten before being read; outputs: not sent
+    bad: int = 0      # inputs: failed to decode
+    last_ns: int = 0
+    _t0: float = field(default_factory=time.monotonic)
+
+    def hit(self, nbytes: int) -> None:
+        self.count += 1
+        self.bytes += nbytes
+        self.last_ns = now_ns()
+
+    def as_dict(self) -> dict[str, Any]:
+        dt = max(time.monotonic() - self._t0, 1e-6)
+        return {"count": self.count, "rate_hz": round(self.count / dt, 2), "bytes": self.bytes,
+                "dropped": self.dropped, "bad": self.bad, "last_ns": self.last_ns}
+
+
+class LatestInput(Generic[M]):
+    """The newest sample of a stream. ``get`` waits for one not yet read, decodes it, returns it.
+
+    The Zenoh callback only swaps a reference under a lock (never blocks, never decodes)."""
+
+    def __init__(self, service: "Service", topic: str, cls: type[M]) -> None:
+        self.service, self.topic, self.cls = service, topic, cls
+        self.stats = TopicStats()
+        self._cond = threading.Condition()
+        self._payload: Optional[bytes] = None
+        self._recv_ns = 0
+
+    def _on_payload(self, key: str, payload: bytes) -> None:
+        with self._cond:
+            if self._payload is not None:
+                self.stats.dropped += 1
+            self._payload = payload
+            self._recv_ns = now_ns()
+            self._cond.notify_all()
+
+    def get(self, timeout: float | None = None) -> Optional[M]:
+        """Newest unread message, or None on timeout/stop. Bad payloads are dropped and counted."""
+        deadline = None if timeout is None else time.monotonic() + timeout
+        while not self.service.stopping:
+            with self._cond:
+                while self._payload is None and not self.service.stopping:
+                    remaining = None if deadline is None else deadline - time.monotonic()
+                    if remaining is not None and remaining <= 0:
+                        return None
+                    self._cond.wait(0.1 if remaining is None else min(remaining, 0.1))
+                payload, self._payload = self._payload, None
+            if payload is None:
+                return None
+            msg = self.service._decode(self.topic, self.cls, payload, self.stats)
+            if msg is not None:
+                return msg
+        return None
+
+    def wake(self) -> None:
+        with self._cond:
+            self._cond.notify_all()
+
+
+class Output(Generic[M]):
+    """A publisher declared once; ``put`` encodes and sends one message."""
+
+    def __init__(self, service: "Service", topic: str, key: str, kind: str) -> None:
+        self.topic, self.key, self.kind = topic, key, kind
+        self._pub = service.bus.publisher(key, kind)
+        self.stats = TopicStats()
+
+    def put(self, msg: Message) -> None:
+        data = msg.encode()
+        self._pub.put(data)
+        self.stats.hit(len(data))
+
+    def put_bytes(self, data: bytes) -> None:
+        self._pub.put(data)
+        self.stats.hit(len(data))
+
+    def matching(self) -> bool:
+        return self._pub.matching()
+
+
+class Service:
+    """Base runtime of one service process. Use as a context manager, call ``run()``."""
+
+    def __init__(self, name: str, bus: Bus, keys: Keys, *, settings: Any = None,
+                 info_period_s: float = 2.0, shutdown_timeout_s: float = 2.0) -> None:
+        self.name, self.bus, self.keys, self.settings = name, bus, keys, settings
+        self.log = logging.getLogger(name)
+        self._warn = RateLimitedLog(self.log)
+        self._stop = threading.Event()
+        self._threads: list[threading.Thread] = []
+        self._handles: list[object] = []
+        self._inputs: dict[str, Any] = {}
+        self._outputs: dict[str, Output] = {}
+        self._latest: list[LatestInput] = []
+        self._fifos: list[queue.Queue] = []
+        self.errors = 0
+        self.crashed = False
+        self.started_ns = now_ns()
+        self.info_period_s = info_period_s
+        self.shutdown_timeout_s = shutdown_timeout_s
+        self.extra_stats: Callable[[], dict[str, Any]] | None = None
+        self._token: object | None = None
+
+    # -- declaration -------------------------------------------------------------------------
+    def latest(self, topic: str, cls: type[M], *, key: str | None = None) -> LatestInput[M]:
+        inp: LatestInput[M] = LatestInput(self, topic, cls)
+        self._handles.append(self.bus.subscribe(key or self.keys.topic(topic), inp._on_payload))
+        self._inputs[topic] = inp
+        self._latest.append(inp)
+        return inp
+
+    def ordered(self, topic: str, cls: type[M], handler: Callable[[M], None], *, key: str | None = None,
+                maxsize: int = 1024) -> None:
+        """Every message of ``topic`` reaches ``handler`` in order, in one worker thread."""
+        q: queue.Queue = queue.Queue(maxsize=maxsize)
+        stats = TopicStats()
+
+        def on_payload(k: str, payload: bytes) -> None:
+            try:
+                q.put_nowait(payload)
+            except queue.Full:
+                stats.dropped += 1
+
+        def drain() -> None:
+            while not self._stop.is_set():
+                try:
+                    payload = q.get(timeout=0.1)
+                except queue.Empty:
+                    continue
+                if payload is None:
+                    break
+                msg = self._decode(topic, cls, payload, stats)
+                if msg is not None:
+                    self._guard(f"handler for {topic}", handler, msg)
+
+        self._fifos.append(q)
+        self._inputs[topic] = type("OrderedInput", (), {"stats": stats})()
+        self.spawn(drain, name=f"in:{topic}")
+        self._handles.append(self.bus.subscribe(key or self.keys.topic(topic), on_payload))
+
+    def output(self, topic: str, kind: str = "stream", *, key: str | None = None) -> Output:
+        out = Output(self, topic, key or self.keys.topic(topic), kind)
+        self._outputs[topic] = out
+        return out
+
+    def queryable(self, topic: str, handler: Callable[[str], Optional[Message]]) -> None:
+        """Answer queries on ``topic``; ``handler(parameters)`` returns a message or None."""
+        def answer(key: str, params: str) -> bytes | None:
+            msg = self._guard(f"query on {topic}", handler, params)
+            return msg.encode() if msg is not None else None
+        self._handles.append(self.bus.queryable(self.keys.topic(topic), answer))
+
+    def every(self, period_s: float, fn: Callable[[], None], *, name: str = "") -> None:
+        """Call ``fn`` every ``period_s`` seconds (drift-free) until stop."""
+        def loop() -> None:
+            next_t = time.monotonic()
+            while not self._stop.is_set():
+                next_t += period_s
+                self._guard(name or getattr(fn, "__name__", "periodic"), fn)
+                delay = next_t - time.monotonic()
+                if delay < 0:
+                    next_t = time.monotonic()
+                    delay = 0
+                self._stop.wait(delay)
+        self.spawn(loop, name=name or f"every:{getattr(fn, '__name__', '')}")
+
+    def spawn(self, fn: Callable[[], None], *, name: str = "worker") -> threading.Thread:
+        """Run ``fn`` in a daemon thread; an exception in it is logged and stops the service."""
+        def body() -> None:
+            try:
+                fn()
+            except Exception:
+                self.log.exception("worker %s crashed; stopping the service", name)
+                self.errors += 1
+                self.crashed = True
+                self.stop()
+        t = threading.Thread(target=body, name=f"{self.name}:{name}", daemon=True)
+        self._threads.append(t)
+        if self._token is not None:
+            t.start()
+        return t
+
+    # -- helpers ------------------------------------------------------------------------------
+    def _decode(self, topic: str, cls: type[M], payload: bytes, stats: TopicStats) -> Optional[M]:
+        try:
+            msg = cls.decode(payload)
+        except DecodeError as exc:
+            stats.bad += 1
+            self._warn.warning(f"bad:{topic}", "dropped a bad message", topic=topic, error=str(exc))
+            return None
+        stats.hit(len(payload))
+        return msg
+
+    def _guard(self, what: str, fn: Callable[..., Any], *args: Any) -> Any:
+        try:
+            return fn(*args)
+        except Exception as exc:
+            self.errors += 1
+            self.log.exception("%s failed: %s", what, exc)
+            return None
+
+    @property
+    def stopping(self) -> bool:
+        return self._stop.is_set()
+
+    def wait(self, seconds: float) -> bool:
+        """Sleep up to ``seconds``; True if the service is stopping."""
+        return self._stop.wait(seconds)
+
+    def stop(self) -> None:
+        self._stop.set()
+        for inp in self._latest:
+            inp.wake()
+
+    def info(self) -> ServiceInfo:
+        stats: dict[str, Any] = {"errors": self.errors}
+        stats["inputs"] = {t: i.stats.as_dict() for t, i in self._inputs.items()}
+        stats["outputs"] = {t: o.stats.as_dict() for t, o in self._outputs.items()}
+        if self.extra_stats:
+            stats.update(self._guard("extra_stats", self.extra_stats) or {})
+        return ServiceInfo(
+            name=self.name, stamp_ns=now_ns(), pid=os.getpid(), host=socket.gethostname(), version=VERSION,
+            inputs=[self.keys.topic(t) if t in TOPICS else t for t in self._inputs],
+            outputs=[o.key for o in self._outputs.values()],
+            settings=config_dict(self.settings) if self.settings is not None else {},
+            stats=stats, started_ns=self.started_ns,
+        )
+
+    # -- lifecycle ----------------------------------------------------------------------------
+    def start(self) -> None:
+        """Declare the liveliness token and start workers (``run`` calls this)."""
+        if self._token is not None:
+            return
+        info_out = Output(self, "info", self.keys.info(self.name), "state")
+        self._token = self.bus.token(self.keys.alive(self.name))
+        for t in self._threads:
+            if not t.is_alive() and t.ident is None:
+                t.start()
+        self.every(self.info_period_s, lambda: info_out.put(self.info()), name="info")
+        log_event(self.log, logging.INFO, "started", robot=self.keys.robot, pid=os.getpid())
+
+    def run(self, main: Callable[[], None] | None = None) -> int:
+        """Start, run ``main`` in this thread (or just wait), stop on SIGINT/SIGTERM. Returns an exit code."""
+        self._install_signals()
+        self.start()
+        try:
+            if main is not None:
+                main()
+            while not self._stop.is_set():
+                self._stop.wait(0.2)
+        except KeyboardInterrupt:
+            pass
+        finally:
+            self.close()
+        return 1 if self.crashed else 0
+
+    def _install_signals(self) -> None:
+        if threading.current_thread() is not threading.main_thread():
+            return
+        def on_signal(signum: int, frame: Any) -> None:
+            log_event(self.log, logging.INFO, "signal, shutting down", signal=signal.Signals(signum).name)
+            self.stop()
+        signal.signal(signal.SIGINT, on_signal)
+        signal.signal(signal.SIGTERM, on_signal)
+
+    def close(self) -> None:
+        """Stop workers (bounded wait), undeclare everything. Idempotent."""
+        self.stop()
+        for q in self._fifos:
+            try:
+                q.put_nowait(None)
+            except queue.Full:
+                pass
+        deadline = time.monotonic() + self.shutdown_timeout_s
+        for t in self._threads:
+            if t is not threading.current_thread() and t.is_alive():
+                t.join(max(0.0, deadline - time.monotonic()))
+        for h in self._handles + ([self._token] if self._token is not None else []):
+            try:
+                h.undeclare()  # type: ignore[attr-defined]
+            except Exception:
+                pass
+        self._handles.clear()
+        self._token = None
+        log_event(self.log, logging.INFO, "stopped", errors=self.errors)
+
+    def __enter__(self) -> "Service":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def run_service(name: str, config_cls: type, build: Callable[[Service, Any], Optional[Callable[[], None]]],
+                argv: list[str] | None = None, description: str = "", env_prefix: str | None = None) -> int:
+    """Entry point shared by every service's ``__main__``.
+
+    Parses the bus flags and ``--config``/``--set``, resolves and prints the config, opens the one
+    Zenoh session of the process (closed on every path), lets ``build(service, config)`` declare
+    inputs, outputs and workers (it may return a function to run in the main thread), and runs
+    until SIGINT/SIGTERM. A bad setting exits 2 with one clear message before anything opens.
+    """
+    import argparse
+
+    from common.bus import ZenohBus
+    from common.config import add_config_arguments, config_from_args, config_summary
+    from common.errors import ConfigError
+    from common.log import setup_logging
+    from common.session import add_bus_arguments, bus_settings, open_session
+
+    parser = argparse.ArgumentParser(prog=f"python -m services.{name}", description=description,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    add_bus_arguments(parser)
+    add_config_arguments(parser)
+    parser.add_argument("--log-level", default=None, help="DEBUG, INFO, WARNING (default STEMBOT_LOG or INFO)")
+    args = parser.parse_args(argv)
+    setup_logging(args.log_level)
+    log = logging.getLogger(name)
+    try:
+        bus_cfg = bus_settings(args)
+        cfg = config_from_args(config_cls, args, env_prefix or f"STEMBOT_{name.upper().replace('-', '_')}_")
+    except ConfigError as exc:
+        log.error("bad configuration: %s", exc)
+        return 2
+    log_event(log, logging.INFO, "config", bus=bus_cfg.describe(), settings=config_summary(cfg))
+    try:
+        session = open_session(bus_cfg)
+    except ConfigError as exc:
+        log.error("%s", exc)
+        return 2
+    with session:
+        with Service(name, ZenohBus(session), bus_cfg.keys, settings=cfg) as svc:
+            try:
+                main = build(svc, cfg)
+            except ConfigError as exc:
+                log.error("bad configuration: %s", exc)
+                return 2
+            return svc.run(main)
