@@ -1,0 +1,123 @@
+"""``stembot demo``: the bus on one machine, end to end, as separate processes.
+
+It starts a router, a talker service that publishes poses along a helix at 10 Hz, and a listener
+service that subscribes to them (latest-value input) and reports what it received, then shows
+``stembot status`` as a laptop would see it and checks that the listener really received the
+talker's poses. It exits non-zero with the reason when any step fails.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import subprocess
+import sys
+import time
+
+import numpy as np
+
+from common.bus import ZenohBus
+from common.log import setup_logging
+from common.messages import Pose, now_ns
+from common.runtime import Service
+from common.session import BusSettings, free_port, loopback, open_session
+
+
+def _talker(settings: BusSettings, rate_hz: float) -> int:
+    with open_session(settings) as session, Service("demo-talker", ZenohBus(session), settings.keys) as svc:
+        out = svc.output("slam/pose")
+        seq = [0]
+
+        def tick() -> None:
+            t = seq[0] / rate_hz
+            T = np.eye(4)
+            T[:3, 3] = [0.02 * math.cos(t), 0.02 * math.sin(t), 0.01 * t]
+            out.put(Pose(seq=seq[0], stamp_ns=now_ns(), T_world_camera=T, inliers=100))
+            seq[0] += 1
+
+        svc.every(1.0 / rate_hz, tick, name="talk")
+        return svc.run()
+
+
+def _listener(settings: BusSettings) -> int:
+    with open_session(settings) as session, Service("demo-listener", ZenohBus(session), settings.keys) as svc:
+        poses = svc.latest("slam/pose", Pose)
+        last = {"seq": -1, "n": 0}
+        svc.extra_stats = lambda: {"last_seq": last["seq"], "received": last["n"]}
+
+        def loop() -> None:
+            while not svc.stopping:
+                p = poses.get(timeout=0.5)
+                if p is not None:
+                    last["seq"], last["n"] = p.seq, last["n"] + 1
+
+        return svc.run(loop)
+
+
+def cmd_demo(args: argparse.Namespace) -> int:
+    port = args.port or free_port()
+    ep = f"tcp/127.0.0.1:{port}"
+    env = dict(os.environ, STEMBOT_LOG=os.environ.get("STEMBOT_LOG", "WARNING"))
+    py = sys.executable
+    procs: list[subprocess.Popen] = []
+    print(f"[demo] router on {ep}", flush=True)
+    try:
+        procs.append(subprocess.Popen([py, "-m", "cli.main", "router", "-l", ep, "--no-multicast"], env=env,
+                                      stdout=subprocess.DEVNULL))
+        time.sleep(0.5)
+        for role in ("talker", "listener"):
+            print(f"[demo] starting {role}", flush=True)
+            procs.append(subprocess.Popen([py, "-m", "cli.demo", role, "-e", ep, "--no-multicast"], env=env))
+        print(f"[demo] running for {args.duration:.0f} s", flush=True)
+        time.sleep(args.duration)
+        status = subprocess.run([py, "-m", "cli.main", "status", "-e", ep, "--no-multicast", "--json"],
+                                env=env, capture_output=True, text=True, timeout=30)
+        rows = json.loads(status.stdout or "[]")
+        subprocess.run([py, "-m", "cli.main", "status", "-e", ep, "--no-multicast"], env=env, timeout=30)
+    finally:
+        for p in reversed(procs):
+            p.terminate()
+        for p in procs:
+            try:
+                p.wait(5)
+            except subprocess.TimeoutExpired:
+                p.kill()
+    by = {r["service"]: r for r in rows}
+    for name in ("demo-talker", "demo-listener"):
+        if not by.get(name, {}).get("alive"):
+            print(f"[demo] FAILED: {name} is not alive", file=sys.stderr)
+            return 1
+    received = by["demo-listener"].get("received", 0)
+    if received < args.duration * 5:
+        print(f"[demo] FAILED: the listener received only {received} poses", file=sys.stderr)
+        return 1
+    print(f"[demo] ok: the listener received {received} poses through the router")
+    return 0
+
+
+def add_arguments(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("demo", help="run the bus demo (router, talker, listener, status)",
+                       description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter,
+                       epilog="examples:\n  stembot demo\n  stembot demo --duration 10\n")
+    p.add_argument("--duration", type=float, default=4.0, help="seconds to run (default 4)")
+    p.add_argument("--port", type=int, default=0, help="router port (default: a free one)")
+    p.set_defaults(func=cmd_demo)
+
+
+def main(argv: list[str] | None = None) -> int:
+    from common.session import add_bus_arguments, bus_settings
+
+    setup_logging()
+    parser = argparse.ArgumentParser(prog="python -m cli.demo")
+    parser.add_argument("role", choices=["talker", "listener"])
+    parser.add_argument("--rate", type=float, default=10.0)
+    add_bus_arguments(parser)
+    args = parser.parse_args(argv)
+    settings = bus_settings(args)
+    return _talker(settings, args.rate) if args.role == "talker" else _listener(settings)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
