@@ -37,6 +37,7 @@ COMMAND_MODULES: dict[str, str] = {
     "pub": "cli.bus_cmds",
     "record": "cli.bus_cmds",
     "replay": "cli.bus_cmds",
+    "up": "cli.up",
     "demo": "cli.demo",
     "sim": "sim.cli",
     "bridge": "services.bridge.cli",
