@@ -15,7 +15,7 @@ import argparse
 import json
 import os
 from dataclasses import dataclass, field
-from typing import Mapping, Sequence
+from typing import Mapping
 
 import zenoh
 
@@ -46,6 +46,8 @@ class BusSettings:
     robot: str = "stembot"
     multicast: bool = True
     config_file: str | None = None
+    user: str | None = None
+    password: str | None = None
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:
@@ -75,6 +77,9 @@ class BusSettings:
         if self.listen:
             conf.insert_json5("listen/endpoints", json.dumps(self.listen))
         conf.insert_json5("scouting/multicast/enabled", json.dumps(bool(self.multicast)))
+        if self.user:
+            # the router's access control tells the planner from a laptop by this identity
+            conf.insert_json5("transport/auth/usrpwd", json.dumps({"user": self.user, "password": self.password or ""}))
         if self.mode == "client" and self.connect:
             # a client started before its router keeps retrying instead of failing at open
             conf.insert_json5("connect/timeout_ms", "-1")
@@ -89,6 +94,8 @@ class BusSettings:
             parts.append("listen=" + ",".join(self.listen))
         if self.config_file:
             parts.append(f"config={self.config_file}")
+        if self.user:
+            parts.append(f"user={self.user}")
         return " ".join(parts)
 
 
@@ -101,6 +108,8 @@ def add_bus_arguments(parser: argparse.ArgumentParser) -> None:
     g.add_argument("-l", "--listen", action="append", metavar="ENDPOINT", help="endpoint to listen on (repeatable)")
     g.add_argument("--no-multicast", action="store_true", default=None, help="switch multicast scouting off")
     g.add_argument("--zenoh-config", metavar="FILE", help="a zenoh JSON5 config file")
+    g.add_argument("--user", help="zenoh user name for the router's access control (env ZENOH_USER)")
+    g.add_argument("--password-file", metavar="FILE", help="file holding the zenoh password (env ZENOH_PASSWORD)")
 
 
 def bus_settings(args: argparse.Namespace | None = None, env: Mapping[str, str] | None = None) -> BusSettings:
@@ -124,7 +133,18 @@ def bus_settings(args: argparse.Namespace | None = None, env: Mapping[str, str] 
         robot=a.get("robot") or env.get("STEMBOT_ROBOT") or "stembot",
         multicast=multicast,
         config_file=a.get("zenoh_config") or env.get("ZENOH_CONFIG") or None,
+        user=a.get("user") or env.get("ZENOH_USER") or None,
+        password=_password(a.get("password_file"), env),
     )
+
+
+def _password(path: str | None, env: Mapping[str, str]) -> str | None:
+    if path:
+        try:
+            return open(path).read().strip()
+        except OSError as exc:
+            raise ConfigError(f"--password-file {path!r}: {exc.strerror}") from None
+    return env.get("ZENOH_PASSWORD") or None
 
 
 def open_session(settings: BusSettings) -> zenoh.Session:
@@ -150,7 +170,3 @@ def free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         return int(s.getsockname()[1])
-
-
-def endpoints(values: Sequence[str] | None) -> list[str]:
-    return [_check_endpoint(v) for v in (values or [])]
