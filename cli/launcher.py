@@ -37,7 +37,7 @@ class ServiceSpec:
 # The stack, in start order. The bridge comes last so that the frames it sends find their
 # consumers already subscribed.
 def default_services(sim: str | None) -> list[ServiceSpec]:
-    bridge_args = ["--set", f"camera.source=sim", "--set", f"sim.plant={sim}"] if sim else []
+    bridge_args = ["--set", "mode=sim", "--set", "camera.source=sim", "--set", f"sim.plant={sim}"] if sim else []
     return [
         ServiceSpec("slam", "services.slam"),
         ServiceSpec("segmenter", "services.semantics.segmenter"),

@@ -40,7 +40,7 @@ COMMAND_MODULES: dict[str, str] = {
     "up": "cli.up",
     "demo": "cli.demo",
     "sim": "sim.cli",
-    "bridge": "services.bridge.cli",
+    "nano": "services.bridge.cli",
     "slam": "services.slam.cli",
     "segment": "services.semantics.segmenter.cli",
     "map": "services.semantics.mapper.cli",

@@ -1,0 +1,21 @@
+#!/usr/bin/env bash
+# Build a wheelhouse with every runtime dependency of the project (and the project itself), so
+# `docker build` installs with `pip --no-index` and needs no network: the lab rig is offline.
+#   deploy/make-wheels.sh [DIR] [cpu|gpu]      (default deploy/wheels cpu)
+# Reuses what DIR already holds; a requirements stamp skips the work when nothing changed.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+dir="${1:-deploy/wheels}"; variant="${2:-cpu}"
+py="${PYTHON:-python3}"
+mkdir -p "$dir"
+extras=""
+[ "$variant" = gpu ] && extras="[torch]"
+stamp="$dir/.stamp-$variant"
+want="$( (cat pyproject.toml; echo "$variant") | sha256sum | cut -c1-16)"
+if [ -f "$stamp" ] && [ "$(cat "$stamp")" = "$want" ]; then
+  echo "[wheels] $dir is up to date ($variant)" >&2; exit 0
+fi
+echo "[wheels] collecting wheels for stembot$extras into $dir" >&2
+"$py" -m pip wheel -q --wheel-dir "$dir" ".$extras"
+echo "$want" > "$stamp"
+echo "[wheels] $(ls "$dir" | wc -l) files, $(du -sh "$dir" | cut -f1)" >&2

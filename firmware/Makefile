@@ -1,0 +1,53 @@
+# Firmware builds. Everything goes under build/ (git-ignored).
+#   make            host build: unit tests, the host firmware (pty + plant channel), pid_tool
+#   make test       build and run the unit tests
+#   make avr        ATmega328P image (needs avr-g++ and avr-libc), build/avr/stembot.hex
+#   make flash PORT=/dev/ttyUSB0   upload with avrdude (Nano, old or new bootloader: BAUD=57600|115200)
+CXX ?= g++
+CXXFLAGS ?= -O2 -g -Wall -Wextra -Werror -std=c++11
+SRC := src/protocol.cpp src/pid.cpp src/firmware.cpp
+HDR := $(wildcard src/*.h)
+B := build/host
+
+all: $(B)/test_firmware $(B)/stembot_fw_host $(B)/pid_tool
+
+$(B)/test_firmware: tests/test_main.cpp $(SRC) $(HDR) | $(B)
+	$(CXX) $(CXXFLAGS) -o $@ tests/test_main.cpp $(SRC)
+
+$(B)/stembot_fw_host: host/main.cpp $(SRC) $(HDR) | $(B)
+	$(CXX) $(CXXFLAGS) -o $@ host/main.cpp $(SRC) -lutil
+
+$(B)/pid_tool: host/pid_tool.cpp src/pid.cpp src/pid.h | $(B)
+	$(CXX) $(CXXFLAGS) -o $@ host/pid_tool.cpp src/pid.cpp
+
+$(B):
+	mkdir -p $@
+
+test: $(B)/test_firmware
+	./$(B)/test_firmware
+
+AVR_CXX ?= avr-g++
+AVR_OBJCOPY ?= avr-objcopy
+AVR_FLAGS := -mmcu=atmega328p -DF_CPU=16000000UL -Os -Wall -Wextra -std=gnu++11 \
+	-fno-exceptions -fno-rtti -ffunction-sections -fdata-sections -Wl,--gc-sections
+AVR_SRC := $(SRC) avr/main.cpp avr/hal_avr.cpp avr/vl6180x.cpp
+
+avr: build/avr/stembot.hex
+
+build/avr/stembot.elf: $(AVR_SRC) $(HDR) $(wildcard avr/*.h)
+	mkdir -p build/avr
+	$(AVR_CXX) $(AVR_FLAGS) -o $@ $(AVR_SRC)
+	avr-size $@ || true
+
+build/avr/stembot.hex: build/avr/stembot.elf
+	$(AVR_OBJCOPY) -O ihex -R .eeprom $< $@
+
+PORT ?= /dev/ttyUSB0
+BAUD ?= 115200
+flash: build/avr/stembot.hex
+	avrdude -p m328p -c arduino -P $(PORT) -b $(BAUD) -U flash:w:$<:i
+
+clean:
+	rm -rf build
+
+.PHONY: all test avr flash clean

@@ -1,0 +1,86 @@
+// The firmware core: protocol handling, timed actions, the 90 Hz pitch PID, the watchdog and the
+// e-stop. Hardware-free (everything goes through Hal), so the same code runs on the Nano, in the
+// host build behind a pseudo-terminal, and in the unit tests. sim/firmware_emulator.py is its
+// Python port; tests/firmware/test_parity.py keeps the two in step.
+#pragma once
+#include <stdint.h>
+#include "hal.h"
+#include "pid.h"
+#include "protocol.h"
+
+namespace fw {
+
+const uint8_t kFwMajor = 1, kFwMinor = 0;
+const uint32_t kTickUs = 11111;        // 90 Hz control tick (paper)
+const uint32_t kWatchdogMs = 250;      // motors stop this long after the last host packet
+const uint32_t kStatePeriodMs = 100;   // motor and PID telemetry at 10 Hz
+const uint16_t kMaxActionMs = 5000;    // longest single motion accepted
+const uint8_t kTofLostTicks = 9;       // 100 ms of invalid ToF raises a fault
+const uint8_t kRing = 16;              // action ids remembered for de-duplication
+
+struct ActionRecord {
+  uint32_t id;
+  uint8_t state;
+  uint8_t reason;
+};
+
+class Firmware {
+ public:
+  explicit Firmware(Hal& hal);
+  void begin();
+  // One pass of the main loop: read serial, run due timers. Call as often as possible.
+  void poll();
+
+  // Introspection for tests and the host build.
+  uint8_t mode() const;
+  const MotorCmd& motors() const { return motors_; }
+  bool estop_latched() const { return estop_; }
+  float setpoint_mm() const { return setpoint_mm_; }
+  const Pid& pid() const { return pid_; }
+  const proto::ParserStats& parser_stats() const { return parser_.stats; }
+
+ private:
+  void handle(const proto::Packet& p);
+  void control_tick(uint32_t now_ms);
+  void apply_motors();
+  void finish_action(uint8_t state, uint8_t reason, uint32_t now_ms);
+  void trip_watchdog(uint32_t now_ms);
+  ActionRecord* find(uint32_t id);
+  void remember(uint32_t id, uint8_t state, uint8_t reason);
+  void send(uint8_t type, const uint8_t* body, uint8_t len);
+  void send_ack(const proto::Packet& p, uint8_t code, uint32_t id);
+  void send_event(uint32_t id, uint8_t state, uint8_t reason, uint16_t elapsed);
+  void send_fault(uint8_t code, uint16_t detail);
+  void send_state(uint32_t now_ms);
+
+  Hal& hal_;
+  proto::Parser parser_;
+  Pid pid_;
+  MotorCmd motors_;
+  uint8_t tx_seq_;
+  uint32_t boot_id_;
+  uint32_t session_;
+  bool host_seen_;
+  uint32_t last_host_ms_;
+  bool watchdog_;
+  bool estop_;
+  bool pid_enabled_;
+  float setpoint_mm_;
+  // running action
+  bool running_;
+  uint32_t act_id_;
+  uint8_t act_prim_;
+  int16_t act_effort_;
+  uint16_t act_duration_;
+  uint32_t act_start_ms_;
+  // control loop
+  uint32_t last_tick_us_;
+  uint32_t last_state_ms_;
+  int16_t pitch_cmd_;
+  bool tof_valid_;
+  uint8_t tof_bad_ticks_;
+  ActionRecord ring_[kRing];
+  uint8_t ring_next_;
+};
+
+}  // namespace fw

@@ -1,0 +1,115 @@
+"""Settings of the bridge service (defaults, then file, then ``STEMBOT_BRIDGE_*``, then ``--set``)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from common.errors import ConfigError
+
+CAMERA_SOURCES = ("realsense", "sim", "mcap", "tum", "none")
+MODES = ("hardware", "sim")
+
+
+@dataclass
+class SerialConfig:
+    """The link to the Nano. ``port`` is a pyserial URL: ``/dev/ttyUSB0``, a pty path or symlink,
+    ``loop://``, ``socket://host:port``, ``spy:///dev/ttyUSB0`` to dump the traffic in the field."""
+
+    port: str = "/dev/ttyUSB0"
+    baud: int = 115200             # the Nano's 16 MHz clock makes 115200 the fastest common rate
+    heartbeat_s: float = 0.05      # 5 heartbeats per firmware watchdog period (250 ms)
+    ack_timeout_s: float = 0.15    # a frame and its ack take ~5 ms on the wire; 30x margin
+    ack_retries: int = 3           # a command is re-sent (same id: the Nano de-duplicates)
+    hello_timeout_s: float = 0.3
+    reconnect_initial_s: float = 0.05
+    reconnect_max_s: float = 1.0   # back-off cap: a replugged Nano is found within a second
+
+
+@dataclass
+class ActionConfig:
+    """How ``cmd/action`` becomes a timed motion. Open loop (the 700:1 gearmotors have no
+    encoders): effort = magnitude / (duration x speed at full command)."""
+
+    motion_s: float = 0.3          # paper: ~300 ms of motion per step
+    settle_s: float = 1.0          # paper: 1 s stationary for SLAM to settle and replanning
+    max_motion_s: float = 2.0      # longer motions are rejected: the planner must split them
+    vertical_speed_m_s: float = 0.015  # climbing speed at full command, loaded (sim.robot agrees)
+    yaw_rate_rad_s: float = 1.25   # yaw at full command on a 16 mm stem (10 mm/s at the surface)
+    default_effort: float = 0.6    # when an action gives no magnitude, only a duration
+    min_effort: float = 0.15       # below this the gearmotors stall on static friction
+    queue_size: int = 8            # queued actions beyond the running one; more are rejected
+    done_margin_s: float = 0.5     # wait this long past the duration for the Nano's DONE
+
+
+@dataclass
+class PidConfig:
+    """Sent to the Nano at every (re)connect. Gains as in the paper, per mm and per 90 Hz tick."""
+
+    kp: float = 20.0
+    ki: float = 0.1
+    kd: float = 5.0
+    setpoint_m: float = 0.020      # d_ToF: 16-21 mm per plant in the paper
+    enabled: bool = True
+
+
+@dataclass
+class CameraConfig:
+    """Where frames come from, and how they are published on ``camera/rgbd``."""
+
+    source: str = "realsense"      # realsense | sim (needs mode=sim) | mcap | tum | none
+    rate_hz: float = 15.0          # SLAM needs 10-15 Hz to stay in its convergence basin
+    path: str = ""                 # MCAP file or TUM folder
+    loop: bool = True              # replay sources start again at the end
+    width: int = 424               # D405 / simulator image size
+    height: int = 240
+    rgb_codec: str = "jpeg"        # raw | jpeg | png: JPEG cuts RGB ~10x on the wire
+    depth_codec: str = "png"       # raw | png (lossless)
+    tum_depth_scale: float = 5000.0  # TUM RGB-D depth PNGs: 5000 units per metre
+    realsense_serial: str = ""     # pick one D405 when several are plugged in
+    mcap_topic: str = ""           # key of the frames in the MCAP file ("" = any camera/rgbd)
+
+
+@dataclass
+class SimConfig:
+    """``mode = "sim"``: the bridge process hosts the simulated world and a Nano emulator on a
+    pty, and talks to it through pyserial exactly as to the real Nano."""
+
+    plant: str = "bench_16mm"
+    seed: int = 0
+    firmware: str = "python"       # python (sim/firmware_emulator.py) | native (C++ host build)
+    camera_noise: bool = True
+    truth: bool = True             # publish sim/truth (ground-truth camera pose)
+
+
+@dataclass
+class BridgeConfig:
+    mode: str = "hardware"         # hardware | sim
+    serial: SerialConfig = field(default_factory=SerialConfig)
+    actions: ActionConfig = field(default_factory=ActionConfig)
+    pid: PidConfig = field(default_factory=PidConfig)
+    camera: CameraConfig = field(default_factory=CameraConfig)
+    sim: SimConfig = field(default_factory=SimConfig)
+    state_hz: float = 10.0         # robot/state publication (the Nano sends state at 10 Hz)
+
+    def validate(self) -> None:
+        if self.mode not in MODES:
+            raise ConfigError(f"mode {self.mode!r} is not one of {', '.join(MODES)}")
+        if self.camera.source not in CAMERA_SOURCES:
+            raise ConfigError(f"camera.source {self.camera.source!r} is not one of {', '.join(CAMERA_SOURCES)}")
+        if self.camera.source == "sim" and self.mode != "sim":
+            raise ConfigError("camera.source=sim needs mode=sim (the simulated world lives in the bridge)")
+        if self.camera.source in ("mcap", "tum") and not self.camera.path:
+            raise ConfigError(f"camera.source={self.camera.source} needs camera.path")
+        if not 0 < self.camera.rate_hz <= 120:
+            raise ConfigError("camera.rate_hz must be within (0, 120]")
+        if self.sim.firmware not in ("python", "native"):
+            raise ConfigError("sim.firmware must be python or native")
+        a = self.actions
+        if not (0 < a.motion_s <= a.max_motion_s <= 5.0):
+            raise ConfigError("actions: need 0 < motion_s <= max_motion_s <= 5 s (the Nano's limit)")
+        if a.settle_s < 0 or not (0 < a.min_effort <= a.default_effort <= 1):
+            raise ConfigError("actions: settle_s >= 0 and 0 < min_effort <= default_effort <= 1")
+        if self.serial.heartbeat_s <= 0 or self.serial.heartbeat_s > 0.1:
+            raise ConfigError("serial.heartbeat_s must be within (0, 0.1] s: the Nano's watchdog is 250 ms")
+        if not 0 < self.pid.setpoint_m < 0.2:
+            raise ConfigError("pid.setpoint_m must be within (0, 0.2) m (VL6180X range)")

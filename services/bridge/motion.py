@@ -1,0 +1,62 @@
+"""From a planner ``Action`` to the timed motion the Nano runs. Pure: no I/O.
+
+The 700:1 gearmotors have no encoders, so a motion is open loop: a magnitude (metres for UP/DOWN,
+radians for LEFT/RIGHT) over a duration becomes an effort (fraction of full command) from the
+speed at full command. A magnitude that needs more than full effort stretches the duration; one
+that needs less than ``min_effort`` (the gearmotors stall below it) shortens it. An action with
+no magnitude runs ``default_effort`` for its duration.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from services.bridge.config import ActionConfig
+from services.bridge.protocol import Primitive
+
+PRIMITIVES = {"UP": Primitive.UP, "DOWN": Primitive.DOWN, "LEFT": Primitive.LEFT,
+              "RIGHT": Primitive.RIGHT, "STOP": Primitive.STOP}
+
+
+class MotionRejected(ValueError):
+    """The action cannot be turned into a motion; the text is the rejection reason."""
+
+
+@dataclass(frozen=True)
+class Motion:
+    primitive: Primitive
+    effort_permille: int
+    duration_ms: int
+
+
+def plan_motion(primitive: str, magnitude: float, duration_s: float, cfg: ActionConfig) -> Motion:
+    if primitive not in PRIMITIVES:
+        raise MotionRejected(f"unknown primitive {primitive!r}")
+    prim = PRIMITIVES[primitive]
+    if prim == Primitive.STOP:
+        return Motion(prim, 0, 0)
+    if not (math.isfinite(magnitude) and magnitude >= 0):
+        raise MotionRejected(f"magnitude {magnitude!r} must be finite and >= 0")
+    if not (math.isfinite(duration_s) and duration_s >= 0):
+        raise MotionRejected(f"duration {duration_s!r} must be finite and >= 0")
+    duration = duration_s if duration_s > 0 else cfg.motion_s
+    if magnitude > 0:
+        speed = cfg.vertical_speed_m_s if prim in (Primitive.UP, Primitive.DOWN) else cfg.yaw_rate_rad_s
+        effort = magnitude / (duration * speed)
+        if effort > 1.0:
+            effort, duration = 1.0, magnitude / speed
+        elif effort < cfg.min_effort:
+            effort, duration = cfg.min_effort, magnitude / (speed * cfg.min_effort)
+    else:
+        effort = cfg.default_effort
+    if duration > cfg.max_motion_s + 1e-9:
+        raise MotionRejected(f"needs {duration:.2f} s of motion, more than max_motion_s={cfg.max_motion_s:g}")
+    duration_ms = max(1, int(round(duration * 1000)))
+    return Motion(prim, int(round(effort * 1000)), duration_ms)
+
+
+def unmix(m0: int, m1: int, m2: int, m3: int) -> tuple[float, float, float]:
+    """Four motor permilles (upper-left, upper-right, lower-left, lower-right) -> (vertical, yaw,
+    pitch) in [-1, 1]; the inverse of ``firmware/src/motion.h`` when no motor saturates."""
+    return ((m0 + m1 + m2 + m3) / 4000.0, (m0 - m1 + m2 - m3) / 4000.0, (m0 + m1 - m2 - m3) / 4000.0)

@@ -1,0 +1,128 @@
+"""The bridge's Zenoh side: the only module of the bridge that talks to the bus.
+
+Inputs:  ``cmd/action`` (Action, ordered), ``cmd/estop`` (EStop, ordered, its own worker so an
+         e-stop never waits behind actions).
+Outputs: ``cmd/status`` (ActionStatus, command QoS), ``robot/tof`` (TofReading, stream),
+         ``robot/state`` (RobotState, state), ``camera/rgbd`` (Frame, stream), and in sim mode
+         ``sim/truth`` (Pose, ground-truth camera pose of each frame).
+Everything else is in ``BridgeCore`` (serial side) and ``FramePump`` (camera side).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import threading
+from typing import Callable, Optional
+
+from common.messages import Action, EStop
+from common.runtime import Service, run_service
+from services.bridge.camera import make_camera
+from services.bridge.config import BridgeConfig
+from services.bridge.core import BridgeCore, BridgeOutputs
+from services.bridge.frames import FramePump
+from services.bridge.simhost import SimWorld
+
+log = logging.getLogger("bridge")
+
+INTERFACE = {
+    "inputs": {"cmd/action": "Action", "cmd/estop": "EStop"},
+    "outputs": {"cmd/status": "ActionStatus", "robot/tof": "TofReading", "robot/state": "RobotState",
+                "camera/rgbd": "Frame", "sim/truth": "Pose (sim mode only)"},
+}
+
+
+class BridgeNode:
+    """Wires a ``BridgeCore`` and a ``FramePump`` to a ``Service``. ``start``/``close`` own the
+    simulated world (sim mode), the serial link and the camera."""
+
+    def __init__(self, svc: Service, cfg: BridgeConfig):
+        self.svc, self.cfg = svc, cfg
+        self.world: Optional[SimWorld] = None
+        if cfg.mode == "sim":
+            self.world = SimWorld(cfg.sim)
+        status = svc.output("cmd/status", "command")
+        tof = svc.output("robot/tof", "stream")
+        state = svc.output("robot/state", "state")
+        self.frames = svc.output("camera/rgbd", "stream")
+        self.truth = svc.output("sim/truth", "stream") if self.world is not None and cfg.sim.truth else None
+        self._outputs = BridgeOutputs(status=status.put, tof=tof.put, state=state.put)
+        self.core: Optional[BridgeCore] = None
+        self.camera = make_camera(cfg.camera, self.world)
+        self.pump: Optional[FramePump] = None
+        self._stop = threading.Event()
+        svc.ordered("cmd/action", Action, self._on_action)
+        svc.ordered("cmd/estop", EStop, self._on_estop)
+        svc.extra_stats = self.stats
+
+    def _on_action(self, a: Action) -> None:
+        if self.core is not None:
+            self.core.submit(a)
+
+    def _on_estop(self, e: EStop) -> None:
+        if self.core is not None:
+            self.core.estop(e.engaged, e.reason or e.source)
+
+    def start(self) -> None:
+        cfg = self.cfg
+        if self.world is not None:
+            port = self.world.start()
+            cfg = dataclasses.replace(cfg, serial=dataclasses.replace(cfg.serial, port=port))
+        self.core = BridgeCore(cfg, self._outputs).start()
+        if self.camera is not None:
+            self.pump = FramePump(self.camera, cfg.camera.rate_hz, self.frames.put,
+                                  on_truth=self.truth.put if self.truth is not None else None,
+                                  rgb_codec=cfg.camera.rgb_codec, depth_codec=cfg.camera.depth_codec)
+            pump = self.pump
+            self.svc.spawn(lambda: pump.run(self._stop), name="camera")
+
+    def close(self) -> None:
+        self._stop.set()
+        if self.core is not None:
+            self.core.close()
+        if self.camera is not None:
+            self.camera.close()
+        if self.world is not None:
+            self.world.stop()
+
+    def stats(self) -> dict:
+        out: dict = {"mode": self.cfg.mode}
+        if self.core is not None:
+            out["core"] = dataclasses.asdict(self.core.stats)
+            out["link"] = dataclasses.asdict(self.core.link.stats)
+            out["parser"] = dataclasses.asdict(self.core.link.parser.stats)
+            out["ready"] = self.core.ready
+            out["estop"] = self.core.estopped
+        if self.pump is not None:
+            out["camera"] = {"source": self.camera.name if self.camera else "", **dataclasses.asdict(self.pump.stats)}
+        return out
+
+
+def build(svc: Service, cfg: BridgeConfig) -> Callable[[], None]:
+    node = BridgeNode(svc, cfg)
+
+    def main() -> None:
+        node.start()
+        try:
+            while not svc.wait(0.2):
+                pass
+        finally:
+            node.close()
+    return main
+
+
+def main(argv: list[str] | None = None) -> int:
+    return run_service("bridge", BridgeConfig, build, argv,
+                       description=EXAMPLES + "\n" + DESCRIPTION)
+
+
+DESCRIPTION = """The robot-side service: the serial link to the Nano (actions, e-stop, ToF and motor
+telemetry) and the camera (camera/rgbd). Settings: services/bridge/README.md."""
+
+EXAMPLES = """examples:
+  python -m services.bridge --set serial.port=/dev/ttyUSB0 --set camera.source=realsense
+  python -m services.bridge --set mode=sim --set sim.plant=bench_16mm      # simulated robot and Nano
+  python -m services.bridge --set mode=sim --set sim.firmware=native       # C++ firmware host build
+  python -m services.bridge --set camera.source=tum --set camera.path=data/rgbd_dataset_freiburg1_xyz
+  python -m services.bridge --set serial.port=socket://rig:7000 --set camera.source=none
+"""

@@ -1,0 +1,47 @@
+"""The simulated world a bridge in ``mode = "sim"`` hosts: plant, robot, camera scene and a Nano
+emulator on a pty. The bridge then opens the pty through pyserial like a real Nano, so everything
+above the serial line is the production code path."""
+
+from __future__ import annotations
+
+import logging
+from typing import Any, Optional
+
+from common.errors import ConfigError
+from services.bridge.config import SimConfig
+
+log = logging.getLogger("bridge.sim")
+
+
+class SimWorld:
+    def __init__(self, cfg: SimConfig, link: Optional[str] = None):
+        try:
+            from sim.firmware_emulator import FirmwareEmulator, NativeFirmware, ensure_native_built, make_default_robot
+            from sim.scene import make_scene
+        except ImportError as exc:
+            raise ConfigError(f"mode=sim needs the simulator package: {exc}") from None
+        self.cfg = cfg
+        try:
+            self.robot: Any = make_default_robot(cfg.plant, cfg.seed)
+        except (KeyError, ValueError) as exc:
+            raise ConfigError(f"sim.plant={cfg.plant!r}: {exc}") from None
+        plant = getattr(self.robot, "plant", None)
+        self.camera_scene = make_scene(plant, seed=cfg.seed) if plant is not None else None
+        if cfg.firmware == "native":
+            ensure_native_built()
+            self.emulator: Any = NativeFirmware(robot=self.robot, link=link)
+        else:
+            self.emulator = FirmwareEmulator(robot=self.robot, link=link)
+
+    @property
+    def lock(self):
+        return self.emulator.lock
+
+    def start(self) -> str:
+        """Start the emulator; returns the serial port path for the bridge."""
+        self.emulator.start()
+        log.info("simulated Nano (%s firmware) on %s, plant %s", self.cfg.firmware, self.emulator.port, self.cfg.plant)
+        return self.emulator.port
+
+    def stop(self) -> None:
+        self.emulator.stop()

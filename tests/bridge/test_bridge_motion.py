@@ -1,0 +1,59 @@
+"""Pure parts of the bridge: action -> timed motion, motor unmixing, config validation."""
+
+from __future__ import annotations
+
+import pytest
+
+from common.errors import ConfigError
+from common.config import load_config
+from services.bridge.config import ActionConfig, BridgeConfig
+from services.bridge.motion import MotionRejected, plan_motion, unmix
+from services.bridge.protocol import Primitive
+from sim.firmware_emulator import mix
+
+CFG = ActionConfig()  # 0.015 m/s and 1.25 rad/s at full command, 300 ms default motion
+
+
+def test_magnitude_becomes_effort_over_the_duration():
+    m = plan_motion("UP", 0.0027, 0.3, CFG)  # 2.7 mm in 300 ms = 0.6 of full speed
+    assert (m.primitive, m.effort_permille, m.duration_ms) == (Primitive.UP, 600, 300)
+    m = plan_motion("LEFT", 0.1875, 0.0, CFG)  # no duration given: motion_s
+    assert (m.primitive, m.effort_permille, m.duration_ms) == (Primitive.LEFT, 500, 300)
+
+
+def test_too_fast_stretches_and_too_slow_shortens():
+    m = plan_motion("DOWN", 0.009, 0.3, CFG)  # needs 2x full speed: full speed for 600 ms
+    assert (m.effort_permille, m.duration_ms) == (1000, 600)
+    m = plan_motion("RIGHT", 0.01, 0.3, CFG)  # below min_effort: min effort, shorter
+    assert m.effort_permille == 150 and m.duration_ms == round(0.01 / (1.25 * 0.15) * 1000)
+
+
+def test_no_magnitude_runs_default_effort_and_stop_is_immediate():
+    assert plan_motion("UP", 0.0, 0.5, CFG).effort_permille == 600
+    s = plan_motion("STOP", 0.0, 0.0, CFG)
+    assert (s.primitive, s.duration_ms) == (Primitive.STOP, 0)
+
+
+@pytest.mark.parametrize("prim,mag,dur", [("JUMP", 0, 0.3), ("UP", float("nan"), 0.3), ("UP", -1.0, 0.3),
+                                          ("UP", 0.1, 0.3), ("UP", 0.0, 2.5)])
+def test_rejections_have_reasons(prim, mag, dur):
+    with pytest.raises(MotionRejected) as exc:
+        plan_motion(prim, mag, dur, CFG)
+    assert str(exc.value)
+
+
+def test_unmix_inverts_the_firmware_mix():
+    for v, y, p in [(600, 0, 0), (0, -400, 0), (0, 0, 250), (300, 200, -100)]:
+        assert unmix(*mix(v, y, p)) == pytest.approx((v / 1000, y / 1000, p / 1000))
+
+
+def test_config_validation_names_the_problem():
+    with pytest.raises(ConfigError, match="mode=sim"):
+        load_config(BridgeConfig, overrides={"camera.source": "sim"})
+    with pytest.raises(ConfigError, match="heartbeat"):
+        load_config(BridgeConfig, overrides={"serial.heartbeat_s": "0.3"})
+    with pytest.raises(ConfigError, match="camera.path"):
+        load_config(BridgeConfig, overrides={"camera.source": "tum"})
+    cfg = load_config(BridgeConfig, overrides={"mode": "sim", "camera.source": "sim", "serial.port": "loop://"},
+                      env={"STEMBOT_BRIDGE_ACTIONS__SETTLE_S": "0.2"}, env_prefix="STEMBOT_BRIDGE_")
+    assert cfg.actions.settle_s == 0.2 and cfg.serial.port == "loop://"

@@ -1,0 +1,123 @@
+"""The bridge service: through the in-process bus (sim mode, every topic), and as its own process
+over real Zenoh on loopback."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+
+from common.bus import MemoryBus, ZenohBus
+from common.keys import Keys
+from common.messages import Action, ActionStatus, EStop, Frame, Pose, RobotState, TofReading
+from common.runtime import Service
+from common.session import free_port, loopback, open_session
+from services.bridge.config import BridgeConfig, CameraConfig, SimConfig
+from services.bridge.node import BridgeNode
+
+REPO = Path(__file__).resolve().parents[2]
+
+
+def _decoded(bus: MemoryBus, keys: Keys, topic: str, cls):
+    key = keys.topic(topic)
+    return [cls.decode(p) for k, p in list(bus.sent) if k == key]
+
+
+def _wait(pred, timeout=15.0):
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if pred():
+            return True
+        time.sleep(0.02)
+    return pred()
+
+
+def test_node_in_sim_mode_over_the_memory_bus():
+    bus, keys = MemoryBus(), Keys("nodetest")
+    cfg = BridgeConfig(mode="sim", sim=SimConfig(plant="bench_16mm"),
+                       camera=CameraConfig(source="sim", rate_hz=5.0, rgb_codec="jpeg", depth_codec="png"))
+    cfg.actions.settle_s = 0.05
+    svc = Service("bridge", bus, keys, settings=cfg)
+    node = BridgeNode(svc, cfg)
+    svc.start()
+    node.start()
+    try:
+        assert node.core.wait_ready(5.0)
+        status = lambda: _decoded(bus, keys, "cmd/status", ActionStatus)  # noqa: E731
+        bus.put(keys.topic("cmd/action"), Action(id="n1", primitive="UP", magnitude=0.002).encode())
+        assert _wait(lambda: [s.state for s in status() if s.id == "n1"][-1:] == ["done"])
+        assert [s.state for s in status() if s.id == "n1"] == ["accepted", "running", "done"]
+        bus.put(keys.topic("cmd/action"), Action(id="n2", primitive="LEFT", duration_s=2.0).encode())
+        assert _wait(lambda: any(s.id == "n2" and s.state == "running" for s in status()))
+        bus.put(keys.topic("cmd/estop"), EStop(engaged=True, reason="operator").encode())
+        assert _wait(lambda: any(s.id == "n2" and s.state == "failed" for s in status()))
+        assert [s.reason for s in status() if s.id == "n2"][-1] == "e-stop"
+        assert _wait(lambda: any(s.estop for s in _decoded(bus, keys, "robot/state", RobotState)))
+        bus.put(keys.topic("cmd/action"), b"\x93garbage")  # a bad payload is dropped, not fatal
+        assert _wait(lambda: len(_decoded(bus, keys, "camera/rgbd", Frame)) >= 2)
+        frames = _decoded(bus, keys, "camera/rgbd", Frame)
+        f = frames[-1]
+        assert f.source == "sim" and f.depth_codec == "png" and f.rgb_codec == "jpeg"
+        assert f.depth.shape == (240, 424) and f.rgb.shape == (240, 424, 3) and f.depth_scale == 10000.0
+        assert [x.seq for x in frames] == list(range(len(frames)))
+        assert np.count_nonzero(f.depth) > 1000  # the stem is in view
+        truth = _decoded(bus, keys, "sim/truth", Pose)
+        assert truth and truth[0].seq == frames[0].seq
+        tofs = _decoded(bus, keys, "robot/tof", TofReading)
+        assert len(tofs) > 20 and tofs[-1].valid and 0.005 < tofs[-1].distance_m < 0.05
+        assert node.stats()["core"]["done"] == 1
+        assert svc.errors == 0
+    finally:
+        svc.stop()
+        node.close()
+        svc.close()
+
+
+def test_service_process_over_zenoh():
+    port = free_port()
+    settings = loopback(port, listen=True, robot="bridgetest")
+    keys = settings.keys
+    got: list[ActionStatus] = []
+    lock = threading.Lock()
+    with open_session(settings) as session:
+        bus = ZenohBus(session)
+
+        def on_status(key, payload):
+            with lock:
+                got.append(ActionStatus.decode(payload))
+
+        sub = bus.subscribe(keys.topic("cmd/status"), on_status)
+        tof_seen = threading.Event()
+        sub2 = bus.subscribe(keys.topic("robot/tof"), lambda k, p: tof_seen.set())
+        pub = bus.publisher(keys.topic("cmd/action"), "command")
+        env = {**os.environ, "PYTHONPATH": str(REPO), "STEMBOT_LOG": "WARNING"}
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "services.bridge", "-e", f"tcp/127.0.0.1:{port}", "--no-multicast",
+             "--robot", "bridgetest", "--set", "mode=sim", "--set", "camera.source=none",
+             "--set", "actions.settle_s=0.1"],
+            cwd=REPO, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+        try:
+            assert tof_seen.wait(60), "no robot/tof from the bridge process"
+            deadline = time.monotonic() + 30
+            while time.monotonic() < deadline:
+                pub.put(Action(id="z1", primitive="UP", magnitude=0.002).encode())
+                time.sleep(0.5)
+                with lock:
+                    if any(s.id == "z1" and s.state == "done" for s in got):
+                        break
+        finally:
+            proc.terminate()
+            out, _ = proc.communicate(timeout=20)
+            sub.undeclare()
+            sub2.undeclare()
+    text = out.decode(errors="replace")[-3000:]
+    states = [s.state for s in got if s.id == "z1"]
+    # Re-published ids are rejected as duplicates: the action ran once.
+    assert states[:3] == ["accepted", "running", "done"], (states, text)
+    assert set(states[3:]) <= {"rejected"}
+    assert proc.returncode == 0, text
