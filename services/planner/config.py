@@ -1,0 +1,222 @@
+"""Planner configuration: the paper's parameters as defaults, with the reasons where we differ.
+
+Every length is in metres, every angle in radians unless the name says otherwise. The nested
+dataclasses are resolved by ``common.config`` (defaults, file, environment, ``--set``), e.g.
+``--set search.weight=1.5`` or ``STEMBOT_PLANNER_MANIFOLD__R_BRANCH=0.1``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+from common.errors import ConfigError
+
+
+def _positive(name: str, value: float) -> None:
+    if not (value > 0 and math.isfinite(value)):
+        raise ConfigError(f"{name} must be a positive finite number, got {value!r}")
+
+
+@dataclass
+class ManifoldConfig:
+    """Local geometry estimation (paper: "Local Geometry Estimation", Table I)."""
+
+    r_normal: float = 0.005
+    """PCA radius for the surface normal n (paper: 5 mm; the patch is about planar at that size)."""
+    normal_min_neighbors: int = 6
+    """Fewer neighbours than this within r_normal (thin stems, coarse maps: a 5 mm map has at
+    most the 6 face neighbours inside 5 mm) and the normal falls back to the k nearest."""
+    normal_knn: int = 12
+    """k of the k-nearest fallback: enough points of a surface patch for a stable plane fit."""
+    r_branch: float = 0.14
+    """Radius for the branch heading b (paper: 0.14 m, long enough to see the stem's axis)."""
+    branch_method: str = "normals"
+    """How b comes out of the r_branch neighbourhood. ``"position"``: the paper's largest principal
+    component of the neighbour positions. ``"normals"`` (default): the tangent direction with the
+    least spread of the neighbour normals, i.e. the cylinder axis. Both are PCA over r_branch, and
+    both are projected onto the tangent plane at p. They differ at junctions: positions blend
+    parent and child into one axis that turns smoothly over ~r_branch, so no single step ever
+    exceeds gamma and the docking test never fires; normals pick the branch that dominates the
+    neighbourhood, so b switches within one cell and the docking test decides the crossing
+    (see docs/planner.md, "Junctions")."""
+    branch_cell: float = 0.0175
+    """Moment-cell size for the r_branch neighbourhoods (r_branch / 8). A point's neighbourhood is
+    the union of cells whose mean lies within r_branch of its cell's mean: exact moments, and
+    the ball's edge is blurred by one cell, for O(cells) instead of O(points x neighbours) work."""
+    branch_sigma: float = 0.02
+    """Gaussian weight (sigma) of a cell by its distance inside r_branch; 0 = the paper's flat ball.
+    At a junction the parent stem has more points inside any 140 mm ball than the first few cm of
+    the child, so a flat ball gives the child's root the parent's axis; 20 mm hands a point to its
+    own branch about 20-30 mm (1-2 stem diameters) past the junction."""
+    r_orient: float = 0.03
+    """Radius of the local centre that orients n outwards (n.(p - centre) >= 0). Stem scale,
+    not r_branch: the r_branch mean at a junction lies outside the parent stem."""
+
+    def validate(self) -> None:
+        for name in ("r_normal", "r_branch", "branch_cell", "r_orient"):
+            _positive(f"manifold.{name}", getattr(self, name))
+        if self.branch_method not in ("normals", "position"):
+            raise ConfigError(f"manifold.branch_method must be 'normals' or 'position', got {self.branch_method!r}")
+        if self.normal_min_neighbors < 3 or self.normal_knn < 3:
+            raise ConfigError("manifold.normal_min_neighbors and normal_knn must be >= 3 (a plane needs 3 points)")
+
+
+@dataclass
+class SearchConfig:
+    """Manifold-constrained A* (paper: "Motion Planning", Table I)."""
+
+    delta_l_voxels: float = 1.5
+    """UP/DOWN step along b, in voxels. The paper's 0.1 mm never leaves the nearest voxel centroid
+    (the projection returns the same state), so the step must be >= 1 voxel; 1.5 leaves the
+    current voxel in every direction (the diagonal of a voxel face is 1.41 voxels)."""
+    delta_a_voxels: float = 1.5
+    """LEFT/RIGHT step along b x n, in voxels (the paper's 0.1 deg moves 0.03 mm on a 33 mm stem).
+    As a yaw around the stem this is 1.5 voxels / radius: on 2 mm maps 49 deg on a 7 mm stem and
+    10 deg on a 33 mm stem; the action's magnitude is the normal's real rotation."""
+    r_robot: float = 0.006
+    """A state is pruned when an obstacle centroid is closer than this (paper: r_robot, no value
+    given). The check is at the contact point p, so it is the clearance the wheels need around
+    a petiole, not the 67 g robot's body size."""
+    gamma: float = 0.995
+    """Branch detection threshold: b_t.b_t+1 < gamma marks a branch switch (paper: 0.995)."""
+    epsilon: float = 0.40
+    """Branch switching threshold: a switch needs |(b_t x n_t).b_t+1| < epsilon (paper: 0.40)."""
+    normal_sign: str = "outward"
+    """Sign of n along a path. "outward": the manifold's outward normal (the robot is always
+    outside the stem). "continuity": the paper's n_t.n_t+1 > 0, which in a concave crease
+    (a junction's inner corner) follows the PCA normal inwards and keeps it there."""
+    w_theta: float = 1.0
+    """Weight of the heading term arccos(b.b_g) in the heuristic (paper: 1.0)."""
+    d_goal: float = 0.01
+    """Goal distance (paper: 0.01 m)."""
+    heuristic: str = "paper"
+    """``"paper"``: min over goals of ||p - p_g|| + w_theta arccos(b.b_g). ``"graph"``: exact
+    cost-to-go from a Dijkstra over the reversed state graph (beyond the paper; one C-speed
+    sweep per goal and map version, then A* walks straight down the path)."""
+    weight: float = 1.0
+    """Weighted A*: f = g + weight h. 1.0 is the paper's A*."""
+    yaw_radius_fallback: float = 0.0165
+    """A LEFT/RIGHT step whose normals turned by < 0.01 rad (noise, a flat patch) is sent as the
+    arc over this radius (the 33 mm stem, the widest the robot climbs): never a 0 rad action."""
+    engine: str = "auto"
+    """Search loop: "compiled" (numba), "python", or "auto" (compiled when numba is installed).
+    Same algorithm and heap order, so the same plan; only the speed differs."""
+    max_start_offset: float = 0.02
+    """A start farther than this from every traversable centroid is off the map (an error, not a
+    plan): the robot's contact point is on the stem, so a larger gap means a wrong pose or map."""
+    max_expansions: int = 2_000_000
+    """Hard stop for one search; a search that runs out reports unreachable, never loops."""
+
+    def validate(self) -> None:
+        for name in ("delta_l_voxels", "delta_a_voxels", "d_goal", "weight", "yaw_radius_fallback"):
+            _positive(f"search.{name}", getattr(self, name))
+        if self.r_robot < 0 or self.w_theta < 0:
+            raise ConfigError("search.r_robot and search.w_theta must be >= 0")
+        if not (-1.0 <= self.gamma <= 1.0):
+            raise ConfigError(f"search.gamma must be within [-1, 1], got {self.gamma}")
+        if self.epsilon < 0:
+            raise ConfigError("search.epsilon must be >= 0")
+        if self.normal_sign not in ("outward", "continuity"):
+            raise ConfigError(f"search.normal_sign must be 'outward' or 'continuity', got {self.normal_sign!r}")
+        if self.heuristic not in ("paper", "graph"):
+            raise ConfigError(f"search.heuristic must be 'paper' or 'graph', got {self.heuristic!r}")
+        if self.engine not in ("auto", "compiled", "python"):
+            raise ConfigError(f"search.engine must be 'auto', 'compiled' or 'python', got {self.engine!r}")
+        if self.max_expansions < 1:
+            raise ConfigError("search.max_expansions must be >= 1")
+
+
+@dataclass
+class CameraConfig:
+    """The fixed robot-to-camera transform and the D405's view, for visibility goals.
+
+    State frame: origin at the contact point p, x = b (heading), y = n x b, z = n (outward).
+    The robot's body frame (``sim.robot``, the bridge) is the same point with x = n, y = b x n,
+    z = b. The D405 sits ``offset_n`` out from the stem and ``offset_b`` along it, looking along b
+    and tilted by ``pitch_deg`` (negative: towards the stem), image-down towards the stem.
+    The defaults are the robot's mount (``sim.robot.default_T_body_camera``: 30 mm out, 50 mm
+    up, tilted 0.2 rad towards the stem).
+    """
+
+    offset_n: float = 0.03
+    """Camera centre distance from the contact point along n."""
+    offset_b: float = 0.05
+    """Camera centre offset along b."""
+    pitch_deg: float = -11.459156
+    """Camera tilt towards n, degrees (-0.2 rad: towards the stem, so the stem ahead is in view)."""
+    hfov_deg: float = 87.0
+    """D405 depth horizontal field of view."""
+    vfov_deg: float = 58.0
+    """D405 depth vertical field of view."""
+    near: float = 0.07
+    """Nearest range the D405 sees well (7 cm)."""
+    far: float = 0.5
+    """Farthest useful range (50 cm)."""
+
+    def validate(self) -> None:
+        for name in ("hfov_deg", "vfov_deg", "near", "far"):
+            _positive(f"camera.{name}", getattr(self, name))
+        if self.far <= self.near:
+            raise ConfigError("camera.far must exceed camera.near")
+
+
+@dataclass
+class VisibilityConfig:
+    """Visibility goals by ray casting from the target (paper: "Goal Condition")."""
+
+    n_rays: int = 2000
+    """Rays on the Fibonacci sphere around the target (angular spacing ~ sqrt(4 pi / n) = 4.5 deg)."""
+    max_range: float = 0.5
+    """Rays stop here: beyond the camera's far range no stem point can see the target."""
+    step_voxels: float = 0.33
+    """Ray-marching step in voxels; a ray can miss only a voxel corner it clips by < 1/3 voxel."""
+    skip_voxels: float = 1.5
+    """Ignore the first voxels around the target (the target may sit on the leaf it inspects)."""
+    max_goals: int = 400
+    """Keep at most this many goal states (nearest to the start first when one is known)."""
+
+    def validate(self) -> None:
+        if self.n_rays < 1 or self.max_goals < 1:
+            raise ConfigError("visibility.n_rays and visibility.max_goals must be >= 1")
+        for name in ("max_range", "step_voxels"):
+            _positive(f"visibility.{name}", getattr(self, name))
+        if self.skip_voxels < 0:
+            raise ConfigError("visibility.skip_voxels must be >= 0")
+
+
+@dataclass
+class HorizonConfig:
+    """Receding-horizon execution (paper: "Receding Horizon Re-planning")."""
+
+    action_duration_s: float = 0.3
+    """Duration of one primitive: the paper's ~300 ms motion burst."""
+    action_timeout_s: float = 5.0
+    """No 'done' for the sent action within this long: the action failed."""
+    map_stale_s: float = 10.0
+    """No map update for this long while executing: stop, the map is stale."""
+    pose_stale_s: float = 2.0
+    """Waiting this long after 'done' without a newer pose counts as tracking lost."""
+    max_steps: int = 2000
+    """Give up after this many actions for one goal (a plan that never converges)."""
+
+    def validate(self) -> None:
+        for name in ("action_duration_s", "action_timeout_s", "map_stale_s", "pose_stale_s"):
+            _positive(f"horizon.{name}", getattr(self, name))
+        if self.max_steps < 1:
+            raise ConfigError("horizon.max_steps must be >= 1")
+
+
+@dataclass
+class PlannerConfig:
+    """Everything the planner service reads."""
+
+    manifold: ManifoldConfig = field(default_factory=ManifoldConfig)
+    search: SearchConfig = field(default_factory=SearchConfig)
+    camera: CameraConfig = field(default_factory=CameraConfig)
+    visibility: VisibilityConfig = field(default_factory=VisibilityConfig)
+    horizon: HorizonConfig = field(default_factory=HorizonConfig)
+
+    def validate(self) -> None:
+        for part in (self.manifold, self.search, self.camera, self.visibility, self.horizon):
+            part.validate()

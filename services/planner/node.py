@@ -1,0 +1,180 @@
+"""The planner service: the only module of the planner that talks to the bus.
+
+Inputs: ``map/delta`` (ordered; a gap or a late start fetches ``map/snapshot``), ``slam/pose``
+(newest only), ``planner/goal`` and ``cmd/status`` (ordered). Outputs: ``cmd/action``
+(command QoS: reliable, blocking, high priority), ``planner/plan`` and ``planner/status``.
+Map versions are built in a worker thread (``Planner.build_map``) and installed under the lock,
+so a slow rebuild never delays a status or a pose. Everything else is ``RecedingHorizon``.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+
+import numpy as np
+
+from common.messages import Action, ActionStatus, Goal, MapDelta, MapSnapshot, Plan, PlannerStatus, Pose, now_ns
+from common.runtime import Service
+from services.planner.config import PlannerConfig
+from services.planner.errors import PlannerInputError
+from services.planner.goals import StateGoal, VisibilityGoal
+from services.planner.horizon import Output, RecedingHorizon
+from services.planner.mapinput import split_voxels
+from services.planner.planner import Planner
+from services.planner.replica import MapReplicaState
+
+INPUTS = {
+    "map/delta": "changed voxels; the planner's replica applies them in order",
+    "map/snapshot": "queried at start and after a gap in the deltas",
+    "slam/pose": "newest camera pose: the start of every replan",
+    "planner/goal": "state, visibility or cancel",
+    "cmd/status": "the sent action's lifecycle: done triggers the next replan",
+}
+OUTPUTS = {
+    "cmd/action": "one action primitive per replan (magnitude: metres UP/DOWN, radians LEFT/RIGHT)",
+    "planner/plan": "path, normals, headings, primitives, expansions, planning time",
+    "planner/status": "idle / waiting / executing / reached / unreachable / stopped, with the reason",
+}
+MAP_REBUILD_MIN_S = 0.2  # coalesce bursts of deltas into one rebuild
+
+
+class PlannerNode:
+    """Wires a ``Service`` to a ``Planner`` and a ``RecedingHorizon``."""
+
+    def __init__(self, service: Service, config: PlannerConfig, planner: Planner | None = None) -> None:
+        self.svc, self.config = service, config
+        self.log = logging.getLogger("planner")
+        self.planner = planner or Planner(config)
+        self.horizon = RecedingHorizon(self.planner, config)
+        self.replica = MapReplicaState()
+        self._lock = threading.Lock()
+        self._map_dirty = threading.Event()
+        self._need_snapshot = True
+        self._installed = (-1, -1)
+        self.actions = service.output("cmd/action", "command")
+        self.plans = service.output("planner/plan", "state")
+        self.status = service.output("planner/status", "state")
+        self.pose_in = service.latest("slam/pose", Pose)
+        service.ordered("map/delta", MapDelta, self._on_delta)
+        service.ordered("planner/goal", Goal, self._on_goal)
+        service.ordered("cmd/status", ActionStatus, self._on_status)
+        service.spawn(self._pose_loop, name="pose")
+        service.spawn(self._map_loop, name="map")
+        service.extra_stats = self._stats
+
+    # -- handlers (worker threads) -----------------------------------------------------------
+    def _on_delta(self, delta: MapDelta) -> None:
+        with self._lock:
+            result = self.replica.apply(delta)
+            if result == "gap":
+                self._need_snapshot = True
+        if result != "duplicate":
+            self._map_dirty.set()
+
+    def _on_goal(self, goal: Goal) -> None:
+        now = now_ns()
+        with self._lock:
+            if goal.kind == "cancel":
+                out = self.horizon.cancel(now, f"cancelled by goal {goal.id}")
+            else:
+                try:
+                    spec = (StateGoal(goal.point, goal.normal, goal.heading) if goal.kind == "state"
+                            else VisibilityGoal(goal.point))
+                except PlannerInputError as exc:
+                    self.log.warning("dropped goal %s: %s", goal.id, exc)
+                    return
+                out = self.horizon.set_goal(goal.id, spec, now)
+            self._publish(out)
+
+    def _on_status(self, status: ActionStatus) -> None:
+        with self._lock:
+            self._publish(self.horizon.on_action_status(status.id, status.state, status.reason,
+                                                        status.stamp_ns, now_ns()))
+
+    def _pose_loop(self) -> None:
+        while not self.svc.stopping:
+            pose = self.pose_in.get(timeout=0.05)
+            with self._lock:
+                if pose is not None:
+                    self._publish(self.horizon.on_pose(pose.stamp_ns, pose.T_world_camera, pose.state, now_ns()))
+                self._publish(self.horizon.tick(now_ns()))
+
+    def _map_loop(self) -> None:
+        last = 0.0
+        while not self.svc.stopping:
+            if self._need_snapshot:
+                self._fetch_snapshot()
+            if not self._map_dirty.wait(0.1):
+                continue
+            wait = MAP_REBUILD_MIN_S - (time.monotonic() - last)
+            if wait > 0 and self.svc.wait(wait):
+                return
+            self._map_dirty.clear()
+            with self._lock:
+                if not self.replica.ready:
+                    continue
+                r = self.replica
+                version = (r.epoch, r.seq)
+                keys, logodds, classes, res = r.keys.copy(), r.logodds.copy(), list(r.classes), r.resolution
+            try:
+                trav, obs = split_voxels(keys, logodds, classes, res)
+                built = self.planner.build_map(trav, obs, res)
+            except PlannerInputError as exc:
+                self.log.warning("map %s not usable: %s", version, exc)
+                continue
+            last = time.monotonic()
+            with self._lock:
+                self.planner.install(built)
+                self._installed = version
+                self._publish(self.horizon.on_map(now_ns()))
+
+    def _fetch_snapshot(self) -> None:
+        replies = self.svc.bus.get(self.svc.keys.topic("map/snapshot"), timeout=2.0)
+        for _, payload in replies:
+            try:
+                snap = MapSnapshot.decode(payload)
+            except Exception as exc:  # a bad reply is dropped like any bad message
+                self.log.warning("bad map snapshot: %s", exc)
+                continue
+            with self._lock:
+                self.replica.load(snap.epoch, snap.seq, snap.resolution, snap.classes, snap.keys, snap.logodds)
+                self._need_snapshot = False
+            self._map_dirty.set()
+            return
+        self.svc.wait(0.5)  # no mapper yet: try again soon, never spin
+
+    # -- output -------------------------------------------------------------------------------
+    def _publish(self, out: Output) -> None:
+        stamp = now_ns()
+        for a in out.actions:
+            self.actions.put(Action(id=a.id, primitive=a.primitive, magnitude=float(a.magnitude),
+                                    duration_s=float(a.duration_s), stamp_ns=stamp, source="planner"))
+        if out.plan is not None:
+            r = out.plan
+            self.plans.put(Plan(goal_id=self.horizon.goal_id, stamp_ns=stamp,
+                                path=np.asarray(r.points, float).reshape(-1, 3),
+                                normals=np.asarray(r.normals, float).reshape(-1, 3),
+                                headings=np.asarray(r.headings, float).reshape(-1, 3),
+                                primitives=list(r.primitives), expansions=int(r.expansions),
+                                planning_ms=float(r.planning_ms), map_epoch=self._installed[0],
+                                map_seq=self._installed[1]))
+        if out.status is not None:
+            s = out.status
+            self.status.put(PlannerStatus(state=s.state, reason=s.reason, goal_id=s.goal_id, step=s.step,
+                                          stamp_ns=stamp))
+            self.log.info("%s: %s", s.state, s.reason)
+
+    def _stats(self) -> dict:
+        g = self.planner.graph
+        return {"state": self.horizon.state, "reason": self.horizon.reason, "map": list(self._installed),
+                "centroids": 0 if g is None else len(g.manifold), "build_ms": round(self.planner.last_build_ms, 1),
+                "last_plan_ms": round(self.horizon.last_plan.planning_ms, 2) if self.horizon.last_plan else None}
+
+
+def build(service: Service, config: PlannerConfig):
+    """``run_service`` hook: declare everything; the service's own loop does the rest."""
+    config.validate()
+    PlannerNode(service, config)
+    return None

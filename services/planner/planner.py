@@ -1,0 +1,193 @@
+"""The planner's core: map in, plan out. Pure computation (numpy/scipy), no I/O, no Zenoh.
+
+``Planner.set_map`` takes the traversable and obstacle centroids of one map version, updates
+the manifold (n, b) where the map changed and rebuilds the successor tables. ``Planner.plan``
+runs A* from a start state to a ``StateGoal`` or ``VisibilityGoal``; the goal set, goal mask and
+heuristic are cached per (goal, map version), so a receding-horizon replan is one graph search.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from services.planner.astar import astar, have_compiled, warm_up
+from services.planner.config import PlannerConfig
+from services.planner.errors import PlannerInputError
+from services.planner.goals import GoalStates, StateGoal, VisibilityGoal, goal_mask, graph_heuristic, paper_heuristic
+from services.planner.graph import PRIMITIVES, StateGraph, node_id, node_parts
+from services.planner.manifold import Manifold, UpdateStats
+from services.planner.visibility import VoxelIndex, visibility_goals
+
+
+@dataclass
+class PlanResult:
+    """What a plan call found. ``status``: "found", "at_goal" or "unreachable"."""
+
+    status: str
+    reason: str = ""
+    nodes: list[int] = field(default_factory=list)
+    points: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    normals: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    headings: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    primitives: list[str] = field(default_factory=list)
+    magnitudes: list[float] = field(default_factory=list)
+    expansions: int = 0
+    planning_ms: float = 0.0
+    goal_count: int = 0
+    engine: str = ""
+    goals: GoalStates | None = None
+
+    @property
+    def ok(self) -> bool:
+        return self.status in ("found", "at_goal")
+
+
+@dataclass
+class MapVersion:
+    """One map version, ready to install."""
+
+    manifold: Manifold
+    graph: StateGraph
+    voxels: VoxelIndex
+    stats: UpdateStats
+    build_ms: float
+
+
+class Planner:
+    """Manifold + successor tables of the current map, and A* over them."""
+
+    def __init__(self, config: PlannerConfig | None = None) -> None:
+        self.config = config or PlannerConfig()
+        self.config.validate()
+        self.manifold: Manifold | None = None
+        self.graph: StateGraph | None = None
+        self.voxels: VoxelIndex | None = None
+        self.version = 0
+        self._goal_cache: dict = {}
+        self.last_update: UpdateStats | None = None
+        self.last_build_ms = 0.0
+        if self.config.search.engine != "python":
+            warm_up()
+
+    # -- map ----------------------------------------------------------------------------------
+    def build_map(self, traversable: np.ndarray, obstacles: np.ndarray, resolution: float) -> "MapVersion":
+        """Everything a map version needs (manifold, successor tables, voxel index), computed from
+        the current version without touching it, so a service can build in a worker thread and
+        ``install`` under its lock. n and b are recomputed only where the map changed."""
+        if not (resolution > 0):
+            raise PlannerInputError(f"resolution must be > 0, got {resolution}")
+        t0 = time.perf_counter()
+        obstacles = np.asarray(obstacles, dtype=float).reshape(-1, 3)
+        base = self.manifold
+        if base is None or self.graph is None or self.graph.resolution != float(resolution):
+            manifold = Manifold(traversable, self.config.manifold)
+            stats = UpdateStats(len(manifold), len(manifold), 0, len(manifold), len(manifold))
+        else:
+            manifold, stats = base.updated(traversable)
+        graph = StateGraph(manifold, obstacles, resolution, self.config.search)
+        if not have_compiled():
+            graph.lists()  # the pure-Python search indexes lists: part of the per-version precompute
+        voxels = VoxelIndex(manifold.points, obstacles, resolution)
+        return MapVersion(manifold, graph, voxels, stats, (time.perf_counter() - t0) * 1e3)
+
+    def install(self, version: "MapVersion") -> None:
+        """Make ``version`` the current map (cheap: a few assignments)."""
+        self.manifold, self.graph, self.voxels = version.manifold, version.graph, version.voxels
+        self.version += 1
+        self._goal_cache.clear()
+        self.last_update = version.stats
+        self.last_build_ms = version.build_ms
+
+    def set_map(self, traversable: np.ndarray, obstacles: np.ndarray, resolution: float) -> UpdateStats:
+        """``build_map`` + ``install``."""
+        version = self.build_map(traversable, obstacles, resolution)
+        self.install(version)
+        return version.stats
+
+    def _require_map(self) -> StateGraph:
+        if self.graph is None or len(self.graph) == 0:
+            raise PlannerInputError("no traversable map yet")
+        return self.graph
+
+    # -- states -------------------------------------------------------------------------------
+    def locate(self, position, normal=None, heading=None) -> int:
+        """The start node for a robot at ``position`` (nearest traversable centroid) whose normal
+        and heading, when known, pick the sign bits (default: canonical n outwards, b distal)."""
+        graph = self._require_map()
+        m = graph.manifold
+        p = np.asarray(position, dtype=float).reshape(-1)
+        if p.shape != (3,) or not np.isfinite(p).all():
+            raise PlannerInputError(f"start position must be 3 finite numbers, got {position!r}")
+        dist, i = m.tree.query(p)
+        limit = self.config.search.max_start_offset
+        if dist > limit:
+            raise PlannerInputError(f"start {p.round(4).tolist()} is {dist * 1e3:.1f} mm from the nearest "
+                                    f"traversable voxel (limit {limit * 1e3:.0f} mm): not on the map")
+        sn = 1 if normal is None or float(np.dot(normal, m.normals[i])) >= 0 else -1
+        sb = 1 if heading is None or float(np.dot(heading, m.headings[i])) >= 0 else -1
+        return node_id(int(i), sn, sb)
+
+    def state(self, node: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        return self._require_map().state(node)
+
+    # -- goals --------------------------------------------------------------------------------
+    def goal_set(self, goal: StateGoal | VisibilityGoal, near_to=None) -> tuple[GoalStates, np.ndarray, np.ndarray]:
+        """(S_goals, goal mask per node, heuristic per node), cached per goal and map version."""
+        graph = self._require_map()
+        key = (goal, self.version)
+        if key in self._goal_cache:
+            return self._goal_cache[key]
+        cfg = self.config
+        if isinstance(goal, StateGoal):
+            goals = GoalStates.single(goal)
+        elif isinstance(goal, VisibilityGoal):
+            m = graph.manifold
+            goals, _ = visibility_goals(m.points, m.normals, m.headings, self.voxels, goal.target,
+                                        cfg.camera, cfg.visibility, near_to=near_to)
+        else:
+            raise PlannerInputError(f"unknown goal type {type(goal).__name__}")
+        mask = goal_mask(graph, goals, cfg.search.d_goal)
+        if cfg.search.heuristic == "graph":
+            h = graph_heuristic(graph, mask)
+        else:
+            h = paper_heuristic(graph, goals, cfg.search.w_theta)
+        entry = (goals, mask, h)
+        self._goal_cache[key] = entry
+        return entry
+
+    # -- planning -----------------------------------------------------------------------------
+    def plan(self, start: int, goal: StateGoal | VisibilityGoal, near_to=None) -> PlanResult:
+        """A* from node ``start`` to ``goal``. Never raises for an unreachable goal: says so."""
+        t0 = time.perf_counter()
+        graph = self._require_map()
+        if not (0 <= start < len(graph)):
+            raise PlannerInputError(f"start node {start} is not a node of the current map")
+        goals, mask, h = self.goal_set(goal, near_to=near_to)
+        if len(goals) == 0:
+            return PlanResult("unreachable", reason="no goal state: no stem point sees the target"
+                              if isinstance(goal, VisibilityGoal) else "empty goal set",
+                              planning_ms=(time.perf_counter() - t0) * 1e3, goals=goals)
+        if not mask.any():
+            return PlanResult("unreachable", reason=f"no traversable state within d_goal of any of the "
+                              f"{len(goals)} goal state(s)", goal_count=len(goals),
+                              planning_ms=(time.perf_counter() - t0) * 1e3, goals=goals)
+        s = self.config.search
+        res = astar(graph, start, mask, h, s.weight, s.max_expansions, s.engine)
+        ms = (time.perf_counter() - t0) * 1e3
+        if not res.found:
+            return PlanResult("unreachable", reason=res.reason, expansions=res.expansions, planning_ms=ms,
+                              goal_count=len(goals), goals=goals)
+        states = [graph.state(v) for v in res.nodes]
+        mags = [graph.magnitude_of(u, a) for u, a in zip(res.nodes[:-1], res.primitives)]
+        return PlanResult("found" if res.primitives else "at_goal", nodes=res.nodes,
+                          points=np.array([s_[0] for s_ in states]), normals=np.array([s_[1] for s_ in states]),
+                          headings=np.array([s_[2] for s_ in states]),
+                          primitives=[PRIMITIVES[a] for a in res.primitives], magnitudes=mags,
+                          expansions=res.expansions, planning_ms=ms, goal_count=len(goals), goals=goals,
+                          engine=res.engine)
+
+
+__all__ = ["Planner", "PlanResult", "StateGoal", "VisibilityGoal", "node_parts"]

@@ -1,0 +1,123 @@
+"""Receding horizon: one action per plan, replan on done + a newer pose, stop and say why."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from planner_fixtures import gt_map
+from services.planner.config import PlannerConfig
+from services.planner.frames import state_camera, state_transform
+from services.planner.horizon import RecedingHorizon
+from services.planner.planner import Planner, StateGoal
+
+RES = 0.004
+S = 1_000_000_000  # ns per second
+
+
+def _pose_of(planner: Planner, node: int, cfg: PlannerConfig) -> np.ndarray:
+    p, n, b = planner.state(node)
+    return state_transform(p, n, b) @ state_camera(cfg.camera)
+
+
+@pytest.fixture()
+def setup():
+    _, trav, obs = gt_map("bench_16mm", RES)
+    cfg = PlannerConfig()
+    planner = Planner(cfg)
+    planner.set_map(trav, obs, RES)
+    h = RecedingHorizon(planner, cfg)
+    start = planner.locate([0.0, -0.008, 0.05])
+    return planner, h, cfg, start
+
+
+def test_closed_loop_reaches_the_goal_one_action_at_a_time(setup):
+    planner, h, cfg, node = setup
+    t = 0
+    h.on_map(t)
+    h.on_pose(t, _pose_of(planner, node, cfg), "ok", t)
+    out = h.set_goal("g1", StateGoal([0.0, -0.008, 0.15]), t)
+    steps = 0
+    while out.actions:
+        assert len(out.actions) == 1 and out.plan is not None
+        action = out.actions[0]
+        assert action.primitive == out.plan.primitives[0]
+        node = out.plan.nodes[1]  # perfect execution: the robot lands on the planned successor
+        t += S // 2
+        again = h.on_action_status(action.id, "done", "", t, t)
+        assert again.actions == []  # done alone does not replan: it waits for a newer pose
+        assert h.state == "executing"
+        assert h.on_pose(t - 1, _pose_of(planner, node, cfg), "ok", t).actions == []  # older pose: ignored
+        t += S // 10
+        out = h.on_pose(t, _pose_of(planner, node, cfg), "ok", t)
+        steps += 1
+        assert steps < 200
+    assert h.state == "reached", h.reason
+    assert steps > 10 and out.status.state == "reached"
+
+
+def test_unreachable_is_reported_once_and_not_retried(setup):
+    planner, h, cfg, node = setup
+    h.on_map(0)
+    h.on_pose(0, _pose_of(planner, node, cfg), "ok", 0)
+    out = h.set_goal("far", StateGoal([1.0, 1.0, 1.0]), 0)
+    assert h.state == "unreachable" and out.actions == [] and out.status.state == "unreachable"
+    calls = []
+    original = planner.plan
+    planner.plan = lambda *a, **k: calls.append(1) or original(*a, **k)
+    for k in range(5):
+        assert h.on_pose(k + 1, _pose_of(planner, node, cfg), "ok", k + 1).actions == []
+        h.tick(k + 1)
+    assert calls == [] and h.state == "unreachable"
+
+
+@pytest.mark.parametrize("event, reason", [
+    ("lost", "tracking lost"), ("failed", "action failed"), ("rejected", "action failed"),
+    ("timeout", "action failed"), ("stale_map", "map stale"), ("no_pose", "tracking lost"),
+])
+def test_stops_and_says_why(setup, event, reason):
+    planner, h, cfg, node = setup
+    h.on_map(0)
+    h.on_pose(0, _pose_of(planner, node, cfg), "ok", 0)
+    out = h.set_goal("g", StateGoal([0.0, -0.008, 0.4]), 0)
+    action = out.actions[0]
+    if event == "lost":
+        out = h.on_pose(S, _pose_of(planner, node, cfg), "lost", S)
+    elif event in ("failed", "rejected"):
+        out = h.on_action_status(action.id, event, "stalled", S, S)
+    elif event == "timeout":
+        out = h.tick(int(cfg.horizon.action_timeout_s * S) + 1)
+    elif event == "stale_map":
+        h.on_action_status(action.id, "done", "", S, S)
+        out = h.tick(int(cfg.horizon.map_stale_s * S) + 1)
+    else:  # done, then no newer pose
+        h.on_action_status(action.id, "done", "", S, S)
+        out = h.tick(S + int(cfg.horizon.pose_stale_s * S) + 1)
+    assert h.state == "stopped" and reason in h.reason
+    assert out.status.state == "stopped" and reason in out.status.reason
+    if event in ("lost", "timeout"):
+        assert [a.primitive for a in out.actions] == ["STOP"]
+    # stopped is final for this goal: nothing more is sent
+    assert h.on_pose(10 * S, _pose_of(planner, node, cfg), "ok", 10 * S).actions == []
+
+
+def test_statuses_of_other_actions_are_ignored_and_cancel_stops(setup):
+    planner, h, cfg, node = setup
+    h.on_map(0)
+    h.on_pose(0, _pose_of(planner, node, cfg), "ok", 0)
+    out = h.set_goal("g", StateGoal([0.0, -0.008, 0.4]), 0)
+    assert h.on_action_status("someone-else", "failed", "", 1, 1).status is None
+    assert h.state == "executing"
+    out = h.cancel(2)
+    assert h.state == "stopped" and [a.primitive for a in out.actions] == ["STOP"]
+
+
+def test_waits_for_pose_and_map(setup):
+    planner, _, cfg, node = setup
+    h = RecedingHorizon(planner, cfg)
+    out = h.set_goal("g", StateGoal([0.0, -0.008, 0.4]), 0)
+    assert h.state == "waiting" and "pose" in h.reason and out.actions == []
+    out = h.on_pose(1, _pose_of(planner, node, cfg), "ok", 1)
+    assert h.state == "waiting" and "map" in h.reason
+    out = h.on_map(2)
+    assert h.state == "executing" and len(out.actions) == 1

@@ -1,0 +1,85 @@
+"""The map replica (snapshot + deltas), map input, configuration errors and the CLI."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from common.errors import ConfigError
+from common.messages import MapDelta
+from services.planner.cli import main as cli_main
+from services.planner.config import PlannerConfig
+from services.planner.errors import PlannerInputError
+from services.planner.mapinput import split_voxels
+from services.planner.replica import MapReplicaState
+
+CLASSES = ["traversable", "obstacle"]
+
+
+def _delta(seq, keys, logodds, removed=None, full=False, epoch=1):
+    return MapDelta(epoch=epoch, seq=seq, stamp_ns=0, resolution=0.002, classes=CLASSES,
+                    keys=np.asarray(keys, np.int32).reshape(-1, 3),
+                    logodds=np.asarray(logodds, np.float32).reshape(-1, 2),
+                    removed=None if removed is None else np.asarray(removed, np.int32).reshape(-1, 3), full=full)
+
+
+def test_replica_applies_replacement_deltas_idempotently_and_detects_gaps():
+    r = MapReplicaState()
+    assert r.apply(_delta(3, [[0, 0, 0]], [[1, -1]])) == "gap"  # no epoch yet
+    assert r.apply(_delta(0, [[0, 0, 0], [1, 0, 0]], [[1, -1], [-1, 2]], full=True)) == "applied"
+    d1 = _delta(1, [[0, 0, 0], [2, 0, 0]], [[-3, 3], [2, -1]], removed=[[1, 0, 0]])
+    assert r.apply(d1) == "applied"
+    assert r.apply(d1) == "duplicate"
+    assert r.apply(_delta(3, [[5, 5, 5]], [[1, 0]])) == "gap"
+    assert r.apply(_delta(2, [[5, 5, 5]], [[1, 0]], epoch=2)) == "gap"
+    got = {tuple(k): tuple(v) for k, v in zip(r.keys.tolist(), r.logodds.tolist())}
+    assert got == {(0, 0, 0): (-3.0, 3.0), (2, 0, 0): (2.0, -1.0)} and r.seq == 1
+
+
+def test_map_classes_by_softmax_argmax_with_free_at_zero():
+    keys = np.array([[0, 0, 0], [1, 0, 0], [2, 0, 0], [3, 0, 0], [4, 0, 0]])
+    lo = np.array([[2.0, 1.0], [1.0, 2.0], [-1.0, -2.0], [1.0, 1.0], [0.5, -3.0]])
+    trav, obs = split_voxels(keys, lo, CLASSES, 0.01)
+    assert np.allclose(trav[:, 0], [0.005, 0.045]) and np.allclose(obs[:, 0], [0.015])
+    with pytest.raises(PlannerInputError):
+        split_voxels(keys, lo[:, :1], CLASSES, 0.01)
+    with pytest.raises(PlannerInputError):
+        split_voxels(keys, lo, ["a", "b"], 0.01)
+
+
+@pytest.mark.parametrize("field, value", [("gamma", 2.0), ("epsilon", -1.0), ("heuristic", "magic"),
+                                          ("delta_l_voxels", 0.0), ("engine", "gpu")])
+def test_bad_settings_raise_config_error(field, value):
+    cfg = PlannerConfig()
+    setattr(cfg.search, field, value)
+    with pytest.raises(ConfigError):
+        cfg.validate()
+
+
+def test_cli_plans_plots_and_round_trips_a_snapshot(tmp_path: Path, capsys):
+    snap, png = tmp_path / "map.msgpack", tmp_path / "plan.png"
+    rc = cli_main(["plan", "--plant", "bench_16mm", "--resolution", "0.004", "--start", "0", "-0.008", "0.05",
+                   "--goal", "0", "0.008", "0.3", "--plot", str(png), "--save-snapshot", str(snap)])
+    out = capsys.readouterr().out
+    assert rc == 0 and "plan: found" in out and png.stat().st_size > 10_000 and snap.exists()
+    rc = cli_main(["plan", "--snapshot", str(snap), "--start", "0", "-0.008", "0.05", "--goal", "0", "0.008", "0.3",
+                   "--plot", "", "--json", "--set", "search.heuristic=graph"])
+    data = json.loads(capsys.readouterr().out)
+    assert rc == 0 and data["status"] == "found" and data["actions"] == len(data["primitives"]) > 0
+    rc = cli_main(["plan", "--snapshot", str(snap), "--start", "0", "-0.008", "0.05", "--goal", "1", "1", "1",
+                   "--plot", ""])
+    assert rc == 1 and "unreachable" in capsys.readouterr().out
+
+
+def test_cli_reports_bad_input_cleanly(tmp_path: Path):
+    bad = tmp_path / "bad.msgpack"
+    bad.write_bytes(b"not a snapshot")
+    proc = subprocess.run([sys.executable, "-m", "services.planner.cli", "plan", "--snapshot", str(bad),
+                           "--start", "0", "0", "0", "--goal", "0", "0", "1", "--plot", ""],
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2 and "stembot plan:" in proc.stderr and "Traceback" not in proc.stderr
