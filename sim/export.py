@@ -1,0 +1,150 @@
+"""File output: ground-truth PLY, TUM trajectories and TUM RGB-D folders.
+
+TUM RGB-D layout (as the public benchmark): ``rgb/<t>.png``, ``depth/<t>.png`` (16-bit, by
+default 5000 units per metre, the TUM convention, so stock TUM readers work), ``rgb.txt``,
+``depth.txt``, ``groundtruth.txt`` (``t tx ty tz qx qy qz qw``, camera in world, seconds), plus
+``intrinsics.json`` (fx fy cx cy width height depth_scale) and ``labels/<t>.png`` (0 none,
+1 traversable, 2 obstacle, 3 other) named like the depth images.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Iterable
+
+import cv2
+import numpy as np
+
+from .frames import matrix_to_quaternion
+from .plant import Plant
+from .skeleton import Skeleton
+
+LABEL_COLORS = np.array([[0, 0, 0], [40, 200, 40], [220, 40, 40], [128, 128, 128]], np.uint8)
+
+
+def write_ply_points(path, points: np.ndarray, labels: np.ndarray | None = None,
+                     colors: np.ndarray | None = None) -> None:
+    """Binary little-endian PLY: x y z float32 [, red green blue uchar] [, label uchar]."""
+    pts = np.asarray(points, np.float32).reshape(-1, 3)
+    fields = [("x", "<f4"), ("y", "<f4"), ("z", "<f4")]
+    if labels is not None and colors is None:
+        colors = LABEL_COLORS[np.clip(np.asarray(labels, int), 0, 3)]
+    if colors is not None:
+        fields += [("red", "u1"), ("green", "u1"), ("blue", "u1")]
+    if labels is not None:
+        fields += [("label", "u1")]
+    arr = np.empty(len(pts), dtype=fields)
+    arr["x"], arr["y"], arr["z"] = pts[:, 0], pts[:, 1], pts[:, 2]
+    if colors is not None:
+        c = np.asarray(colors, np.uint8)
+        arr["red"], arr["green"], arr["blue"] = c[:, 0], c[:, 1], c[:, 2]
+    if labels is not None:
+        arr["label"] = np.asarray(labels, np.uint8)
+    kind = {"<f4": "float", "u1": "uchar", "<i4": "int"}
+    header = ["ply", "format binary_little_endian 1.0", f"element vertex {len(pts)}"]
+    header += [f"property {kind[t]} {n}" for n, t in fields] + ["end_header", ""]
+    with open(path, "wb") as f:
+        f.write("\n".join(header).encode("ascii"))
+        f.write(arr.tobytes())
+
+
+def write_skeleton_ply(path, skeleton: Skeleton) -> None:
+    """Skeleton as PLY: vertices (x y z radius segment) and edges (vertex1 vertex2), junction
+    edges joining each child's base to its parent's nearest node."""
+    verts, edges, first = [], [], {}
+    for seg in skeleton.segments:
+        base = sum(len(v) for v in verts)
+        first[seg.id] = base
+        v = np.zeros(len(seg.points), dtype=[("x", "<f4"), ("y", "<f4"), ("z", "<f4"),
+                                             ("radius", "<f4"), ("segment", "<i4")])
+        v["x"], v["y"], v["z"] = seg.points.T
+        v["radius"], v["segment"] = seg.radii, seg.id
+        verts.append(v)
+        edges += [(base + i, base + i + 1) for i in range(len(seg.points) - 1)]
+        if seg.parent >= 0:
+            par = skeleton[seg.parent]
+            k = int(np.argmin(np.abs(par.s - seg.parent_s)))
+            edges.append((first[seg.parent] + k, base))
+    V = np.concatenate(verts)
+    E = np.array(edges, dtype=[("vertex1", "<i4"), ("vertex2", "<i4")])
+    header = ["ply", "format binary_little_endian 1.0", f"element vertex {len(V)}",
+              "property float x", "property float y", "property float z", "property float radius",
+              "property int segment", f"element edge {len(E)}", "property int vertex1",
+              "property int vertex2", "end_header", ""]
+    with open(path, "wb") as f:
+        f.write("\n".join(header).encode("ascii"))
+        f.write(V.tobytes())
+        f.write(E.tobytes())
+
+
+def export_ground_truth(plant: Plant, out_dir, n_points: int = 200_000, seed: int = 0) -> dict:
+    """Write ``cloud.ply`` (labelled surface samples) and ``skeleton.ply``; returns the paths."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    pts, lab = plant.sample_surface(n_points, seed)
+    paths = {"cloud": out / "cloud.ply"}
+    write_ply_points(paths["cloud"], pts, lab)
+    if plant.skeleton is not None:
+        paths["skeleton"] = out / "skeleton.ply"
+        write_skeleton_ply(paths["skeleton"], plant.skeleton)
+    return paths
+
+
+def tum_line(stamp_ns: int, T: np.ndarray) -> str:
+    q = matrix_to_quaternion(T[:3, :3])
+    t = T[:3, 3]
+    return (f"{stamp_ns / 1e9:.9f} {t[0]:.9f} {t[1]:.9f} {t[2]:.9f} "
+            f"{q[0]:.9f} {q[1]:.9f} {q[2]:.9f} {q[3]:.9f}")
+
+
+def write_tum_trajectory(path, stamps_ns: Iterable[int], poses: Iterable[np.ndarray]) -> None:
+    with open(path, "w") as f:
+        f.write("# timestamp tx ty tz qx qy qz qw\n")
+        for s, T in zip(stamps_ns, poses):
+            f.write(tum_line(int(s), np.asarray(T)) + "\n")
+
+
+def read_tum_trajectory(path):
+    """(stamps_ns int64 array, poses (N,4,4)) from a TUM trajectory file."""
+    from scipy.spatial.transform import Rotation
+
+    rows = [l.split() for l in Path(path).read_text().splitlines() if l.strip() and not l.startswith("#")]
+    a = np.array(rows, float).reshape(-1, 8)
+    poses = np.tile(np.eye(4), (len(a), 1, 1))
+    if len(a):
+        poses[:, :3, :3] = Rotation.from_quat(a[:, 4:8]).as_matrix()
+        poses[:, :3, 3] = a[:, 1:4]
+    return np.rint(a[:, 0] * 1e9).astype(np.int64), poses
+
+
+def write_tum_rgbd(out_dir, frames: Iterable, depth_scale: float = 5000.0) -> int:
+    """Write frames (``SimFrame``-like: stamp_ns, rgb, depth, depth_scale, labels,
+    T_world_camera, intrinsics) as a TUM RGB-D folder; returns the number of frames."""
+    out = Path(out_dir)
+    for d in ("rgb", "depth", "labels"):
+        (out / d).mkdir(parents=True, exist_ok=True)
+    rgb_txt = ["# color images", "# timestamp filename"]
+    depth_txt = ["# depth maps", "# timestamp filename"]
+    gt = ["# ground truth trajectory", "# timestamp tx ty tz qx qy qz qw"]
+    n = 0
+    intr = None
+    for fr in frames:
+        ts = f"{fr.stamp_ns / 1e9:.6f}"
+        cv2.imwrite(str(out / "rgb" / f"{ts}.png"), fr.rgb[:, :, ::-1])
+        d = fr.depth.astype(np.float64) * (depth_scale / fr.depth_scale)
+        cv2.imwrite(str(out / "depth" / f"{ts}.png"), np.clip(np.rint(d), 0, 65535).astype(np.uint16))
+        cv2.imwrite(str(out / "labels" / f"{ts}.png"), fr.labels.astype(np.uint8))
+        rgb_txt.append(f"{ts} rgb/{ts}.png")
+        depth_txt.append(f"{ts} depth/{ts}.png")
+        gt.append(tum_line(fr.stamp_ns, fr.T_world_camera))
+        intr = fr.intrinsics
+        n += 1
+    (out / "rgb.txt").write_text("\n".join(rgb_txt) + "\n")
+    (out / "depth.txt").write_text("\n".join(depth_txt) + "\n")
+    (out / "groundtruth.txt").write_text("\n".join(gt) + "\n")
+    if intr is not None:
+        info = dict(intr.as_dict(), depth_scale=float(depth_scale),
+                    labels={"0": "none", "1": "traversable", "2": "obstacle", "3": "other"})
+        (out / "intrinsics.json").write_text(json.dumps(info, indent=2) + "\n")
+    return n
