@@ -9,6 +9,8 @@ forged payload becomes a ``DecodeError`` and never a crash or a huge allocation.
 
 from __future__ import annotations
 
+import math
+import struct
 from typing import Any
 
 import msgpack
@@ -49,21 +51,24 @@ def encode_array(arr: np.ndarray) -> dict[str, Any]:
     a = np.ascontiguousarray(arr)
     if a.dtype.byteorder == ">":
         a = a.astype(a.dtype.newbyteorder("<"))
-    return {"dtype": a.dtype.str, "shape": list(a.shape), "data": a.tobytes()}
+    # a byte view, not ``tobytes()``: msgpack copies it into its buffer anyway, and a second
+    # copy of a 1.5 MB frame costs ~0.15 ms (a memoryview cannot be cast when the array is empty)
+    data = memoryview(a).cast("B") if a.ndim and a.size else a.tobytes()
+    return {"dtype": a.dtype.str, "shape": list(a.shape), "data": data}
 
 
 def decode_array(obj: Any, what: str) -> np.ndarray:
     if not isinstance(obj, dict):
         raise DecodeError(f"{what}: expected an array map, got {type(obj).__name__}")
     dtype, shape, data = obj.get("dtype"), obj.get("shape"), obj.get("data")
-    if dtype not in ALLOWED_DTYPES:
+    if not isinstance(dtype, str) or dtype not in ALLOWED_DTYPES:  # a list here is unhashable
         raise DecodeError(f"{what}: dtype {dtype!r} is not allowed")
     if not isinstance(shape, list) or not all(isinstance(d, int) and not isinstance(d, bool) and d >= 0 for d in shape) or len(shape) > 6:
         raise DecodeError(f"{what}: bad shape {shape!r}")
     if not isinstance(data, (bytes, bytearray)):
         raise DecodeError(f"{what}: data must be bytes")
-    n = int(np.prod(shape)) if shape else 1
-    if n > MAX_ELEMENTS:
+    n = math.prod(shape)  # exact: np.prod wraps around at 2**64 and lets forged shapes through
+    if n > MAX_ELEMENTS or any(d > MAX_ELEMENTS for d in shape):
         raise DecodeError(f"{what}: {n} elements is more than the limit {MAX_ELEMENTS}")
     dt = np.dtype(dtype)
     if len(data) != n * dt.itemsize:
@@ -106,6 +111,13 @@ def decode_image(obj: Any, what: str) -> np.ndarray:
         raise DecodeError(f"{what}: {codec} data must be non-empty bytes")
     if not isinstance(shape, list) or len(shape) not in (2, 3) or not all(isinstance(d, int) and d > 0 for d in shape):
         raise DecodeError(f"{what}: bad shape {shape!r}")
+    if math.prod(shape) > MAX_ELEMENTS:
+        raise DecodeError(f"{what}: {math.prod(shape)} elements is more than the limit {MAX_ELEMENTS}")
+    embedded = _embedded_size(codec, data)
+    if embedded is None or list(embedded) != shape[:2]:
+        # checked before decoding: a few kB of PNG or a forged JPEG header can claim gigapixels
+        raise DecodeError(f"{what}: {codec} data is {embedded[0]}x{embedded[1]} but the header says {shape}"
+                          if embedded else f"{what}: {codec} data has no readable image header")
     import cv2
 
     try:
@@ -119,3 +131,33 @@ def decode_image(obj: Any, what: str) -> np.ndarray:
     if list(img.shape) != shape or img.dtype.str != dtype:
         raise DecodeError(f"{what}: decoded {codec} image is {img.shape} {img.dtype}, header says {shape} {dtype}")
     return img
+
+
+def _embedded_size(codec: str, data: bytes) -> tuple[int, int] | None:
+    """(height, width) from a PNG IHDR or a JPEG SOF header, without decoding; None if absent."""
+    if codec == "png":
+        if len(data) < 24 or data[:8] != b"\x89PNG\r\n\x1a\n" or data[12:16] != b"IHDR":
+            return None
+        w, h = struct.unpack(">II", data[16:24])
+        return h, w
+    i = 2 if data[:2] == b"\xff\xd8" else len(data)
+    while i + 4 <= len(data):
+        if data[i] != 0xFF:
+            return None
+        marker = data[i + 1]
+        if marker == 0xFF:  # fill byte
+            i += 1
+            continue
+        if marker in (0x01, *range(0xD0, 0xD8)):  # markers without a length
+            i += 2
+            continue
+        (length,) = struct.unpack(">H", data[i + 2:i + 4])
+        if 0xC0 <= marker <= 0xCF and marker not in (0xC4, 0xC8, 0xCC):  # start of frame
+            if i + 9 > len(data):
+                return None
+            h, w = struct.unpack(">HH", data[i + 5:i + 9])
+            return h, w
+        if marker == 0xDA or length < 2:  # scan data before any frame header
+            return None
+        i += 2 + length
+    return None

@@ -58,6 +58,7 @@ def _parse_text(text: str, hint: Any, where: str) -> Any:
 
 
 def _check_type(value: Any, hint: Any, where: str) -> Any:
+    full_hint = hint
     origin = typing.get_origin(hint)
     if origin in (typing.Union, getattr(__import__("types"), "UnionType", None)):
         if value is None:
@@ -65,7 +66,7 @@ def _check_type(value: Any, hint: Any, where: str) -> Any:
         hint = [a for a in typing.get_args(hint) if a is not type(None)][0]
         origin = typing.get_origin(hint)
     if isinstance(value, str) and hint is not str:
-        return _parse_text(value, hint, where)
+        return _parse_text(value, full_hint, where)  # the full hint, so "none" can mean None
     if hint is float and isinstance(value, int) and not isinstance(value, bool):
         return float(value)
     if hint in (int, float, str, bool):
@@ -82,8 +83,9 @@ def _check_type(value: Any, hint: Any, where: str) -> Any:
     return value
 
 
-def _apply(cfg: Any, updates: Mapping[str, Any], source: str) -> Any:
-    """Return a copy of dataclass ``cfg`` with dotted-key ``updates`` applied."""
+def _apply(cfg: Any, updates: Mapping[str, Any], source: str, prefix: str = "") -> Any:
+    """Return a copy of dataclass ``cfg`` with dotted-key ``updates`` applied (``prefix``: the
+    dotted path of ``cfg`` itself, so errors in a section name the full key)."""
     hints = typing.get_type_hints(type(cfg))
     names = {f.name for f in dataclasses.fields(cfg)}
     nested: dict[str, dict[str, Any]] = {}
@@ -91,7 +93,7 @@ def _apply(cfg: Any, updates: Mapping[str, Any], source: str) -> Any:
     for key, value in updates.items():
         head, _, rest = key.partition(".")
         if head not in names:
-            raise ConfigError(f"{source}: unknown setting {key!r} for {type(cfg).__name__}; known: {', '.join(sorted(names))}")
+            raise ConfigError(f"{source}: unknown setting {prefix + key!r} for {type(cfg).__name__}; known: {', '.join(sorted(names))}")
         if rest or (isinstance(value, dict) and dataclasses.is_dataclass(getattr(cfg, head))):
             sub = nested.setdefault(head, {})
             if rest:
@@ -100,13 +102,13 @@ def _apply(cfg: Any, updates: Mapping[str, Any], source: str) -> Any:
                 sub.update({k: v for k, v in value.items()})
         else:
             if dataclasses.is_dataclass(getattr(cfg, head)):
-                raise ConfigError(f"{source}: {key!r} is a section; set its fields ({key}.FIELD)")
-            flat[head] = _check_type(value, hints[head], f"{source}: {key}")
+                raise ConfigError(f"{source}: {prefix + key!r} is a section; set its fields ({prefix}{key}.FIELD)")
+            flat[head] = _check_type(value, hints[head], f"{source}: {prefix}{key}")
     for head, sub in nested.items():
         inner = getattr(cfg, head)
         if not dataclasses.is_dataclass(inner):
-            raise ConfigError(f"{source}: {head!r} has no sub-settings")
-        flat[head] = _apply(inner, sub, source)
+            raise ConfigError(f"{source}: {prefix + head!r} has no sub-settings")
+        flat[head] = _apply(inner, sub, source, f"{prefix}{head}.")
     try:
         return dataclasses.replace(cfg, **flat)
     except (TypeError, ValueError) as exc:

@@ -1,0 +1,108 @@
+"""Session settings: flags, then STEMBOT_ROBOT / ZENOH_* environment, then one-machine defaults."""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+import pytest
+
+from common.errors import ConfigError
+from common.session import BusSettings, add_bus_arguments, bus_settings, free_port, loopback, open_session
+
+
+def parse(*argv: str) -> argparse.Namespace:
+    parser = argparse.ArgumentParser()
+    add_bus_arguments(parser)
+    return parser.parse_args(list(argv))
+
+
+def test_defaults_work_on_one_machine_without_a_router():
+    s = bus_settings(parse(), env={})
+    assert (s.mode, s.connect, s.listen, s.robot, s.multicast, s.config_file) == ("peer", [], [], "stembot", True, None)
+    assert s.keys.topic("slam/pose") == "stembot/stembot/slam/pose"
+
+
+def test_environment(tmp_path):
+    conf = tmp_path / "z.json5"
+    conf.write_text("{}")
+    env = {"STEMBOT_ROBOT": "r2", "ZENOH_MODE": "peer", "ZENOH_CONNECT": "tcp/10.0.0.1:7447, tcp/10.0.0.2:7447",
+           "ZENOH_LISTEN": "tcp/0.0.0.0:7448", "ZENOH_CONFIG": str(conf)}
+    s = bus_settings(parse(), env=env)
+    assert s.robot == "r2" and s.mode == "peer"
+    assert s.connect == ["tcp/10.0.0.1:7447", "tcp/10.0.0.2:7447"] and s.listen == ["tcp/0.0.0.0:7448"]
+    assert s.config_file == str(conf)
+    assert s.multicast is False  # explicit endpoints: a known topology, no scouting
+    assert bus_settings(parse(), env={"ZENOH_CONNECT": "tcp/h:1", "ZENOH_MULTICAST": "on"}).multicast is True
+
+
+def test_flags_override_environment():
+    env = {"STEMBOT_ROBOT": "r2", "ZENOH_MODE": "router", "ZENOH_CONNECT": "tcp/a:1", "ZENOH_LISTEN": "tcp/b:2"}
+    s = bus_settings(parse("--robot", "r3", "--mode", "client", "-e", "tcp/c:3", "-e", "tcp/d:4", "-l", "tcp/e:5",
+                           "--no-multicast"), env=env)
+    assert (s.robot, s.mode, s.connect, s.listen, s.multicast) == ("r3", "client", ["tcp/c:3", "tcp/d:4"], ["tcp/e:5"], False)
+
+
+def test_connect_only_means_client():
+    assert bus_settings(parse("-e", "tcp/rig:7447"), env={}).mode == "client"
+    assert bus_settings(parse("-e", "tcp/rig:7447", "-l", "tcp/0.0.0.0:0"), env={}).mode == "peer"
+
+
+@pytest.mark.parametrize("env, what", [
+    ({"ZENOH_MODE": "banana"}, "mode"),
+    ({"ZENOH_CONNECT": "localhost:7447"}, "endpoint"),
+    ({"ZENOH_LISTEN": "7447"}, "endpoint"),
+    ({"STEMBOT_ROBOT": "my robot"}, "robot"),
+    ({"STEMBOT_ROBOT": "a/b"}, "robot"),
+    ({"ZENOH_CONFIG": "/nonexistent/zenoh.json5"}, "does not exist"),
+])
+def test_bad_settings_raise_config_error(env, what):
+    with pytest.raises(ConfigError, match=what):
+        bus_settings(parse(), env=env)
+
+
+def test_bad_flag_values():
+    with pytest.raises(ConfigError, match="endpoint"):
+        bus_settings(parse("-e", "rig:7447"), env={})
+    with pytest.raises(SystemExit):
+        parse("--mode", "banana")
+
+
+def test_zenoh_config_carries_the_settings(tmp_path):
+    conf = tmp_path / "z.json5"
+    conf.write_text('{ "scouting": { "gossip": { "enabled": false } } }')
+    s = BusSettings(mode="client", connect=["tcp/127.0.0.1:7447"], multicast=False, config_file=str(conf))
+    z = s.to_zenoh_config()
+    assert json.loads(z.get_json("mode")) == "client"
+    assert json.loads(z.get_json("connect/endpoints")) == ["tcp/127.0.0.1:7447"]
+    assert json.loads(z.get_json("scouting/multicast/enabled")) is False
+    assert json.loads(z.get_json("scouting/gossip/enabled")) is False  # from the file
+    assert json.loads(z.get_json("connect/timeout_ms")) == -1  # a client waits for its router
+    peer = BusSettings(mode="peer", listen=["tcp/127.0.0.1:0"]).to_zenoh_config()
+    assert json.loads(peer.get_json("listen/endpoints")) == ["tcp/127.0.0.1:0"]
+
+
+def test_broken_zenoh_config_file(tmp_path):
+    conf = tmp_path / "z.json5"
+    conf.write_text("{ this is not json5 ")
+    with pytest.raises(ConfigError, match="z.json5"):
+        BusSettings(config_file=str(conf)).to_zenoh_config()
+
+
+@pytest.mark.timeout(30)
+def test_loopback_peers_talk():
+    port = free_port()
+    with open_session(loopback(port, listen=True)) as a, open_session(loopback(port)) as b:
+        got = []
+        sub = b.declare_subscriber("stembot/t/x", lambda s: got.append(s.payload.to_bytes()))
+        pub = a.declare_publisher("stembot/t/x")
+        import time
+
+        deadline = time.monotonic() + 10
+        while not pub.matching_status.matching and time.monotonic() < deadline:
+            time.sleep(0.02)
+        pub.put(b"hello")
+        while not got and time.monotonic() < deadline:
+            time.sleep(0.02)
+        sub.undeclare()
+        assert got == [b"hello"]

@@ -1,0 +1,133 @@
+"""Fixtures shared by the real-Zenoh and CLI tests: processes that are always reaped, a router on a
+free loopback port, and a client session of the test process itself.
+
+Every process runs with multicast scouting off and explicit loopback endpoints, so tests running
+side by side on one machine never discover each other.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Iterator
+
+import pytest
+
+PY = sys.executable
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def wait_for(predicate, timeout: float = 15.0, interval: float = 0.05, what: str = "condition"):
+    """Poll ``predicate`` until it returns a truthy value; fail the test with ``what`` on timeout."""
+    deadline = time.monotonic() + timeout
+    while True:
+        value = predicate()
+        if value:
+            return value
+        if time.monotonic() > deadline:
+            pytest.fail(f"timed out after {timeout} s waiting for {what}")
+        time.sleep(interval)
+
+
+def port_open(port: int) -> bool:
+    with socket.socket() as s:
+        s.settimeout(0.2)
+        return s.connect_ex(("127.0.0.1", port)) == 0
+
+
+class Procs:
+    """Starts ``python -m MODULE ...`` processes; every one still running is stopped at teardown."""
+
+    def __init__(self, tmp: Path) -> None:
+        self.tmp = tmp
+        self.started: list[subprocess.Popen] = []
+        self.env = dict(os.environ, STEMBOT_LOG="WARNING", PYTHONUNBUFFERED="1")
+        for k in ("ZENOH_MODE", "ZENOH_CONNECT", "ZENOH_LISTEN", "ZENOH_CONFIG", "ZENOH_MULTICAST", "STEMBOT_ROBOT"):
+            self.env.pop(k, None)
+
+    def start(self, *args: str, module: str = "cli.main", env: dict | None = None) -> subprocess.Popen:
+        n = len(self.started)
+        out = open(self.tmp / f"proc{n}.out", "w+")
+        err = open(self.tmp / f"proc{n}.err", "w+")
+        p = subprocess.Popen([PY, "-m", module, *args], cwd=ROOT, env={**self.env, **(env or {})},
+                             stdout=out, stderr=err, text=True)
+        p.out_path, p.err_path = out.name, err.name  # type: ignore[attr-defined]
+        self.started.append(p)
+        return p
+
+    def run(self, *args: str, timeout: float = 30.0, module: str = "cli.main", env: dict | None = None) -> subprocess.CompletedProcess:
+        """Run a command to completion (stdout and stderr captured as text)."""
+        return subprocess.run([PY, "-m", module, *args], cwd=ROOT, env={**self.env, **(env or {})},
+                              capture_output=True, text=True, timeout=timeout)
+
+    @staticmethod
+    def stop(p: subprocess.Popen, timeout: float = 10.0) -> tuple[int, float]:
+        """SIGTERM ``p``; return its exit code and the seconds it took to end."""
+        t0 = time.monotonic()
+        p.send_signal(signal.SIGTERM)
+        rc = p.wait(timeout)
+        return rc, time.monotonic() - t0
+
+    @staticmethod
+    def output(p: subprocess.Popen) -> str:
+        return Path(p.out_path).read_text() + Path(p.err_path).read_text()  # type: ignore[attr-defined]
+
+    def close(self) -> None:
+        for p in self.started:
+            if p.poll() is None:
+                p.send_signal(signal.SIGTERM)
+        for p in self.started:
+            try:
+                p.wait(5)
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait(5)
+
+
+@pytest.fixture
+def procs(tmp_path: Path) -> Iterator[Procs]:
+    ps = Procs(tmp_path)
+    yield ps
+    ps.close()
+
+
+def start_router(procs: Procs, port: int) -> subprocess.Popen:
+    p = procs.start("router", "-l", f"tcp/127.0.0.1:{port}", "--no-multicast")
+    wait_for(lambda: port_open(port) or p.poll() is not None, timeout=20, what="the router to listen")
+    assert p.poll() is None, procs.output(p)
+    return p
+
+
+@pytest.fixture
+def router(procs: Procs) -> str:
+    """A router subprocess on a free loopback port; returns its endpoint ``tcp/127.0.0.1:PORT``."""
+    from common.session import free_port
+
+    port = free_port()
+    start_router(procs, port)
+    return f"tcp/127.0.0.1:{port}"
+
+
+@contextmanager
+def client_bus(endpoint: str, robot: str = "stembot"):
+    """A ZenohBus on a client session of this test process, connected to ``endpoint``."""
+    from common.bus import ZenohBus
+    from common.session import BusSettings, open_session
+
+    with open_session(BusSettings(mode="client", connect=[endpoint], robot=robot, multicast=False)) as session:
+        yield ZenohBus(session)
+
+
+@pytest.fixture
+def zh():
+    """The helpers above, for test modules (which cannot import this conftest by name)."""
+    import types
+
+    return types.SimpleNamespace(wait_for=wait_for, client_bus=client_bus, start_router=start_router,
+                                 port_open=port_open)
