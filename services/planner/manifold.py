@@ -95,7 +95,7 @@ class Manifold:
         pos = np.searchsorted(self.codes[old_sorted], new.codes)
         pos = np.minimum(pos, max(len(self.codes) - 1, 0))
         found = (len(self.codes) > 0) & (self.codes[old_sorted][pos] == new.codes) if len(self.codes) else np.zeros(n, bool)
-        old_of_new = np.where(found, old_sorted[pos], -1)
+        old_of_new = np.where(found, old_sorted[pos], -1) if len(self.codes) else np.full(n, -1)
         kept_old = np.zeros(len(self.points), dtype=bool)
         kept_old[old_of_new[found]] = True
         changed = np.concatenate([points[~found], self.points[~kept_old]])

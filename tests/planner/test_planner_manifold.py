@@ -73,3 +73,12 @@ def test_bad_input_raises_one_clear_error():
         Manifold(np.zeros((5, 2)))
     with pytest.raises(PlannerInputError):
         Manifold(np.array([[0.0, np.nan, 0.0]]))
+
+
+def test_a_manifold_grows_from_an_empty_map_and_shrinks_back():
+    # The live planner starts from an empty map and receives its first traversable voxels later.
+    empty = Manifold(np.zeros((0, 3)))
+    pts = np.random.default_rng(0).uniform(0, 0.01, (50, 3))
+    grown, stats = empty.updated(pts)
+    assert len(grown) == 50 and stats.added == 50 and stats.removed == 0
+    assert len(grown.updated(np.zeros((0, 3)))[0]) == 0
