@@ -1,6 +1,10 @@
-"""``stembot demo``: the bus on one machine, end to end, as separate processes.
+"""``stembot demo``: the main job, a full mission in the simulator (``--bus``: the bus alone).
 
-It starts a router, a talker service that publishes poses along a helix at 10 Hz, and a listener
+The mission (``cli/mission.py``) runs every service as its own process on the simulated
+``dracaena``, climbs to the mission's point goal and writes a report (``cli/report.py``).
+It exits 0 when the goal is reached, 1 with the reason when not.
+
+``--bus`` is the loopback demo of the message layer: it starts a router, a talker service that publishes poses along a helix at 10 Hz, and a listener
 service that subscribes to them (latest-value input) and reports what it received, then shows
 ``stembot status`` as a laptop would see it and checks that the listener really received the
 talker's poses. It exits non-zero with the reason when any step fails.
@@ -57,6 +61,25 @@ def _listener(settings: BusSettings) -> int:
 
 
 def cmd_demo(args: argparse.Namespace) -> int:
+    if args.bus:
+        return bus_demo(args)
+    from cli.mission import MissionConfig, run_mission
+    from cli.report import write_report
+    from sim.plants import make_plant
+
+    cfg = MissionConfig(plant=args.plant, seed=args.seed, climb_m=args.climb, timeout_s=args.timeout,
+                        out_dir=args.out, port=args.port)
+    result = run_mission(cfg)
+    report = write_report(result, make_plant(args.plant, seed=args.seed))
+    print(f"[demo] report: {report}")
+    if not result.reached:
+        print(f"[demo] FAILED: {result.reason}", file=sys.stderr)
+        return 1
+    print(f"[demo] goal reached in {result.duration_s:.1f} s after {result.steps} actions")
+    return 0
+
+
+def bus_demo(args: argparse.Namespace) -> int:
     port = args.port or free_port()
     ep = f"tcp/127.0.0.1:{port}"
     env = dict(os.environ, STEMBOT_LOG=os.environ.get("STEMBOT_LOG", "WARNING"))
@@ -98,10 +121,17 @@ def cmd_demo(args: argparse.Namespace) -> int:
 
 
 def add_arguments(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("demo", help="run the bus demo (router, talker, listener, status)",
+    p = sub.add_parser("demo", help="run a full mission in the simulator and write a report",
                        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter,
-                       epilog="examples:\n  stembot demo\n  stembot demo --duration 10\n")
-    p.add_argument("--duration", type=float, default=4.0, help="seconds to run (default 4)")
+                       epilog="examples:\n  stembot demo\n  stembot demo --plant bench_junction90 --out out/junction\n"
+                              "  stembot demo --climb 0.15 --timeout 120\n  stembot demo --bus\n")
+    p.add_argument("--plant", default="dracaena", help="simulated plant (default dracaena)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--climb", type=float, default=None, help="state goals: metres up the main stem (default: the mission's)")
+    p.add_argument("--timeout", type=float, default=480.0, help="give up after this many seconds (default 480)")
+    p.add_argument("--out", default="out/demo", help="report folder (default out/demo)")
+    p.add_argument("--bus", action="store_true", help="only the loopback bus demo (router, talker, listener)")
+    p.add_argument("--duration", type=float, default=4.0, help="--bus: seconds to run (default 4)")
     p.add_argument("--port", type=int, default=0, help="router port (default: a free one)")
     p.set_defaults(func=cmd_demo)
 

@@ -429,7 +429,7 @@ class StandInRobot:
 _WORLDS: dict[tuple[str, int], tuple[Any, Any]] = {}
 
 
-def make_default_robot(plant: str = "bench_16mm", seed: int = 0) -> Any:
+def make_default_robot(plant: str = "bench_16mm", seed: int = 0, start: tuple | None = None) -> Any:
     """A ``SimRobot`` on ``plant`` when ``sim.robot`` exists, else a ``StandInRobot``.
 
     The plant and its ray-casting scene take seconds to build and never change, so they are
@@ -446,7 +446,7 @@ def make_default_robot(plant: str = "bench_16mm", seed: int = 0) -> Any:
         p = make_plant(plant, seed=seed)
         _WORLDS[key] = (p, make_scene(p, background=None))
     p, scene = _WORLDS[key]
-    return SimRobot(p, seed=seed, scene=scene)
+    return SimRobot(p, start=start, seed=seed, scene=scene)
 
 
 def true_tof_m(robot: Any) -> Optional[float]:

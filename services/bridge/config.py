@@ -79,6 +79,9 @@ class SimConfig:
     firmware: str = "python"       # python (sim/firmware_emulator.py) | native (C++ host build)
     camera_noise: bool = True
     truth: bool = True             # publish sim/truth (ground-truth camera pose)
+    start_segment: int = 0         # where the robot is put on the plant: stem segment,
+    start_s: float = 0.04          # arc length along it (m),
+    start_angle: float = 0.0       # and angle around it (rad, from the segment's first normal)
 
 
 @dataclass

@@ -617,7 +617,9 @@ class BridgeCore:
                 motors=[x / 1000.0 for x in s.motors], vertical=v, yaw=y, pitch=p,
                 pid_setpoint_m=s.setpoint_mm / 1000.0, pid_error_m=s.pid_error_mm / 1000.0,
                 pid_output=s.pid_out / 255.0, action_id=current.action.id if current else "",
-                moving=any(s.motors), fault=fault or ("watchdog" if s.mode == P.Mode.WATCHDOG else ""),
+                # moving = travelling along or around the stem; the PID's pitch corrections run
+                # all the time and do not count (they are what holds the robot on the stem)
+                moving=abs(v) > 0.02 or abs(y) > 0.02, fault=fault or ("watchdog" if s.mode == P.Mode.WATCHDOG else ""),
                 firmware=f"{hello.fw_major}.{hello.fw_minor} boot {hello.boot_id:08x}" if hello else "")
         try:
             self.out.state(msg)

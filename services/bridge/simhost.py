@@ -22,7 +22,8 @@ class SimWorld:
             raise ConfigError(f"mode=sim needs the simulator package: {exc}") from None
         self.cfg = cfg
         try:
-            self.robot: Any = make_default_robot(cfg.plant, cfg.seed)
+            self.robot: Any = make_default_robot(cfg.plant, cfg.seed,
+                                                 start=(cfg.start_segment, cfg.start_s, cfg.start_angle))
         except (KeyError, ValueError) as exc:
             raise ConfigError(f"sim.plant={cfg.plant!r}: {exc}") from None
         plant = getattr(self.robot, "plant", None)

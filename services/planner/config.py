@@ -199,8 +199,19 @@ class HorizonConfig:
     """Waiting this long after 'done' without a newer pose counts as tracking lost."""
     max_steps: int = 2000
     """Give up after this many actions for one goal (a plan that never converges)."""
+    approach_max_m: float = 0.25
+    """The camera looks ahead along the stem and sees it only from ~10 cm in front of the body
+    (the D405's 7 cm minimum range plus the mount), so at the start the robot stands on stem it
+    has not mapped. When the start is off the map but mapped stem lies straight ahead along the
+    body's heading within this distance, the robot climbs towards it (UP) instead of stopping.
+    0 switches this off (the paper's behaviour: stop)."""
+    approach_radius_m: float = 0.04
+    """Mapped stem counts as "straight ahead" within this distance of the body's axis line (the body
+    is pitched back by the ToF setpoint, ~10 deg, which moves the line off the stem as it goes)."""
 
     def validate(self) -> None:
+        if self.approach_max_m < 0 or self.approach_radius_m <= 0:
+            raise ConfigError("horizon.approach_max_m must be >= 0 and horizon.approach_radius_m > 0")
         for name in ("action_duration_s", "action_timeout_s", "map_stale_s", "pose_stale_s"):
             _positive(f"horizon.{name}", getattr(self, name))
         if self.max_steps < 1:

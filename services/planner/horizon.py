@@ -177,7 +177,10 @@ class RecedingHorizon:
         try:
             start = self.planner.locate(p, n, b)
         except PlannerInputError as exc:
-            return self._stop("stopped", f"start not on the map: {exc}", send_stop=False)
+            ahead = self._mapped_stem_ahead(p, b)
+            if ahead is None:
+                return self._stop("stopped", f"start not on the map: {exc}", send_stop=False)
+            return self._send(now_ns, "UP", min(ahead, self._max_step()), f"approach: mapped stem {ahead * 1000:.0f} mm ahead")
         result = self.planner.plan(start, self.goal, near_to=p)
         self.last_plan = result
         self._done_ns = None
@@ -189,16 +192,36 @@ class RecedingHorizon:
             out = self._stop("unreachable", result.reason, send_stop=False)
             out.plan = result
             return out
-        h = self.config.horizon
-        action = ActionCommand(f"{self._prefix}-{self.goal_id}-{next(self._ids)}", result.primitives[0],
-                               float(result.magnitudes[0]), h.action_duration_s)
-        self._action, self._sent_ns = action, now_ns
-        self.step += 1
-        out = self._set("executing", f"step {self.step}: {action.primitive} {action.magnitude:.4f} "
-                        f"({len(result.primitives)} actions to go, {result.planning_ms:.1f} ms)")
-        out.actions.append(action)
+        out = self._send(now_ns, result.primitives[0], float(result.magnitudes[0]),
+                         f"{len(result.primitives)} actions to go, {result.planning_ms:.1f} ms")
         out.plan = result
         return out
+
+    def _send(self, now_ns: int, primitive: str, magnitude: float, why: str) -> Output:
+        action = ActionCommand(f"{self._prefix}-{self.goal_id}-{next(self._ids)}", primitive, magnitude,
+                               self.config.horizon.action_duration_s)
+        self._action, self._sent_ns, self._done_ns = action, now_ns, None
+        self.step += 1
+        out = self._set("executing", f"step {self.step}: {primitive} {magnitude:.4f} ({why})")
+        out.actions.append(action)
+        return out
+
+    def _max_step(self) -> float:
+        """One UP action's length: the planner's linear step."""
+        return self.config.search.delta_l_voxels * self.planner.resolution
+
+    def _mapped_stem_ahead(self, p: np.ndarray, b: np.ndarray) -> float | None:
+        """Distance along the body heading ``b`` to the first traversable centroid near its axis
+        line, within ``approach_max_m``; None when there is none (or the feature is off)."""
+        h = self.config.horizon
+        points = self.planner.traversable_points()
+        if h.approach_max_m <= 0 or points is None or not len(points):
+            return None
+        rel = points - p
+        t = rel @ b
+        lateral = np.linalg.norm(rel - t[:, None] * b, axis=1)
+        ok = (t > 0) & (t <= h.approach_max_m) & (lateral <= h.approach_radius_m)
+        return float(t[ok].min()) if ok.any() else None
 
     def _set(self, state: str, reason: str) -> Output:
         self.state, self.reason = state, reason

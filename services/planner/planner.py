@@ -107,6 +107,14 @@ class Planner:
         self.install(version)
         return version.stats
 
+    @property
+    def resolution(self) -> float:
+        return self.graph.resolution if self.graph is not None else 0.0
+
+    def traversable_points(self) -> np.ndarray | None:
+        """Centroids of the current map's traversable voxels (None before the first map)."""
+        return self.manifold.points if self.manifold is not None else None
+
     def _require_map(self) -> StateGraph:
         if self.graph is None or len(self.graph) == 0:
             raise PlannerInputError("no traversable map yet")

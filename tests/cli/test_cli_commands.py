@@ -133,7 +133,7 @@ def test_long_running_commands_stop_on_sigterm(procs, talker, zh, tmp_path):
 
 
 def test_demo_exits_0(procs):
-    out = procs.run("demo", "--duration", "3", timeout=60)
+    out = procs.run("demo", "--bus", "--duration", "3", timeout=60)
     assert out.returncode == 0, out.stdout + out.stderr
     assert "[demo] ok" in out.stdout
 

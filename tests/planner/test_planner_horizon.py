@@ -121,3 +121,36 @@ def test_waits_for_pose_and_map(setup):
     assert h.state == "waiting" and "map" in h.reason
     out = h.on_map(2)
     assert h.state == "executing" and len(out.actions) == 1
+
+
+def test_a_start_below_the_mapped_stem_approaches_it_and_a_start_beside_it_stops():
+    # The camera sees the stem only from ~10 cm ahead of the body: at the start the robot stands
+    # below its map and must climb towards it; a robot beside no mapped stem must not move.
+    _, trav, obs = gt_map("bench_16mm", RES)
+    cfg = PlannerConfig()
+    planner = Planner(cfg)
+    keep = trav[:, 2] > 0.15
+    planner.set_map(trav[keep], obs, RES)
+    node = planner.locate([0.0, -0.008, 0.20])
+    p, n, b = planner.state(node)
+    for z, expect in ((0.05, "UP"), (0.25, None)):
+        h = RecedingHorizon(planner, cfg)
+        h.on_map(0)
+        below = p + (z - p[2]) * np.array([0.0, 0.0, 1.0])
+        h.on_pose(0, state_transform(below, n, [0.0, 0.0, 1.0]) @ state_camera(cfg.camera), "ok", 0)
+        side = below + (0.0 if expect else 0.08) * n
+        h2 = RecedingHorizon(planner, cfg)
+        h2.on_map(0)
+        h2.on_pose(0, state_transform(side, n, [0.0, 0.0, 1.0]) @ state_camera(cfg.camera), "ok", 0)
+        out = (h if expect else h2).set_goal("g", StateGoal(p + [0, 0, 0.05]), 0)
+        if expect:
+            assert [a.primitive for a in out.actions] == ["UP"] and h.state == "executing", h.reason
+            assert 0 < out.actions[0].magnitude <= cfg.search.delta_l_voxels * RES + 1e-9
+            # like any action: the next one only after 'done' and a newer pose
+            newer = h.on_pose(5, state_transform(below, n, [0.0, 0.0, 1.0]) @ state_camera(cfg.camera), "ok", 5)
+            assert newer.actions == []
+            h.on_action_status(out.actions[0].id, "done", "", 6, 6)
+            again = h.on_pose(7, state_transform(below + [0, 0, 0.004], n, [0.0, 0.0, 1.0]) @ state_camera(cfg.camera), "ok", 7)
+            assert [a.primitive for a in again.actions] == ["UP"]
+        else:
+            assert out.actions == [] and h2.state == "stopped" and "not on the map" in h2.reason
