@@ -1,0 +1,152 @@
+"""Map fusion benchmark: this mapper's semantic OcTree against OctoMap 1.10 (octomap-python), side by side.
+
+The same depth frames (a simulated D405 climb of a plant, ``sim.sequence.climb_sequence``, at
+424x240 and 640x480) go into both at the same resolutions (2, 3 and 5 mm) and the same range
+limit: ``octomap.OcTree.insertPointCloud(points, origin, maxrange)`` with every valid point in the
+world frame, and ``SemanticOctree.insert_scan`` with 3-class vectors (traversable, obstacle,
+free as the reference): every valid endpoint is a class hit (its ground-truth label where it is
+a stem, obstacle elsewhere), so both do the same hit work, and every ray clears free space. The
+two are timed frame by frame, alternately, so a busy machine slows both alike.
+
+Rows (``--json`` prints them as a JSON list of flat objects), one per (size, resolution, impl):
+
+- ``impl``: ``mapper`` (insertion only, as OctoMap), ``mapper+delta`` (also extracting the changed
+  voxels with their new state for ``map/delta``, the service's real per-frame work), ``octomap``;
+- ``fps``, ``points_per_s`` (valid depth points per second), ``cpu_ms_per_frame``: from the
+  process CPU time of each insertion (robust to other jobs on a shared machine; both are
+  single-threaded, except OpenCV's morphology, whose extra thread is counted against us), and
+  ``wall_ms_per_frame``;
+- ``memory_mb``: the tree's own accounting (OctoMap ``memoryUsage()``; ours: block table and
+  slab capacity) after the last frame; ``known_voxels`` (leaf voxels, pruned nodes expanded);
+- ``speedup`` (CPU time) and ``wall_speedup``: this row's rate over OctoMap's on the same frames.
+
+    python -m bench.octree                     # table, 4 frames per size
+    python -m bench.octree --json              # JSON rows
+    python -m bench.octree --quick             # 2 frames, 424x240 only (CI smoke)
+    python -m bench.octree --sizes 640x480 --res 3 --frames 8 --plant olea
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+
+import numpy as np
+
+
+def sim_frames(plant: str, n: int, width: int, height: int, seed: int = 0, stride: int = 3) -> list:
+    """``n`` frames of a simulated climb (every ``stride``-th, so the views differ)."""
+    from sim.sequence import climb_sequence
+
+    out = []
+    for f in climb_sequence(plant, n_frames=n * stride, width=width, height=height, seed=seed, noise=True):
+        if f.seq % stride == 0:
+            out.append(f)
+    return out
+
+
+def _inputs(f, min_range: float):
+    k = f.intrinsics
+    depth = f.depth.astype(np.float32) / np.float32(f.depth_scale)
+    valid = depth > min_range
+    v, u = np.nonzero(valid)
+    z = depth[v, u].astype(np.float64)
+    cam = np.stack([(u - k.cx) / k.fx * z, (v - k.cy) / k.fy * z, z], 1)
+    T = f.T_world_camera
+    pts = cam @ T[:3, :3].T + T[:3, 3]
+    classes = np.where(f.labels == 1, 0, 1).astype(np.int8)  # stem: traversable, else obstacle
+    return depth, classes, pts, int(valid.sum())
+
+
+def run_case(frames: list, res: float, max_range: float = 0.6, min_range: float = 0.03) -> list[dict]:
+    import octomap
+
+    from services.semantics.mapper.config import OctreeConfig
+    from services.semantics.mapper.octree import SemanticOctree
+    from services.semantics.mapper.rays import Scan
+
+    cfg = OctreeConfig(resolution=res, max_range=max_range, min_range=min_range)
+    ours = SemanticOctree(cfg)
+    ours_d = SemanticOctree(cfg)
+    ref = octomap.OcTree(res)
+    t = {"mapper": 0.0, "mapper+delta": 0.0, "octomap": 0.0}  # wall time
+    c = dict(t)  # process CPU time: on a shared machine it counts only our own work
+    points = 0
+    # warm-up (imports, first-call allocations) on a throwaway tree
+    d0, c0, _, _ = _inputs(frames[0], min_range)
+    k = frames[0].intrinsics
+    SemanticOctree(cfg).insert_scan(Scan(d0, k.fx, k.fy, k.cx, k.cy, frames[0].T_world_camera, c0))
+    for f in frames:
+        depth, classes, pts, n = _inputs(f, min_range)
+        k = f.intrinsics
+        scan = Scan(depth, k.fx, k.fy, k.cx, k.cy, f.T_world_camera, classes, f.seq)
+        points += n
+        for impl, fn in (("octomap", lambda: ref.insertPointCloud(pts, f.T_world_camera[:3, 3].copy(), max_range)),
+                         ("mapper", lambda: ours.insert_scan(scan, changes=False)),
+                         ("mapper+delta", lambda: ours_d.insert_scan(scan, changes=True))):
+            w0, c0 = time.perf_counter(), time.process_time()
+            fn()
+            t[impl] += time.perf_counter() - w0
+            c[impl] += time.process_time() - c0
+    nf = len(frames)
+    k = frames[0].intrinsics
+    st = ours.stats()
+    known_ref = sum(int(round(leaf.getSize() / res)) ** 3 for leaf in ref.begin_leafs())
+    mem = {"mapper": st.memory_bytes, "mapper+delta": ours_d.stats().memory_bytes, "octomap": ref.memoryUsage()}
+    known = {"mapper": st.known_voxels, "mapper+delta": ours_d.stats().known_voxels, "octomap": known_ref}
+    rows = []
+    for impl in ("mapper", "mapper+delta", "octomap"):
+        rows.append({"size": f"{k.width}x{k.height}", "res_mm": round(res * 1e3, 1), "impl": impl, "frames": nf,
+                     "fps": round(nf / c[impl], 2), "points_per_s": round(points / c[impl]),
+                     "cpu_ms_per_frame": round(1e3 * c[impl] / nf, 1), "wall_ms_per_frame": round(1e3 * t[impl] / nf, 1),
+                     "memory_mb": round(mem[impl] / 1e6, 2), "known_voxels": int(known[impl]),
+                     "speedup": round(c["octomap"] / c[impl], 2), "wall_speedup": round(t["octomap"] / t[impl], 2)})
+    return rows
+
+
+def table(rows: list[dict]) -> str:
+    cols = ["size", "res_mm", "impl", "frames", "fps", "points_per_s", "cpu_ms_per_frame", "wall_ms_per_frame",
+            "memory_mb", "known_voxels", "speedup", "wall_speedup"]
+    w = {c: max(len(c), *(len(str(r[c])) for r in rows)) for c in cols}
+    lines = ["  ".join(c.rjust(w[c]) for c in cols)]
+    lines += ["  ".join(str(r[c]).rjust(w[c]) for c in cols) for r in rows]
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--plant", default="dracaena", help="simulated plant preset")
+    ap.add_argument("--frames", type=int, default=4, help="frames per image size")
+    ap.add_argument("--sizes", default="424x240,640x480", help="comma-separated WxH")
+    ap.add_argument("--res", default="2,3,5", help="comma-separated resolutions [mm]")
+    ap.add_argument("--max-range", type=float, default=0.6, help="range limit of both trees [m]")
+    ap.add_argument("--quick", action="store_true", help="2 frames, 424x240 only")
+    ap.add_argument("--json", action="store_true", help="print a JSON list of rows")
+    args = ap.parse_args(argv)
+    try:
+        import octomap  # noqa: F401
+    except ImportError:
+        print("bench.octree needs octomap-python (pip install octomap-python)", file=sys.stderr)
+        return 2
+    sizes = ["424x240"] if args.quick else [s.strip() for s in args.sizes.split(",") if s.strip()]
+    n = 2 if args.quick else args.frames
+    rows = []
+    for size in sizes:
+        w, h = (int(x) for x in size.lower().split("x"))
+        frames = sim_frames(args.plant, n, w, h)
+        for r in (float(x) for x in args.res.split(",")):
+            rows.extend(run_case(frames, r * 1e-3, args.max_range))
+            if not args.json:
+                print(table(rows[-3:]).split("\n", 1)[1] if len(rows) > 3 else table(rows), flush=True)
+    if args.json:
+        print(json.dumps(rows))
+    else:
+        print()
+        print(table(rows))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

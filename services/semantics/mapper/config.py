@@ -1,0 +1,140 @@
+"""Configuration of the mapper: the semantic OcTree, the fusion of frames, and the service.
+
+Resolved by ``common.config`` like every service: defaults here, then ``--config FILE``, then
+``STEMBOT_MAPPER_<SECTION>__<FIELD>`` variables, then ``--set section.field=value``; each
+dataclass checks itself in ``validate()``. Every field says why it has its default.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+from common.errors import ConfigError
+
+
+def _logit(p: float) -> float:
+    return math.log(p / (1.0 - p))
+
+
+@dataclass
+class OctreeConfig:
+    """The semantic OcTree and its Bayesian update.
+
+    Log-odds are per occupied class relative to free (the reference class, fixed at 0). The
+    defaults are OctoMap's sensor model (hit 0.7, miss 0.4, clamping 0.12 / 0.97), so a
+    single-class tree makes exactly OctoMap's free/occupied decisions.
+    """
+
+    resolution: float = 0.003
+    """Leaf voxel edge [m]. 3 mm: a 7 mm stem still spans two voxels, and the D405 depth noise
+    at 7-30 cm (~0.5-2 mm) is below one voxel."""
+    classes: tuple[str, ...] = ("traversable", "obstacle")
+    """Occupied classes, in log-odds column order; free is the implicit reference class."""
+    psi: float = _logit(0.7)
+    """Added to the log-odds of the class that was hit (OctoMap's prob_hit 0.7 -> +0.847)."""
+    phi: float = _logit(0.4)
+    """Added to every other class on a hit, and to every class on a pass-through
+    (OctoMap's prob_miss 0.4 -> -0.405). Must be < 0 < psi."""
+    clamp_min: float = _logit(0.1192)
+    """Lower clamp (-2.0): a voxel seen free many times can still become occupied quickly."""
+    clamp_max: float = _logit(0.971)
+    """Upper clamp (+3.5): a voxel seen occupied many times can still be cleared."""
+    min_range: float = 0.03
+    """Depth below this is ignored [m]: the D405 has no valid stereo depth closer than ~7 cm,
+    shorter readings are artefacts of the robot's own body."""
+    max_range: float = 0.6
+    """Rays longer than this clear free space only up to max_range and add no hit [m]. The
+    D405 is accurate to ~50 cm; farther returns are noise for a stem map."""
+    free_margin: float = 0.0
+    """A voxel is passed by a ray when the ray's depth exceeds the voxel centre's depth by this
+    many voxel edges. 0: the ray reaches past the voxel centre (the endpoint voxel itself is
+    never freed by its own scan, as in OctoMap)."""
+    footprint_scale: float = 1.0
+    """Width of a voxel's image footprint in units of its projected edge length. 1: the
+    square footprint of the voxel face; larger frees more voxels near depth edges."""
+    prune: bool = True
+    """Collapse blocks of 8^3 voxels that all hold the same state into one node (OctoMap's
+    pruning, at the level of one block): clamped free space costs 16 bytes per block."""
+    max_blocks: int = 0
+    """Memory bound: if > 0, blocks (8^3 voxels) beyond this count are evicted, least recently
+    updated first. 0: no bound besides pruning."""
+    chunk_voxels: int = 1 << 16
+    """Voxels updated per vectorised batch: big enough to amortise numpy's per-call cost, small
+    enough to keep the temporaries in cache (64 Ki voxels ~ 1 MB per temporary)."""
+
+    def __post_init__(self) -> None:
+        self.classes = tuple(self.classes)
+
+    def validate(self) -> None:
+        if not (0.0005 <= self.resolution <= 0.5):
+            raise ConfigError(f"mapper resolution {self.resolution} m must be within 0.5 mm .. 0.5 m")
+        if not self.classes or len(set(self.classes)) != len(self.classes) or "free" in self.classes:
+            raise ConfigError(f"mapper classes {self.classes!r} must be distinct, non-empty, and not 'free'")
+        if not (self.psi > 0 > self.phi):
+            raise ConfigError(f"mapper needs psi > 0 > phi, got psi={self.psi} phi={self.phi}")
+        if not (self.clamp_min < 0 < self.clamp_max):
+            raise ConfigError("mapper needs clamp_min < 0 < clamp_max")
+        if not (0 <= self.min_range < self.max_range):
+            raise ConfigError("mapper needs 0 <= min_range < max_range")
+        if self.footprint_scale <= 0 or self.chunk_voxels < 512 or self.max_blocks < 0:
+            raise ConfigError("mapper footprint_scale must be > 0, chunk_voxels >= 512, max_blocks >= 0")
+
+    @classmethod
+    def binary(cls, **kw: Any) -> "OctreeConfig":
+        """One occupied class: the configuration that is compared with OctoMap."""
+        return cls(classes=("occupied",), **kw)
+
+
+@dataclass
+class FusionConfig:
+    """How frames, poses and labels are matched and turned into observations."""
+
+    class_map: dict[str, str] = field(default_factory=lambda: {"trunk": "traversable", "leaves": "obstacle"})
+    """Segmenter class name -> map class. Unlisted classes (sky, light, wall, curtain, grate)
+    only clear free space: the paper keeps just trunk and leaves masks."""
+    min_confidence: float = 0.9
+    """Labels below this confidence add no class hit (the paper keeps masks with p > 0.90)."""
+    buffer_frames: int = 64
+    """Frames kept while waiting for their pose and labels (2 s at 30 Hz; labels come at ~1 Hz
+    in the paper but are matched by seq, so only frames with a pending label matter)."""
+    buffer_meta: int = 256
+    """Poses and labels kept while waiting for their frame."""
+    store_max: int = 256
+    """Observations (depth + map labels + pose) kept for re-integration after a loop closure:
+    ~200 kB each at 424x240, 50 MB at most. When full, every other old one is dropped."""
+    store_min_motion: float = 0.005
+    """An observation is stored only if the camera moved this far [m] (or turned 5 deg) since
+    the last stored one: the robot stands still between its 300 ms bursts."""
+
+    def validate(self) -> None:
+        if not (0.0 <= self.min_confidence <= 1.0):
+            raise ConfigError("min_confidence must be within 0..1")
+        if self.buffer_frames < 1 or self.buffer_meta < 1 or self.store_max < 2:
+            raise ConfigError("buffer sizes must be >= 1 and store_max >= 2")
+
+
+@dataclass
+class ServiceConfig:
+    """The mapper service around the tree."""
+
+    octree: OctreeConfig = field(default_factory=OctreeConfig)
+    fusion: FusionConfig = field(default_factory=FusionConfig)
+    delta_dtype: str = "float32"
+    """Log-odds dtype on the wire: float32 is exact (a replica is bit-identical); float16
+    halves the bytes at ~1e-3 error."""
+    snapshot_every: int = 0
+    """If > 0, also publish a full delta (the whole map) every this many fusions, so a consumer
+    that lost deltas heals without a query. 0: consumers query ``map/snapshot`` on a gap."""
+
+    def validate(self) -> None:
+        self.octree.validate()
+        self.fusion.validate()
+        if self.snapshot_every < 0:
+            raise ConfigError("snapshot_every must be >= 0")
+        if self.delta_dtype not in ("float32", "float16"):
+            raise ConfigError("delta_dtype must be float32 or float16")
+        missing = set(self.fusion.class_map.values()) - set(self.octree.classes)
+        if missing:
+            raise ConfigError(f"class_map targets {sorted(missing)} are not map classes {self.octree.classes}")

@@ -1,0 +1,124 @@
+"""The mapper on the bus: the only module of the package that talks to it.
+
+Inputs (each in order, through the runtime's FIFO inputs, so a frame whose labels come a second
+later is still there when they do): ``camera/rgbd``, ``slam/pose``, ``semantics/labels``,
+``slam/trajectory``. The input handlers only match messages by seq (cheap, under a lock); the
+fusion runs in one worker thread, which takes complete observations from a short queue (when the
+tree cannot keep up, the oldest waiting observation is dropped and counted, never a backlog).
+
+Outputs: ``map/delta`` (reliable, one per fusion, the first of each epoch ``full``), and the
+``map/snapshot`` queryable (parameters: ``occupied=1`` leaves free voxels out).
+"""
+
+from __future__ import annotations
+
+import threading
+from collections import deque
+from typing import Callable
+
+from common.errors import DecodeError, StembotError
+from common.messages import Frame, Labels, MapSnapshot, Pose, Trajectory
+from common.runtime import Service
+from services.semantics.mapper.config import ServiceConfig
+from services.semantics.mapper.mapper import Mapper
+
+INPUTS = {
+    "camera/rgbd": "Frame: depth + intrinsics (kept until its pose and labels arrive)",
+    "slam/pose": "Pose of each tracked frame (lost frames are never fused)",
+    "semantics/labels": "Labels: class index + confidence per pixel (the segmenter contract)",
+    "slam/trajectory": "Trajectory: corrected keyframe poses -> re-integration into a new epoch",
+}
+OUTPUTS = {
+    "map/delta": "MapDelta: changed voxels with their full new state (epoch, seq; full opens an epoch)",
+    "map/snapshot": "queryable MapSnapshot: the whole map at (epoch, seq); ?occupied=1 for occupied only",
+}
+QUEUE = 4  # complete observations waiting for the fusion worker
+
+
+class SnapshotUnavailable(StembotError):
+    """No mapper answered the ``map/snapshot`` query in time."""
+
+
+class MapperNode:
+    """Glue between the bus and a ``Mapper``."""
+
+    def __init__(self, service: Service, config: ServiceConfig, mapper: Mapper | None = None) -> None:
+        self.service = service
+        self.mapper = mapper or Mapper(config)
+        self.lock = threading.Lock()
+        self.jobs: deque = deque()
+        self.dropped = 0
+        self._wake = threading.Condition()
+        self.delta_out = service.output("map/delta", "state")
+        service.ordered("camera/rgbd", Frame, lambda m: self._accept(self.mapper.accept_frame, m), maxsize=64)
+        service.ordered("slam/pose", Pose, lambda m: self._accept(self.mapper.accept_pose, m))
+        service.ordered("semantics/labels", Labels, lambda m: self._accept(self.mapper.accept_labels, m))
+        service.ordered("slam/trajectory", Trajectory, self._on_trajectory)
+        service.queryable("map/snapshot", self.snapshot)
+        service.extra_stats = lambda: {"mapper": {**self.mapper.info(), "dropped_observations": self.dropped}}
+
+    def _accept(self, accept: Callable, msg) -> None:
+        with self.lock:
+            ready = accept(msg)
+        for obs in ready:
+            self._push(("fuse", obs))
+
+    def _on_trajectory(self, traj: Trajectory) -> None:
+        self._push(("trajectory", traj))
+
+    def _push(self, job: tuple) -> None:
+        with self._wake:
+            if job[0] == "fuse" and sum(j[0] == "fuse" for j in self.jobs) >= QUEUE:
+                for i, j in enumerate(self.jobs):
+                    if j[0] == "fuse":
+                        del self.jobs[i]
+                        self.dropped += 1
+                        break
+            self.jobs.append(job)
+            self._wake.notify()
+
+    def step(self, timeout: float = 0.5) -> bool:
+        """Run one job (a fusion or a re-integration) and publish its deltas; False if none came."""
+        with self._wake:
+            if not self.jobs:
+                self._wake.wait(timeout)
+            if not self.jobs:
+                return False
+            kind, payload = self.jobs.popleft()
+        with self.lock:
+            deltas = self.mapper.fuse_ready([payload]) if kind == "fuse" else self.mapper.on_trajectory(payload)
+        for d in deltas:
+            self.delta_out.put(d)
+        return True
+
+    def snapshot(self, params: str) -> MapSnapshot:
+        occupied = "occupied=1" in (params or "") or "occupied=true" in (params or "")
+        with self.lock:
+            return self.mapper.snapshot(occupied_only=occupied)
+
+    def run(self) -> None:
+        with self.lock:
+            opening = self.mapper.open_epoch()
+        self.delta_out.put(opening)
+        while not self.service.stopping:
+            self.step()
+
+
+def build(service: Service, config: ServiceConfig) -> Callable[[], None]:
+    """``run_service`` hook: declare inputs and outputs, return the worker loop."""
+    return MapperNode(service, config).run
+
+
+def fetch_snapshot(bus, keys, *, occupied_only: bool = False, timeout: float = 10.0) -> MapSnapshot:
+    """Ask a running mapper for its ``map/snapshot`` (for the CLI and for late joiners)."""
+    key = keys.topic("map/snapshot") + ("?occupied=1" if occupied_only else "")
+    replies = bus.get(key, timeout=timeout)
+    if not replies:
+        raise SnapshotUnavailable(f"no mapper answered {keys.topic('map/snapshot')} within {timeout} s")
+    errors = []
+    for _, payload in replies:
+        try:
+            return MapSnapshot.decode(payload)
+        except DecodeError as exc:
+            errors.append(str(exc))
+    raise DecodeError("; ".join(errors))

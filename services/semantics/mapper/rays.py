@@ -1,0 +1,428 @@
+"""What one depth scan says about each voxel: hit (with a class), passed through (free), or nothing.
+
+Every valid depth pixel is a ray from the camera centre to its endpoint. The endpoint voxel gets
+a hit of the pixel's map class (or nothing, for a pixel with no confident label); every voxel the
+ray passes through before it gets a pass-through. As in OctoMap's ``insertPointCloud`` each voxel
+gets at most one observation per scan, and a voxel that holds an endpoint is never also freed by
+the same scan (occupied wins; this keeps thin surfaces seen at grazing angles).
+
+The traversal is evaluated per voxel instead of per ray step (a gather, as projective TSDF
+integrators do): a voxel is passed through when a valid ray inside its image footprint reaches
+beyond the voxel centre (where pixels are sparser than voxels, the nearest pixel's ray must also
+cross the voxel). The footprint test reads a stack of max-filtered depth images, one per window
+radius (steps of 1.33x-1.5x), so it is one vectorised test per voxel instead of ~10 ray steps per
+voxel per ray. Candidates are found hierarchically: the 8^3 blocks of the frustum's bounding box,
+then their octants, are classified out / full / mixed with conservative bounds on their image
+rectangle and depth range (a min-filtered stack gives "every ray in the rectangle goes beyond"),
+and only mixed 2^3 cubes are tested voxel by voxel; the hierarchy never changes the answer
+(``tests/mapper/test_mapper_octree.py``). The agreement with OctoMap's 3D-DDA ray casting on the
+same scans is tested in ``tests/mapper/test_mapper_octomap.py``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from services.semantics.mapper import keys as K
+from services.semantics.mapper.config import OctreeConfig
+from services.semantics.mapper.logodds import FREE, NONE
+
+# window radii of the max/min-filtered depth stacks [px]: steps of 1.5x and 1.33x, so a voxel's
+# window is at most ~1.4x wider than its footprint
+RADII = (0, 1, 2, 3, 4, 6, 8, 12, 16, 24, 32, 48, 64, 96, 128)
+_Z_EPS = 1e-4
+
+
+class ScanError(ValueError):
+    """A scan's arrays do not fit together (shapes, intrinsics, pose)."""
+
+
+@dataclass
+class Scan:
+    """One depth image with its pose and per-pixel map classes.
+
+    ``depth`` (H, W) metres (0 or non-finite = invalid). ``classes`` (H, W) integer map class per
+    pixel, -1 where there is no confident label; ``None`` makes every endpoint a hit of class 0
+    (a purely geometric scan, the binary configuration compared with OctoMap).
+    """
+
+    depth: np.ndarray
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+    T_world_camera: np.ndarray
+    classes: np.ndarray | None = None
+    seq: int = -1
+
+    def __post_init__(self) -> None:
+        d = np.asarray(self.depth)
+        if d.ndim != 2 or d.size == 0:
+            raise ScanError(f"depth must be a non-empty HxW image, got shape {d.shape}")
+        if not (self.fx > 0 and self.fy > 0):
+            raise ScanError("fx and fy must be > 0")
+        T = np.asarray(self.T_world_camera, np.float64)
+        if T.shape != (4, 4) or not np.isfinite(T).all():
+            raise ScanError("T_world_camera must be a finite 4x4 matrix")
+        R = T[:3, :3]
+        if not np.allclose(R.T @ R, np.eye(3), atol=1e-4):
+            raise ScanError("T_world_camera's rotation is not orthonormal")
+        self.T_world_camera = T
+        if self.classes is not None and np.asarray(self.classes).shape != d.shape:
+            raise ScanError(f"classes {np.asarray(self.classes).shape} and depth {d.shape} differ")
+
+
+@dataclass
+class FrameUpdate:
+    """The observation of each voxel in the touched blocks of one scan.
+
+    ``blocks`` (B,) sorted packed block keys; ``obs`` (B, 512) int8 per voxel: a class index
+    0..K-1 (hit), ``FREE`` (-1, pass-through) or ``NONE`` (-2, not observed).
+    """
+
+    blocks: np.ndarray
+    obs: np.ndarray
+    rays: int = 0
+    hits: int = 0
+    origin: np.ndarray | None = None
+
+    @property
+    def observed(self) -> int:
+        return int((self.obs != NONE).sum())
+
+
+def _level_table() -> np.ndarray:
+    """Window level for each value of a positive float32's top 10 bits (exponent e and the
+    first mantissa bit b): the smallest radius in ``RADII`` that is >= r, for r in
+    [2^e, 1.5 * 2^e) (b = 0) or [1.5 * 2^e, 2^(e+1)) (b = 1)."""
+    code = np.arange(512)
+    e = (code >> 1) - 127
+    b = code & 1
+    lv = np.where(e >= 1, 2 * e + 1 + b, e + 2)
+    return np.clip(lv, 0, len(RADII) - 1).astype(np.intp)
+
+
+_LEVELS = _level_table()
+_CHUNK = 1 << 16  # voxels per vectorised pass of the per-voxel test (fits the L2 cache)
+
+
+def _level_of(r: np.ndarray) -> np.ndarray:
+    """Index into ``RADII`` of the smallest window radius >= r (r > 0 pixels, float32), read
+    off the float's bits with one table lookup."""
+    return _LEVELS[(np.asarray(r, np.float32).view(np.int32) >> 22) & 511]
+
+
+def depth_stacks(dfree: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(max, min) stacks (len(RADII), H, W) float32: the largest and smallest free depth within
+    each window radius around each pixel (invalid pixels count as depth 0)."""
+    mx = np.empty((len(RADII),) + dfree.shape, np.float32)
+    mn = np.empty_like(mx)
+    mx[0] = mn[0] = dfree
+    prev_r = 0
+    for i, r in enumerate(RADII[1:], start=1):
+        # growing the previous image by the difference in radius gives the new radius
+        k = np.ones((2 * (r - prev_r) + 1,) * 2, np.uint8)
+        mx[i] = cv2.dilate(mx[i - 1], k)
+        mn[i] = cv2.erode(mn[i - 1], k)
+        prev_r = r
+    return mx, mn
+
+
+class _Frame:
+    """Per-scan constants of the pass-through test."""
+
+    def __init__(self, scan: Scan, cfg: OctreeConfig, dfree: np.ndarray) -> None:
+        self.res = float(cfg.resolution)
+        T = scan.T_world_camera
+        self.R, self.t = T[:3, :3], T[:3, 3]
+        self.H, self.W = dfree.shape
+        self.fx, self.fy, self.cx, self.cy = float(scan.fx), float(scan.fy), float(scan.cx), float(scan.cy)
+        margin = np.float32(cfg.free_margin * self.res)
+        mx, mn = depth_stacks(dfree)
+        # with the margin taken off, "a ray reaches past depth z" is one comparison
+        self.mx, self.mn = (mx - margin, mn - margin) if margin else (mx, mn)
+        self.flat_mx = self.mx.reshape(-1)
+        self.c_half = np.float32(0.5 * self.res * max(self.fx, self.fy) * cfg.footprint_scale)
+        self.zmax = float(dfree.max())
+        self.radii = np.asarray(RADII, np.float32)
+        self.level_offset = (_LEVELS * (self.H * self.W)).astype(np.int32)  # start of each level
+
+    def classify(self, px: np.ndarray, py: np.ndarray, pz: np.ndarray,
+                 half_edge: float) -> tuple[np.ndarray, np.ndarray]:
+        """``_classify`` in cache-sized chunks."""
+        if len(pz) <= _CHUNK:
+            return self._classify(px, py, pz, half_edge)
+        out = np.empty(len(pz), bool)
+        full = np.empty(len(pz), bool)
+        for s in range(0, len(pz), _CHUNK):
+            sl = slice(s, s + _CHUNK)
+            out[sl], full[sl] = self._classify(px[sl], py[sl], pz[sl], half_edge)
+        return out, full
+
+    def _classify(self, px: np.ndarray, py: np.ndarray, pz: np.ndarray,
+                  half_edge: float) -> tuple[np.ndarray, np.ndarray]:
+        """(out, full) masks of cubes with centres (px, py, pz) [m, camera frame, float32].
+
+        out: no voxel inside can pass the per-voxel test; full: every voxel inside passes it.
+        Neither: the cube must be split. Both bounds are conservative, so splitting a cube
+        down to its voxels gives exactly the per-voxel test's answer.
+        """
+        W, H = self.W, self.H
+        f32 = np.float32
+        ex, ey, ez = (half_edge * np.abs(self.R).sum(axis=0)).astype(f32)  # rotated cube's half extents
+        zn = pz - ez
+        zf = pz + ez
+        ok = zn > _Z_EPS  # in front of the image plane (a straddling cube is split)
+        izn = np.divide(f32(1), zn, where=ok, out=np.ones_like(zn))
+        izf = np.divide(f32(1), zf, where=ok, out=np.ones_like(zf))
+        x0 = px - ex
+        x1 = px + ex
+        y0 = py - ey
+        y1 = py + ey
+        u0 = np.minimum(x0 * izn, x0 * izf) * f32(self.fx) + f32(self.cx)
+        u1 = np.maximum(x1 * izn, x1 * izf) * f32(self.fx) + f32(self.cx)
+        v0 = np.minimum(y0 * izn, y0 * izf) * f32(self.fy) + f32(self.cy)
+        v1 = np.maximum(y1 * izn, y1 * izf) * f32(self.fy) + f32(self.cy)
+        off_image = (u1 < -0.5) | (u0 > W - 0.5) | (v1 < -0.5) | (v0 > H - 0.5) | (zn >= self.zmax)
+        uc = np.clip((u0 + u1) * f32(0.5) + f32(0.5), 0, W - 1).astype(np.intp)
+        vc = np.clip((v0 + v1) * f32(0.5) + f32(0.5), 0, H - 1).astype(np.intp)
+        half = np.maximum(u1 - u0, v1 - v0) * f32(0.5) + f32(1.0)
+        # out: no pixel within the rectangle grown by the widest voxel window reaches zn
+        rwin = self.radii[_level_of(izn * self.c_half)]
+        r_out = half + rwin
+        reach = self.mx[_level_of(r_out), vc, uc] > zn
+        out = (zf <= _Z_EPS) | (ok & (off_image | ((r_out <= RADII[-1]) & ~reach)))
+        # full: the rectangle lies in the image and every pixel in it reaches past zf
+        inside = (u0 >= -0.5) & (u1 < W - 0.5) & (v0 >= -0.5) & (v1 < H - 0.5) & (half <= RADII[-1])
+        dense = izf * self.c_half >= 0.5  # every voxel covers a pixel centre (see voxels_free)
+        full = ok & ~out & inside & dense & (self.mn[_level_of(half), vc, uc] > zf)
+        return out, full
+
+    def voxels_free(self, xs: np.ndarray, ys: np.ndarray, zc: np.ndarray) -> np.ndarray:
+        """The per-voxel test for voxel centres (xs, ys, zc) in the pixel-scaled camera frame
+        (x * fx, y * fy, z), 1-D float32 arrays: a valid ray within the voxel's image footprint
+        reaches past it. Runs in cache-sized chunks."""
+        out = np.empty(len(zc), bool)
+        step = _CHUNK
+        for s in range(0, len(zc), step):
+            out[s:s + step] = self._voxels_free(xs[s:s + step], ys[s:s + step], zc[s:s + step])
+        return out
+
+    def _voxels_free(self, xs: np.ndarray, ys: np.ndarray, zc: np.ndarray) -> np.ndarray:
+        f32 = np.float32
+        front = zc > _Z_EPS
+        iz = np.maximum(zc, f32(_Z_EPS))
+        np.reciprocal(iz, out=iz)
+        # +0.5 makes truncation round to the nearest pixel; +1 keeps the values that truncate
+        # towards zero (u in -1.5..-0.5) off pixel 0
+        u = xs * iz
+        u += f32(self.cx + 1.5)
+        v = ys * iz
+        v += f32(self.cy + 1.5)
+        ui = u.astype(np.int32)
+        vi = v.astype(np.int32)
+        half = iz * self.c_half  # half the voxel's projected edge [px]
+        inside = front
+        if len(half) and half.min() < 0.5:
+            # where pixels are sparser than voxels, the nearest pixel's ray must cross the
+            # voxel (within half an edge of its centre), as a traversed ray would
+            u -= ui
+            u -= f32(0.5)
+            v -= vi
+            v -= f32(0.5)
+            inside &= (np.abs(u) <= half) & (np.abs(v) <= half)
+        ui -= 1
+        vi -= 1
+        inside &= (ui.view(np.uint32) < self.W) & (vi.view(np.uint32) < self.H)
+        np.clip(ui, 0, self.W - 1, out=ui)
+        np.clip(vi, 0, self.H - 1, out=vi)
+        vi *= self.W
+        vi += ui
+        vi += self.level_offset[(half.view(np.int32) >> 22) & 511]  # window level times H*W
+        free = self.flat_mx[vi] > zc
+        free &= inside
+        return free
+
+
+def compute_update(scan: Scan, cfg: OctreeConfig, skip=None) -> FrameUpdate:
+    """Turn one scan into per-voxel observations (no map access, no I/O).
+
+    ``skip(blocks) -> bool mask``, if given, names blocks whose pass-throughs cannot change
+    anything (the tree's clamped-free pruned blocks); they are not tested unless they hold an
+    endpoint, and their voxels are reported as not observed.
+    """
+    res = float(cfg.resolution)
+    depth = np.asarray(scan.depth, np.float32)
+    valid = np.isfinite(depth) & (depth > cfg.min_range)
+    dfree = np.where(valid, np.minimum(depth, np.float32(cfg.max_range)), np.float32(0)).astype(np.float32)
+    hitpix = valid & (depth <= cfg.max_range)
+    T = scan.T_world_camera
+    R, t = T[:3, :3], T[:3, 3]
+    nvalid = int(valid.sum())
+    empty = FrameUpdate(np.empty(0, np.int64), np.empty((0, K.BLOCK_VOXELS), np.int8), nvalid, 0, t.copy())
+    if nvalid == 0:
+        return empty
+
+    # -- endpoints: one voxel per valid pixel with depth <= max_range -------------------------
+    # (the world point in float64, as OctoMap keys a float point with a double 1/resolution:
+    # a surface lying on a voxel boundary falls on the same side in both)
+    vv, uu = np.nonzero(hitpix)
+    z = depth[vv, uu].astype(np.float64)
+    xc = (uu - scan.cx) * (z / scan.fx)
+    yc = (vv - scan.cy) * (z / scan.fy)
+    eidx = np.empty((len(z), 3), np.int32)
+    for i in range(3):
+        eidx[:, i] = np.floor((xc * R[i, 0] + yc * R[i, 1] + z * R[i, 2] + t[i]) / res)
+    ok = K.in_range(eidx)
+    ecls = np.zeros(len(vv), np.int16) if scan.classes is None else np.asarray(scan.classes)[vv, uu].astype(np.int16)
+    if not ok.all():
+        eidx, ecls = eidx[ok], ecls[ok]
+    eblock, elocal = K.split(eidx)
+
+    # -- blocks of the frustum's bounding box, classified out / full / mixed ------------------
+    fr = _Frame(scan, cfg, dfree)
+    bkeys, bstate, base = _frustum_blocks(fr)
+    # endpoints lie inside the box: mark their blocks (a block with an endpoint always counts)
+    erow = np.searchsorted(bkeys, eblock)
+    inbox = erow < len(bkeys)
+    inbox[inbox] = bkeys[erow[inbox]] == eblock[inbox]
+    if not inbox.all():  # only by rounding at the box's edge: drop those few endpoints
+        erow, eblock, elocal, ecls = erow[inbox], eblock[inbox], elocal[inbox], ecls[inbox]
+    has_end = np.zeros(len(bkeys), bool)
+    has_end[erow] = True
+    if skip is not None and len(bkeys):
+        bstate[np.asarray(skip(bkeys), bool) & ~has_end] = _OUT
+    keep = (bstate != _OUT) | has_end
+    if not keep.any():
+        return empty
+    blocks = bkeys[keep]
+    remap = np.cumsum(keep) - 1  # row in ``blocks`` of each kept box block
+    obs = np.full((len(blocks), K.BLOCK_VOXELS), NONE, np.int8)
+    st = bstate[keep]
+    obs[st == _FULL] = FREE
+    m = st == _MIXED
+    _refine(fr, obs, np.nonzero(m)[0], base[keep][m], LEAF_EDGE)
+
+    # -- endpoints win over pass-throughs; labelled endpoints vote for their voxel's class ----
+    eflat = remap[erow] * K.BLOCK_VOXELS + elocal
+    o = obs.reshape(-1)
+    o[eflat] = NONE
+    lab = ecls >= 0
+    nhit = 0
+    if lab.any():
+        ncls = len(cfg.classes)
+        if int(ecls[lab].max()) >= ncls:
+            raise ScanError(f"class index {int(ecls[lab].max())} beyond the {ncls} map classes")
+        code = eflat[lab] * ncls + ecls[lab]
+        code = code.astype(np.int32) if len(o) * ncls < 2**31 else code
+        uc, cnt = np.unique(code, return_counts=True)  # (voxel, class) pairs, sorted
+        vox, cls = uc // ncls, uc % ncls
+        # the most frequent class of each voxel; ties go to the lower class index
+        order = np.lexsort((cls, -cnt, vox))
+        first = np.ones(len(order), bool)
+        first[1:] = vox[order][1:] != vox[order][:-1]
+        win = order[first]
+        o[vox[win]] = cls[win].astype(np.int8)
+        nhit = len(win)
+    return FrameUpdate(blocks, obs, nvalid, nhit, t.copy())
+
+
+_OUT, _FULL, _MIXED = 0, 1, 2
+LEAF_EDGE = 2  # cubes of this edge are tested voxel by voxel
+
+
+def _frustum_blocks(fr: _Frame) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Sorted packed keys, states and camera-frame corners [m] of the blocks in the frustum's
+    bounding box (the frustum cut at the scan's largest free depth)."""
+    res, R, t, W, H = fr.res, fr.R, fr.t, fr.W, fr.H
+    e3 = (np.empty(0, np.int64), np.empty(0, np.int8), np.empty((0, 3)))
+    if fr.zmax <= 0:
+        return e3
+    us = np.array([-0.5, W - 0.5, -0.5, W - 0.5])
+    vs = np.array([-0.5, -0.5, H - 0.5, H - 0.5])
+    corners = np.stack([(us - fr.cx) / fr.fx * fr.zmax, (vs - fr.cy) / fr.fy * fr.zmax, np.full(4, fr.zmax)], 1)
+    pts = np.vstack([corners @ R.T + t, t[None]])
+    lo = np.clip(np.floor(pts.min(0) / res).astype(np.int64) - 1, -K.KEY_OFFSET, K.KEY_OFFSET - 1)
+    hi = np.clip(np.floor(pts.max(0) / res).astype(np.int64) + 1, -K.KEY_OFFSET, K.KEY_OFFSET - 1)
+    blo = (lo + K.KEY_OFFSET) >> K.BLOCK_BITS
+    bhi = (hi + K.KEY_OFFSET) >> K.BLOCK_BITS
+    axes = [np.arange(a, b + 1) for a, b in zip(blo, bhi)]
+    bi = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, 3)  # lexicographic = sorted keys
+    corner_w = ((bi << K.BLOCK_BITS) - K.KEY_OFFSET) * res
+    base = (corner_w - t) @ R  # block corner in the camera frame
+    half = 0.5 * K.BLOCK_EDGE * res
+    centre = (base + np.full(3, half) @ R).astype(np.float32)
+    out, full = fr.classify(centre[:, 0].copy(), centre[:, 1].copy(), centre[:, 2].copy(), half)
+    state = np.where(out, _OUT, np.where(full, _FULL, _MIXED)).astype(np.int8)
+    return K.pack_blocks(bi), state, base
+
+
+def _pack(c: np.ndarray) -> np.ndarray:
+    return (c[..., 0] << (2 * K.BLOCK_BITS)) | (c[..., 1] << K.BLOCK_BITS) | c[..., 2]
+
+
+def _grid(n: int) -> np.ndarray:
+    return np.stack(np.meshgrid(*(np.arange(n),) * 3, indexing="ij"), -1).reshape(-1, 3)
+
+
+def _refine(fr: _Frame, obs: np.ndarray, rows: np.ndarray, base: np.ndarray, leaf_edge: int = 2) -> None:
+    """Split mixed blocks into octants down to ``leaf_edge`` cubes, then test their voxels.
+
+    A node is ``node = i * 512 + local`` (i: its block's position in ``rows``/``base``, local:
+    the local number of its corner voxel) with its corner position in the camera frame;
+    children are the parent plus fixed offsets (broadcasting, no gathers). The voxels are
+    always tested in 2^3 groups, centred as (block corner + group corner) + voxel offset, so
+    the floats, and the answer, do not depend on how deep the split went.
+    """
+    res, R = fr.res, fr.R
+    f32 = np.float32
+    nv = K.BLOCK_VOXELS
+    o = obs.reshape(-1)
+    rows = np.asarray(rows, np.int64)
+    b = np.asarray(base, np.float64).reshape(-1, 3)
+    node = np.arange(len(rows), dtype=np.int64) * nv
+    cx, cy, cz = (b[:, i].astype(f32) for i in range(3))
+    edge = K.BLOCK_EDGE
+
+    def write(n: np.ndarray) -> None:
+        o[rows[n >> (3 * K.BLOCK_BITS)] * nv + (n & (nv - 1))] = FREE
+
+    while len(node) and edge > leaf_edge:
+        edge //= 2
+        g = _grid(2) * edge  # the 8 octants' corners, in voxels
+        kid_off = ((g * res) @ R).astype(f32)
+        node = (node[:, None] + _pack(g)[None, :]).reshape(-1)
+        cx = (cx[:, None] + kid_off[None, :, 0]).reshape(-1)
+        cy = (cy[:, None] + kid_off[None, :, 1]).reshape(-1)
+        cz = (cz[:, None] + kid_off[None, :, 2]).reshape(-1)
+        h = (np.full(3, 0.5 * edge * res) @ R).astype(f32)  # corner -> centre
+        out, full = fr.classify(cx + h[0], cy + h[1], cz + h[2], 0.5 * edge * res)
+        if full.any():
+            write((node[full][:, None] + _pack(_grid(edge))[None, :]).reshape(-1))
+        m = ~out & ~full
+        node = node[m]
+        if edge > leaf_edge:
+            cx, cy, cz = cx[m], cy[m], cz[m]
+    if len(node) == 0:
+        return
+    if edge > 2:  # split the rest into 2^3 groups without testing them
+        node = (node[:, None] + _pack(_grid(edge // 2) * 2)[None, :]).reshape(-1)
+    # group corners from the block corner and a table over the 512 local numbers
+    bi, loc = node >> (3 * K.BLOCK_BITS), node & (nv - 1)
+    scale = np.array([fr.fx, fr.fy, 1.0])
+    corner = ((K.local_offsets() * res) @ R * scale).astype(f32)
+    bs = (b * scale).astype(f32)
+    gx = bs[bi, 0] + corner[loc, 0]
+    gy = bs[bi, 1] + corner[loc, 1]
+    gz = bs[bi, 2] + corner[loc, 2]
+    g8 = _grid(2)
+    voff = (((g8 + 0.5) * res) @ R * scale).astype(f32)  # voxel centres in a 2^3 group
+    xs = (gx[:, None] + voff[None, :, 0]).reshape(-1)
+    ys = (gy[:, None] + voff[None, :, 1]).reshape(-1)
+    zs = (gz[:, None] + voff[None, :, 2]).reshape(-1)
+    free = fr.voxels_free(xs, ys, zs).reshape(-1, 8)
+    hit = np.nonzero(free)
+    write(node[hit[0]] + _pack(g8)[hit[1]])

@@ -1,0 +1,111 @@
+"""The mapper service: through the in-process bus (a fake of Zenoh), and as its own process over
+real Zenoh on loopback."""
+
+import os
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+from conftest import pose, rot_y
+from test_mapper_sharing import messages
+
+from common.bus import MemoryBus, ZenohBus
+from common.keys import Keys
+from common.messages import MapDelta, MapSnapshot, Trajectory
+from common.runtime import Service
+from common.session import free_port, loopback, open_session
+from services.semantics.mapper.config import OctreeConfig, ServiceConfig
+from services.semantics.mapper.node import MapperNode, fetch_snapshot
+from services.semantics.mapper.replica import MapReplica
+
+REPO = Path(__file__).resolve().parents[2]
+
+
+def test_node_on_the_memory_bus_publishes_deltas_a_replica_can_follow():
+    bus, keys = MemoryBus(), Keys("m1")
+    cfg = ServiceConfig(octree=OctreeConfig(resolution=0.005))
+    got: list[MapDelta] = []
+    bus.subscribe(keys.topic("map/delta"), lambda k, p: got.append(MapDelta.decode(p)))
+    with Service("mapper", bus, keys, settings=cfg) as svc:
+        node = MapperNode(svc, cfg)
+        svc.start()
+        node.delta_out.put(node.mapper.open_epoch())
+        views = [pose(rot_y(0.05 * i), (0.01 * i, 0, 0)) for i in range(3)]  # each moves enough to be stored
+        for i, T in enumerate(views):
+            f, p, lab = messages(i, T)
+            bus.put(keys.topic("semantics/labels"), lab.encode())
+            bus.put(keys.topic("camera/rgbd"), f.encode())
+            bus.put(keys.topic("slam/pose"), p.encode())
+        bus.put(keys.topic("camera/rgbd"), b"\x93garbage")  # dropped and counted, never fatal
+        deadline = time.monotonic() + 20
+        while node.mapper.stats.fused < 3 and time.monotonic() < deadline:
+            node.step(0.2)
+        assert node.mapper.stats.fused == 3
+        assert [d.seq for d in got] == [0, 1, 2, 3] and got[0].full
+        replica = MapReplica()
+        for d in got:
+            replica.apply_delta(d)
+        snap = fetch_snapshot(bus, keys)
+        assert isinstance(snap, MapSnapshot) and (snap.epoch, snap.seq) == (replica.epoch, replica.seq)
+        assert np.array_equal(snap.keys, replica.keys) and np.array_equal(snap.logodds, replica.logodds)
+        occ = fetch_snapshot(bus, keys, occupied_only=True)
+        assert 0 < len(occ.keys) < len(snap.keys)
+        # a loop closure: re-integration, a new epoch opened by a full delta
+        traj = Trajectory(stamp_ns=0, epoch=1, seqs=np.arange(3, dtype=np.int64), poses=np.stack(views))
+        bus.put(keys.topic("slam/trajectory"), traj.encode())
+        deadline = time.monotonic() + 20
+        while node.mapper.stats.reintegrations == 0 and time.monotonic() < deadline:
+            node.step(0.2)
+        assert got[-1].full and got[-1].epoch == got[0].epoch + 1
+        replica.apply_delta(got[-1])
+        assert len(replica) == len(snap.keys)
+        info = svc.info()
+        assert info.stats["mapper"]["fused"] == 3
+        assert info.stats["inputs"]["camera/rgbd"]["bad"] == 1
+
+
+def test_service_process_over_zenoh_answers_snapshots_and_streams_deltas():
+    port = free_port()
+    settings = loopback(port, listen=True, robot="maptest")
+    keys = settings.keys
+    deltas: list[MapDelta] = []
+    lock = threading.Lock()
+    with open_session(settings) as session:
+        bus = ZenohBus(session)
+
+        def on_delta(key, payload):
+            with lock:
+                deltas.append(MapDelta.decode(payload))
+
+        sub = bus.subscribe(keys.topic("map/delta"), on_delta)
+        pubs = {t: bus.publisher(keys.topic(t), "state") for t in ("camera/rgbd", "slam/pose", "semantics/labels")}
+        env = {**os.environ, "PYTHONPATH": str(REPO), "STEMBOT_LOG": "WARNING"}
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "services.semantics.mapper", "-e", f"tcp/127.0.0.1:{port}", "--no-multicast",
+             "--robot", "maptest", "--set", "octree.resolution=0.006"],
+            cwd=REPO, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+        try:
+            deadline = time.monotonic() + 60
+            seq = 0
+            while time.monotonic() < deadline:
+                f, p, lab = messages(seq, pose(rot_y(0.02 * (seq % 5))))
+                pubs["semantics/labels"].put(lab.encode())
+                pubs["camera/rgbd"].put(f.encode())
+                pubs["slam/pose"].put(p.encode())
+                seq += 1
+                time.sleep(0.1)
+                with lock:
+                    if sum(not d.full for d in deltas) >= 2:
+                        break
+            snap = fetch_snapshot(bus, keys, timeout=10)
+        finally:
+            proc.terminate()
+            out, _ = proc.communicate(timeout=20)
+            sub.undeclare()
+    text = out.decode(errors="replace")[-3000:]
+    assert sum(not d.full for d in deltas) >= 2, text
+    assert snap.resolution == 0.006 and len(snap.keys) > 0, text
+    assert proc.returncode == 0, text
