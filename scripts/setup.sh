@@ -26,7 +26,7 @@ fi
 
 case "$profile" in
   run)  extras="" ;;
-  test) extras="[dev,bench,samclip]" ;;
+  test) extras="[dev,bench,samclip,pin]" ;;
   *) echo "usage: scripts/setup.sh [run|test]" >&2; exit 2 ;;
 esac
 stamp="$VENV/.stembot-$profile.stamp"

@@ -1,0 +1,233 @@
+"""Settings of the PIN-SLAM-style backend, scaled from PIN-SLAM's own ratios.
+
+PIN-SLAM (Pan et al., T-RO 2024) is tuned for LiDAR (neural-point voxel 0.4 m at up to 80 m) and,
+in its RGB-D configuration, for Replica rooms (voxel 0.05 m at 0.5-5 m). Almost every length it
+uses is a fixed ratio of the neural-point voxel ``v`` (Replica config: surface samples within
++-0.6 v, sigmoid sigma 0.2 v, samples behind the surface to 2 v, registration source voxel 1.2 v,
+input voxel 0.4 v). This module keeps those ratios and picks ``v`` for the sensor:
+
+- ``d405`` (the robot): ``v = 4 mm``. A 7 mm stem keeps about two neural points across its
+  visible half, the D405's depth noise (~0.5 mm at 20 cm, ~2.5 mm at 50 cm) stays below ``v``,
+  and at 7-50 cm range the pixel footprint at 106x60 (stride 4 of 424x240) is 1-3 mm, so every
+  neural-point voxel gets samples.
+- ``room`` (1-3 m indoor data such as the ICL-NUIM living room): ``v = 4 cm``, the same ratio of
+  voxel to range (~1/60 of the mid range) and close to PIN-SLAM's Replica 5 cm.
+
+Where the ratio would drop below the sensor noise, the noise wins (sigma is never below the
+noise at mid range, else the BCE labels of the surface band are pure noise). Every length field
+is given in metres; ``scaled(v)`` builds a config for any voxel from the ratios.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, fields, replace
+from typing import Any, Mapping
+
+from common.errors import ConfigError
+
+
+@dataclass(frozen=True)
+class PinConfig:
+    """PIN-style backend settings. Lengths in metres; see the module docstring for the ratios."""
+
+    # -- map ---------------------------------------------------------------------------------
+    voxel_m: float = 0.004
+    """Neural-point voxel: at most one neural point per voxel (PIN-SLAM ``voxel_size_m``)."""
+    feature_dim: int = 8
+    """Length of each neural point's latent feature (PIN-SLAM: 8)."""
+    knn: int = 6
+    """Neighbours interpolated per query, inverse-distance weighted (PIN-SLAM: 6)."""
+    min_neighbours: int = 2
+    """A query with fewer neural points in its 3x3x3 voxel neighbourhood has no SDF (it lies
+    outside the mapped band)."""
+    hidden_dim: int = 64
+    """One hidden layer of 64 (PIN-SLAM's geometric decoder)."""
+    local_radius_m: float = 0.6
+    """Local map: neural points within this distance of the sensor (~1.2x the maximum range, as
+    PIN-SLAM's local map radius is about its LiDAR range)."""
+    local_travel_m: float = 0.5
+    """... and updated within this much travelled distance (PIN-SLAM's travel-distance window):
+    ground seen long ago stays out of tracking, so a revisit is a loop closure, not a silent
+    fight between a drifted map and the current scan."""
+
+    # -- samples along rays ----------------------------------------------------------------
+    input_voxel_m: float = 0.0016
+    """Scan points are voxel-filtered to this before sampling (0.4 v, Replica's 0.02 / 0.05)."""
+    surface_range_m: float = 0.0024
+    """Surface samples lie within +-this of the measured depth along the ray (0.6 v)."""
+    surface_samples: int = 3
+    free_samples: int = 1
+    """Free-space samples in front of the surface, between ``free_begin_ratio`` of the depth and
+    the surface band."""
+    free_begin_ratio: float = 0.3
+    behind_samples: int = 1
+    behind_m: float = 0.008
+    """Samples behind the surface reach this far past the band (2 v)."""
+    sigma_m: float = 0.0008
+    """BCE on sigmoid(SDF / sigma): the label band's width (0.2 v; D405 noise at 15 cm)."""
+    eikonal_weight: float = 0.2
+    """Weight of (|grad SDF| - 1)^2 on surface samples (PIN-SLAM Replica ``weight_e``)."""
+
+    # -- training --------------------------------------------------------------------------
+    iterations: int = 8
+    """Adam steps per frame (PIN-SLAM: 15-20 on a GPU; fewer on a CPU, with a replay pool the
+    map still sees every region many times)."""
+    first_iterations: int = 100
+    """Adam steps on the first frame: the map must be good before the second frame registers."""
+    batch_size: int = 3072
+    new_sample_fraction: float = 0.5
+    """Share of each batch drawn from the newest frame; the rest comes from the replay pool."""
+    samples_per_frame: int = 8192
+    """Samples kept per frame (pool and new-frame batches), drawn at random from all rays."""
+    eikonal_samples: int = 512
+    """Surface samples per step that also get the Eikonal term (a double backward pass)."""
+    learning_rate: float = 0.03
+    freeze_decoder_after: int = 10
+    """The decoder trains on the first frames only, then only features do (PIN-SLAM freezes it
+    so that old features stay meaningful and the map does not drift with the decoder)."""
+    pool_capacity: int = 200_000
+
+    # -- registration ----------------------------------------------------------------------
+    source_voxel_m: float = 0.005
+    """The scan is downsampled to this for registration (1.2 v)."""
+    max_source_points: int = 3000
+    max_iterations: int = 50
+    """LM iterations at most (PIN-SLAM: 50)."""
+    lm_lambda: float = 1e-4
+    """Levenberg-Marquardt damping on the diagonal of the normal matrix."""
+    kernel_m: float = 0.0015
+    """Geman-McClure scale on the SDF residual, w = (k^2 / (k^2 + r^2))^2: about the depth noise
+    plus a quarter voxel."""
+    kernel_grad: float = 0.55
+    """Geman-McClure scale on the gradient anomaly |grad| - 1 (sqrt of PIN-SLAM's 0.3)."""
+    min_grad_norm: float = 0.4
+    max_grad_norm: float = 2.5
+    """Queries whose SDF gradient norm is outside this range are not valid (off the learnt band)."""
+    point_sigma_m: float = 0.001
+    """Per-point residual standard deviation, weighing the data against the motion prior."""
+    prior_sigma_translation_m: float = 0.01
+    prior_sigma_rotation_rad: float = 0.05
+    converge_translation_m: float = 2e-5
+    converge_rotation_rad: float = 5e-5
+    """Stop when a step is below both (5 um at 20 cm for the rotation): smaller steps are noise."""
+    min_valid_points: int = 100
+    min_valid_ratio: float = 0.2
+    """Lost when fewer source points than this (count, share) get a valid SDF (PIN-SLAM: 0.2)."""
+    max_residual_growth: float = 1.1
+    """Lost when the mean |SDF| grows by more than this ratio in one LM step (PIN-SLAM: 1.1)."""
+    max_residual_m: float = 0.0012
+    """Lost when the final robust RMS SDF exceeds this (PIN-SLAM: half the surface sample range)."""
+    max_correction_m: float = 0.03
+    """A result farther than this from the constant-velocity prediction is a jump, not motion."""
+    max_correction_rad: float = 0.35
+
+    # -- loops and relocalisation ------------------------------------------------------------
+    loop_submap_radius_m: float = 0.6
+    """Loop verification registers against old neural points within this distance of the
+    candidate keyframe's camera (the part of the old map the current view can see: the range)."""
+    loop_min_valid_ratio: float = 0.3
+    """Share of the scan that must find the old map (PIN-SLAM accepts 0.15 for loops; the old
+    submap covers only what the candidate saw, so this is lower than for tracking)."""
+    loop_max_residual_m: float = 0.001
+    relocalise_kernel_scale: float = 4.0
+    """After ``lost`` the first tries use a wider residual kernel (this times ``kernel_m``)."""
+
+    # -- mesh --------------------------------------------------------------------------------
+    mesh_resolution_m: float = 0.002
+    """Marching-cubes grid step (half a voxel)."""
+    mesh_min_neighbours: int = 5
+    """Grid nodes with fewer neural points among their k nearest are not meshed."""
+
+    device: str = "auto"
+    """'auto' picks CUDA when ``torch.cuda.is_available()``, else CPU; or 'cpu', 'cuda', 'cuda:1'."""
+    cpu_threads: int = 1
+    """torch intra-op threads on the CPU (0: leave torch's default). One is fastest for these
+    small tensors (see ``device.py``)."""
+    seed: int = 0
+
+    def validate(self) -> None:
+        positive = ("voxel_m", "input_voxel_m", "surface_range_m", "behind_m", "sigma_m",
+                    "source_voxel_m", "kernel_m", "kernel_grad", "point_sigma_m",
+                    "prior_sigma_translation_m", "prior_sigma_rotation_rad", "local_radius_m",
+                    "local_travel_m", "max_residual_m", "mesh_resolution_m", "learning_rate")
+        for name in positive:
+            if not getattr(self, name) > 0:
+                raise ConfigError(f"pin.{name} must be positive, got {getattr(self, name)}")
+        if self.feature_dim < 1 or self.hidden_dim < 1 or not 1 <= self.knn <= 27:
+            raise ConfigError("pin needs feature_dim >= 1, hidden_dim >= 1 and 1 <= knn <= 27")
+        if not 1 <= self.min_neighbours <= self.knn:
+            raise ConfigError("pin.min_neighbours must be within 1..knn")
+        if self.surface_samples < 1 or self.iterations < 0 or self.batch_size < 16:
+            raise ConfigError("pin needs surface_samples >= 1, iterations >= 0, batch_size >= 16")
+        if not 0 < self.free_begin_ratio < 1 or not 0 <= self.new_sample_fraction <= 1:
+            raise ConfigError("pin.free_begin_ratio must be in (0, 1), new_sample_fraction in [0, 1]")
+        if self.max_iterations < 1 or not 0 < self.min_grad_norm < 1 < self.max_grad_norm:
+            raise ConfigError("pin needs max_iterations >= 1 and min_grad_norm < 1 < max_grad_norm")
+
+
+# Ratios of each length to the voxel (the d405 values divided by 4 mm), used by ``scaled``.
+_LENGTH_RATIOS = {
+    "input_voxel_m": 0.4, "surface_range_m": 0.6, "behind_m": 2.0, "sigma_m": 0.2,
+    "source_voxel_m": 1.25, "kernel_m": 0.375, "point_sigma_m": 0.25, "max_residual_m": 0.3,
+    "mesh_resolution_m": 0.5, "prior_sigma_translation_m": 2.5,
+}
+
+
+def scaled(voxel_m: float, **overrides: Any) -> PinConfig:
+    """A config whose lengths keep the d405 ratios to ``voxel_m`` (ranges, windows: give them)."""
+    values = {name: ratio * voxel_m for name, ratio in _LENGTH_RATIOS.items()}
+    values["voxel_m"] = voxel_m
+    values["converge_translation_m"] = 0.005 * voxel_m
+    values.update(overrides)
+    return PinConfig(**values)
+
+
+def d405_pin_config() -> PinConfig:
+    """The robot's settings (the dataclass defaults): D405 at 7-50 cm."""
+    return PinConfig()
+
+
+def room_pin_config() -> PinConfig:
+    """Room scale (1-3 m): everything x10, windows and jump limits for a hand-held camera."""
+    return scaled(0.04, local_radius_m=5.0, local_travel_m=3.0, loop_submap_radius_m=5.0,
+                  max_correction_m=0.3, max_correction_rad=0.5, loop_max_residual_m=0.01,
+                  prior_sigma_translation_m=0.1, prior_sigma_rotation_rad=0.1)
+
+
+PIN_PRESETS = {"d405": d405_pin_config, "room": room_pin_config}
+
+
+def pin_config_for(preset: str, options: Mapping[str, Any] | None = None) -> PinConfig:
+    """The preset's ``PinConfig`` with ``options`` (``SlamConfig.backend_options``) applied.
+
+    Options may be given flat (``{"voxel_m": 0.005}``) or under a ``"pin"`` key. Text values
+    (from environment variables or ``--set``) are parsed by the field's type. Raises
+    ``ConfigError`` on unknown fields or bad values."""
+    try:
+        base = PIN_PRESETS[preset]()
+    except KeyError:
+        raise ConfigError(f"no PIN settings for preset {preset!r}; known: {', '.join(PIN_PRESETS)}") from None
+    opts = dict(options or {})
+    if isinstance(opts.get("pin"), Mapping):
+        opts = {**{k: v for k, v in opts.items() if k != "pin"}, **opts["pin"]}
+    known = {f.name: f for f in fields(PinConfig)}
+    changes: dict[str, Any] = {}
+    for key, value in opts.items():
+        if key not in known:
+            raise ConfigError(f"unknown pin backend option {key!r}; known: {', '.join(sorted(known))}")
+        default = getattr(base, key)
+        try:
+            if isinstance(default, bool):
+                value = value if isinstance(value, bool) else str(value).strip().lower() in ("1", "true", "yes", "on")
+            elif isinstance(default, int):
+                value = int(value)
+            elif isinstance(default, float):
+                value = float(value)
+            else:
+                value = str(value)
+        except (TypeError, ValueError) as exc:
+            raise ConfigError(f"pin option {key}: cannot use {value!r}: {exc}") from None
+        changes[key] = value
+    cfg = replace(base, **changes)
+    cfg.validate()
+    return cfg

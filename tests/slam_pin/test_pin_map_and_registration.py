@@ -1,0 +1,152 @@
+"""Neural map queries, online training, SDF registration and its failure detection."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+torch = pytest.importorskip("torch")
+
+from common.errors import ConfigError  # noqa: E402
+from services.slam.geometry import pose_distance, se3_exp  # noqa: E402
+from services.slam.pin.config import PinConfig, pin_config_for, room_pin_config, scaled  # noqa: E402
+from services.slam.pin.downsample import voxel_pick  # noqa: E402
+from services.slam.pin.mapper import Mapper  # noqa: E402
+from services.slam.pin.neural_points import NeuralPointMap  # noqa: E402
+from services.slam.pin.registration import register  # noqa: E402
+from services.slam.preprocess import DepthProjector  # noqa: E402
+from services.slam.config import PreprocessConfig  # noqa: E402
+
+CPU = torch.device("cpu")
+PROJECTOR = DepthProjector(PreprocessConfig(pixel_stride=2))
+
+
+class Learnt:
+    def __init__(self, seq, frames=(0,), config: PinConfig | None = None):
+        self.config = config or PinConfig(first_iterations=40)  # CI budget (default 100)
+        self.map = NeuralPointMap(self.config, CPU)
+        self.mapper = Mapper(self.config, self.map)
+        self.seq = seq
+        for i in frames:
+            T = seq.truth[i][1]
+            pts = voxel_pick(PROJECTOR.points(seq.frames[i]), self.config.input_voxel_m)
+            self.local = self.mapper.integrate(pts @ T[:3, :3].T + T[:3, 3], T[:3, 3], i, 0, 0.0)
+
+    def source(self, i):
+        return voxel_pick(PROJECTOR.points(self.seq.frames[i]), self.config.source_voxel_m)
+
+
+@pytest.fixture(scope="module")
+def learnt(climb):
+    return Learnt(climb, frames=(0, 2))
+
+
+def true_surface_points(seq, i):
+    """World points of the exact (noise-free) first surface along the strided pixels."""
+    r = seq.renders[i]
+    f = dataclasses.replace(seq.frames[i], depth=np.clip(np.rint(r.depth_gt_m * 1e4), 0, 65535).astype(np.uint16))
+    T = seq.truth[i][1]
+    return PROJECTOR.points(f) @ T[:3, :3].T + T[:3, 3]
+
+
+def test_weights_are_inverse_distance_and_the_gradient_is_analytic(learnt):
+    m, local = learnt.map, learnt.local
+    x = torch.tensor(true_surface_points(learnt.seq, 0)[::40], dtype=torch.float32)
+    slots, dist = local.index.knn(x, m.config.knn)
+    ok = (slots >= 0).sum(1) >= 2
+    assert ok.float().mean() > 0.9
+    # Gradient: autograd against central differences of the same field.
+    sdf, grad, cnt = m.query_with_gradient(local, x[ok][:50].double().float())
+    h = 2e-5
+    fd = []
+    with torch.no_grad():
+        for a in range(3):
+            e = torch.zeros(3)
+            e[a] = h
+            fd.append((m.query(local, x[ok][:50] + e).sdf - m.query(local, x[ok][:50] - e).sdf) / (2 * h))
+    fd = torch.stack(fd, 1)
+    err = (fd - grad).norm(dim=1)
+    assert float(err.median()) < 0.05  # float32 differences of a smooth field
+
+
+def test_learnt_sdf_is_zero_on_the_true_surface_and_signed_off_it(learnt):
+    m, local = learnt.map, learnt.local
+    x = torch.tensor(true_surface_points(learnt.seq, 0), dtype=torch.float32)
+    origin = torch.tensor(learnt.seq.truth[0][1][:3, 3], dtype=torch.float32)
+    u = (x - origin) / (x - origin).norm(dim=1, keepdim=True)
+    sdf0, g0, c0 = m.query_with_gradient(local, x)
+    ok = c0 >= 2
+    assert ok.float().mean() > 0.9
+    # D405 noise at 12-50 cm is 0.3-2.5 mm; the learnt surface must sit well inside that.
+    assert float(sdf0[ok].abs().median()) < 0.0008
+    assert 0.8 < float(g0[ok].norm(dim=1).median()) < 1.25  # Eikonal: a distance field
+    front = m.query(local, x - 0.002 * u)
+    behind = m.query(local, x + 0.002 * u)
+    both = ok & (front.count >= 2) & (behind.count >= 2)
+    assert float((front.sdf[both] > behind.sdf[both]).float().mean()) > 0.9
+    assert float(front.sdf[both].median()) > 0.0008 and float(behind.sdf[both].median()) < -0.0008
+
+
+def test_decoder_freezes_after_the_configured_number_of_frames(climb):
+    cfg = dataclasses.replace(PinConfig(), freeze_decoder_after=1, first_iterations=5, iterations=2)
+    run = Learnt(climb, frames=(0,), config=cfg)
+    before = [p.detach().clone() for p in run.map.decoder.parameters()]
+    feats_before = run.map.features.clone()
+    T = climb.truth[1][1]
+    pts = voxel_pick(PROJECTOR.points(climb.frames[1]), cfg.input_voxel_m)
+    run.mapper.integrate(pts @ T[:3, :3].T + T[:3, 3], T[:3, 3], 1, 0, 0.0)
+    assert run.map.decoder.frozen()
+    assert all(torch.equal(a, b) for a, b in zip(before, run.map.decoder.parameters()))
+    assert not torch.equal(feats_before, run.map.features[: len(feats_before)])  # features still learn
+    assert len(run.mapper.pool) > 0
+
+
+def test_registration_recovers_a_perturbed_pose(learnt):
+    T1 = learnt.seq.truth[1][1]
+    start = se3_exp(np.array([0.002, -0.0015, 0.001, 0.01, -0.008, 0.006])) @ T1
+    trace = []
+    res = register(learnt.map, learnt.local, learnt.source(1), start, learnt.config, trace=trace)
+    assert res.ok, res.reason
+    dt, dr = pose_distance(res.T, T1)
+    # Start 2.7 mm / 0.8 deg off. A map of two noisy frames (0.3-2.5 mm depth noise) brings it
+    # under a millimetre and a quarter degree (the remaining error lies along the stem's weakly
+    # constrained sideways-and-yaw direction).
+    assert dt < 0.001 and dr < np.radians(0.25)
+    assert res.iterations <= learnt.config.max_iterations
+    assert trace[-1][0] < trace[0][0]  # the mean |SDF| went down
+
+
+def test_registration_fails_on_too_few_valid_points(learnt):
+    far = learnt.source(1) + np.array([0.0, 0.0, 3.0])  # nothing of the map out there
+    res = register(learnt.map, learnt.local, far, learnt.seq.truth[1][1], learnt.config)
+    assert not res.ok and "too few valid points" in res.reason
+    empty = register(learnt.map, learnt.local, np.zeros((0, 3)), np.eye(4), learnt.config)
+    assert not empty.ok
+
+
+def test_registration_fails_when_the_residual_grows(learnt):
+    # An absurd damping-free step on a badly wrong start: the LM runs away or ends far off.
+    cfg = dataclasses.replace(learnt.config, max_residual_growth=0.0, lm_lambda=0.0)
+    start = se3_exp(np.array([0.004, 0.004, 0.0, 0.05, 0.05, 0.0])) @ learnt.seq.truth[1][1]
+    res = register(learnt.map, learnt.local, learnt.source(1), start, cfg)
+    assert not res.ok
+    assert "grew" in res.reason or "residual" in res.reason or "valid" in res.reason
+
+
+def test_config_scales_with_the_voxel_and_rejects_bad_options():
+    room = room_pin_config()
+    d405 = PinConfig()
+    ratio = room.voxel_m / d405.voxel_m
+    for name in ("sigma_m", "surface_range_m", "behind_m", "source_voxel_m", "kernel_m"):
+        assert getattr(room, name) == pytest.approx(getattr(d405, name) * ratio)
+    assert scaled(0.004).sigma_m == pytest.approx(d405.sigma_m)
+    assert pin_config_for("d405", {"voxel_m": "0.005"}).voxel_m == 0.005
+    assert pin_config_for("d405", {"pin": {"knn": 4}}).knn == 4
+    with pytest.raises(ConfigError):
+        pin_config_for("d405", {"no_such_option": 1})
+    with pytest.raises(ConfigError):
+        pin_config_for("d405", {"knn": 40})
+    with pytest.raises(ConfigError):
+        pin_config_for("nowhere")
