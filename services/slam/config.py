@@ -1,0 +1,244 @@
+"""SLAM service configuration: one dataclass per concern, two presets, resolved in one place.
+
+Every length is in metres and scales with the sensing range. The default preset (``d405``) is
+for the RealSense D405 at 7-50 cm on a plant stem; ``room`` is the same pipeline with every length
+scaled for 1-3 m indoor data (the living-room sequence, TUM RGB-D). Resolution order (see
+``resolve_config``): preset, then a TOML/JSON file, then ``STEMBOT_SLAM_<FIELD>`` /
+``STEMBOT_SLAM_<SECTION>__<FIELD>`` variables, then ``--set section.field=value``.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass, field
+from typing import Any, Callable, Mapping
+
+from common.config import load_config
+from common.errors import ConfigError
+
+ENV_PREFIX = "STEMBOT_SLAM_"
+
+
+@dataclass(frozen=True)
+class PreprocessConfig:
+    """Depth image -> point cloud."""
+
+    min_range_m: float = 0.07
+    """Closer depth is dropped: the D405's stereo matching is unreliable below ~7 cm."""
+    max_range_m: float = 0.50
+    """Farther depth is dropped: D405 depth error grows with z^2 (~1 % at 50 cm) and background
+    beyond the plant (walls) would dominate the point count."""
+    pixel_stride: int = 2
+    """Back-project every n-th pixel in both directions. At 424x240 a stride of 2 still leaves
+    ~4 samples per 4 mm voxel at 20 cm, so the voxel grid, not the stride, sets the density."""
+    voxel_m: float = 0.004
+    """Voxel size of the registration source cloud: about a quarter of the thinnest stem diameter
+    (7 mm stems keep >= 2 voxels across) and above the D405's ~1 mm depth noise at 20 cm."""
+    max_source_points: int = 3000
+    """Cap on the registration source (a fixed-seed uniform subset above it): a close leaf can fill
+    the view with >5000 voxels, which costs time without adding constraint."""
+    map_voxel_m: float = 0.0025
+    """Voxel size of keyframe clouds (the model registered against): finer than the source so each
+    source point finds a neighbour on the surface, not a voxel centre up to half a voxel off."""
+
+
+@dataclass(frozen=True)
+class RegistrationConfig:
+    """Frame-to-model Gauss-Newton registration (point-to-plane or GICP) with a robust kernel."""
+
+    method: str = "point_to_plane"
+    """'point_to_plane' (residual along the model normal) or 'gicp' (plane-to-plane, Mahalanobis)."""
+    max_iterations: int = 15
+    max_correspondence_m: float = 0.012
+    """Correspondences farther than this are rejected. At 30 frames/s the robot moves < 1 mm per
+    frame, so the prediction is rarely more than a few mm off; 12 mm is three source voxels."""
+    kernel_m: float = 0.003
+    """Geman-McClure scale: residuals much larger than this get little weight (outliers, leaf
+    edges with mixed pixels). About the D405 depth noise plus half a voxel."""
+    point_sigma_m: float = 0.001
+    """Nominal per-point residual standard deviation; weighs the data against the motion prior."""
+    prior_sigma_translation_m: float = 0.01
+    """Constant-velocity prior: standard deviation of the per-frame translation prediction error.
+    Weak against thousands of points, but it holds the directions the geometry leaves free."""
+    prior_sigma_rotation_rad: float = 0.05
+    converge_translation_m: float = 5e-5
+    """Stop when a step moves less than this (and less than ``converge_rotation_rad``): 0.05 mm
+    is a twentieth of the D405's depth noise at 20 cm; smaller steps only chase noise (halves
+    the iterations at equal or better ATE on the simulated climbs)."""
+    converge_rotation_rad: float = 5e-4
+    normal_neighbours: int = 10
+    """Neighbours for normal / covariance estimation of the model."""
+    num_threads: int = 1
+
+
+@dataclass(frozen=True)
+class TrackingConfig:
+    """When a registration is not trusted (state ``lost``)."""
+
+    min_inliers: int = 150
+    min_inlier_ratio: float = 0.35
+    """Fraction of source points with a correspondence; below this the frame mostly sees
+    something the model does not contain (or the pose is far off)."""
+    residual_jump: float = 3.0
+    """Lost when the residual exceeds this many times its running average."""
+    residual_max_m: float = 0.004
+    """Absolute residual ceiling (robust RMS): a good D405 registration is ~1-2 mm."""
+    degeneracy_min_eigenvalue: float = 0.003
+    """Floor on the smallest eigenvalue of the normalised point-to-plane Hessian (information per
+    point in the worst-observed direction, ``registration.degeneracy``). A bare cylinder leaves
+    translation along and rotation about its axis unconstrained: ~0.002 with D405 noise, and the
+    simulated 20 mm bench stem scores 0.0003-0.0027; plant views score 0.05-0.2 and the ficus's
+    bare trunk with a leaf in range 0.004-0.07. 0.003 separates the two."""
+    max_correction_m: float = 0.03
+    """A registration that moves the pose farther than this from the constant-velocity prediction
+    is a jump, not motion (the robot moves ~1 mm per frame)."""
+    max_correction_rad: float = 0.35
+
+
+@dataclass(frozen=True)
+class KeyframeConfig:
+    """Keyframes and the local map made of them."""
+
+    translation_m: float = 0.015
+    """New keyframe after this much motion: ~5 % of the working range, so consecutive keyframes
+    overlap by > 80 % at 20-30 cm."""
+    rotation_rad: float = 0.17
+    """... or after this much rotation (10 deg, ~1/8 of the D405's 87 deg field of view)."""
+    local_map_keyframes: int = 8
+    """The model is the union of the newest keyframes (a sliding window)."""
+
+
+@dataclass(frozen=True)
+class LoopConfig:
+    """Loop closure: candidate by proximity, verification by registration, pose-graph optimisation."""
+
+    enabled: bool = True
+    radius_m: float = 0.04
+    """Candidate keyframes lie within this distance of the new keyframe (after drift)."""
+    max_angle_rad: float = 0.8
+    """... and look in a direction within this angle (the views must overlap)."""
+    min_keyframe_gap: int = 10
+    """Only keyframes at least this many keyframes older: newer ones are in the local map."""
+    max_candidates: int = 2
+    min_inlier_ratio: float = 0.5
+    max_residual_m: float = 0.003
+    max_correction_m: float = 0.04
+    submap_keyframes: int = 2
+    """Candidate's neighbours on each side merged into the verification target."""
+    odometry_sigma_translation_m: float = 0.002
+    """Pose-graph weights: odometry edges between keyframes ..."""
+    odometry_sigma_rotation_rad: float = 0.01
+    loop_sigma_translation_m: float = 0.001
+    """... and loop edges, tighter: registered against an overlapping keyframe, not chained."""
+    loop_sigma_rotation_rad: float = 0.005
+    optimiser_iterations: int = 10
+
+
+@dataclass(frozen=True)
+class RelocalisationConfig:
+    """Recovery after ``lost``: register against stored keyframes."""
+
+    candidates: int = 4
+    """Keyframes tried per frame: the last trusted one and those nearest to the last trusted pose."""
+    max_correspondence_m: tuple[float, ...] = (0.04, 0.02, 0.01)
+    """Coarse-to-fine gates: the pose may be centimetres off after a lost stretch."""
+    min_inlier_ratio: float = 0.5
+    max_residual_m: float = 0.003
+
+
+@dataclass(frozen=True)
+class SlamConfig:
+    """Everything the SLAM service needs. ``backend`` picks an entry of ``backend.BACKENDS``."""
+
+    backend: str = "fast"
+    preset: str = "d405"
+    """Name of the preset the sections started from (``d405`` or ``room``); informational."""
+    preprocess: PreprocessConfig = field(default_factory=PreprocessConfig)
+    registration: RegistrationConfig = field(default_factory=RegistrationConfig)
+    tracking: TrackingConfig = field(default_factory=TrackingConfig)
+    keyframes: KeyframeConfig = field(default_factory=KeyframeConfig)
+    loop: LoopConfig = field(default_factory=LoopConfig)
+    relocalisation: RelocalisationConfig = field(default_factory=RelocalisationConfig)
+    backend_options: dict[str, Any] = field(default_factory=dict)
+    """Settings of a backend whose config lives in its own package (``pin``: ``services/slam/pin``)."""
+    initial_pose: tuple[float, ...] = ()
+    """World pose of the first tracked camera frame: 16 numbers, row-major 4x4 (empty: identity,
+    so the world frame is the first camera frame). The simulator's start pose goes here when
+    SLAM poses should share the simulator's world frame (plant base at the origin, z up)."""
+
+    def validate(self) -> None:
+        validate(self)
+
+
+def d405_config() -> SlamConfig:
+    """The robot's configuration: D405 at 7-50 cm on a plant stem (the dataclass defaults)."""
+    return SlamConfig()
+
+
+def room_config() -> SlamConfig:
+    """Room-scale configuration (1-3 m indoor RGB-D such as ICL-NUIM living room, TUM RGB-D).
+
+    Lengths are the D405 ones scaled by ~10 (the range grows from ~0.25 m to ~2.5 m); the
+    motion prior and keyframe spacing are scaled likewise because a hand-held camera moves
+    centimetres, not millimetres, per frame.
+    """
+    return SlamConfig(
+        preset="room",
+        preprocess=PreprocessConfig(min_range_m=0.3, max_range_m=4.0, pixel_stride=2,
+                                    voxel_m=0.04, map_voxel_m=0.025, max_source_points=3000),
+        registration=RegistrationConfig(max_correspondence_m=0.12, kernel_m=0.03,
+                                        point_sigma_m=0.01, prior_sigma_translation_m=0.1,
+                                        prior_sigma_rotation_rad=0.1, converge_translation_m=5e-4),
+        tracking=TrackingConfig(residual_max_m=0.04, max_correction_m=0.3, max_correction_rad=0.5),
+        keyframes=KeyframeConfig(translation_m=0.15, rotation_rad=0.2),
+        loop=LoopConfig(radius_m=0.4, max_residual_m=0.03, max_correction_m=0.4,
+                        odometry_sigma_translation_m=0.02, loop_sigma_translation_m=0.01),
+        relocalisation=RelocalisationConfig(max_correspondence_m=(0.4, 0.2, 0.1),
+                                            max_residual_m=0.03),
+    )
+
+
+PRESETS: dict[str, Callable[[], SlamConfig]] = {"d405": d405_config, "room": room_config}
+
+
+def preset_config(name: str) -> SlamConfig:
+    """The named preset ('d405' or 'room')."""
+    try:
+        return PRESETS[name]()
+    except KeyError:
+        raise ConfigError(f"unknown SLAM preset {name!r}; known: {', '.join(PRESETS)}") from None
+
+
+def resolve_config(preset: str | None = None, file: str | None = None,
+                   overrides: Mapping[str, Any] | None = None,
+                   env: Mapping[str, str] | None = None) -> SlamConfig:
+    """Preset, then a TOML/JSON file, then ``STEMBOT_SLAM_*`` variables, then ``overrides``
+    (dotted keys, ``{"preprocess.voxel_m": "0.005"}``), via ``common.config.load_config``.
+    ``STEMBOT_SLAM_PRESET`` in the environment picks the preset when ``preset`` is not given."""
+    env = os.environ if env is None else env
+    name = preset or env.get("STEMBOT_SLAM_PRESET") or "d405"
+    env = {k: v for k, v in env.items() if k != "STEMBOT_SLAM_PRESET"}
+    return load_config(SlamConfig, file=file, env_prefix=ENV_PREFIX, overrides=overrides,
+                       env=env, base=preset_config(name))
+
+
+def validate(cfg: SlamConfig) -> None:
+    """Raise ``ConfigError`` on values no backend can work with."""
+    p = cfg.preprocess
+    if not 0 <= p.min_range_m < p.max_range_m:
+        raise ConfigError(f"need 0 <= min_range_m < max_range_m, got {p.min_range_m}, {p.max_range_m}")
+    if p.pixel_stride < 1 or p.voxel_m <= 0 or p.map_voxel_m <= 0:
+        raise ConfigError("pixel_stride must be >= 1 and voxel sizes positive")
+    r = cfg.registration
+    if r.method not in ("point_to_plane", "gicp"):
+        raise ConfigError(f"registration.method must be 'point_to_plane' or 'gicp', got {r.method!r}")
+    if r.max_iterations < 1 or r.max_correspondence_m <= 0 or r.kernel_m <= 0 or r.point_sigma_m <= 0:
+        raise ConfigError("registration needs max_iterations >= 1 and positive lengths")
+    if cfg.keyframes.local_map_keyframes < 1:
+        raise ConfigError("keyframes.local_map_keyframes must be >= 1")
+    if not cfg.relocalisation.max_correspondence_m:
+        raise ConfigError("relocalisation.max_correspondence_m needs at least one gate")
+    if cfg.initial_pose and (len(cfg.initial_pose) != 16 or abs(cfg.initial_pose[15] - 1.0) > 1e-9):
+        raise ConfigError("initial_pose must be 16 numbers of a 4x4 rigid transform (row-major)")
+    if cfg.preset not in PRESETS:
+        raise ConfigError(f"unknown SLAM preset {cfg.preset!r}; known: {', '.join(PRESETS)}")

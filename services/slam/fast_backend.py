@@ -1,0 +1,201 @@
+"""The fast geometric backend: frame-to-model robust registration, keyframes, loops, relocalisation.
+
+Per frame (``FastBackend.process``):
+
+1. depth -> camera-frame points (range limits, stride), voxel-filtered to the registration size;
+2. predict the pose with a constant-velocity model (twist per second, so dropped frames are
+   bridged by the elapsed time, not by frame count);
+3. register against the local map (the union of the newest keyframes) by robust Gauss-Newton with
+   the prediction as a weak prior;
+4. judge the result (``tracking.TrackingMonitor``): ``lost`` leaves the map untouched and holds the
+   last trusted pose; following frames try to relocalise against stored keyframes;
+5. after enough motion the frame becomes a keyframe: the local map is rebuilt and loop closure
+   runs (``loop_closure.LoopCloser``), which may correct every keyframe pose.
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+
+from services.slam.backend import (
+    DepthFrameLike,
+    FrameError,
+    KeyframePose,
+    PoseEstimate,
+    TrackingState,
+    TrajectoryUpdate,
+    check_frame,
+)
+from services.slam.config import SlamConfig, validate
+from services.slam.geometry import inv, orthonormalise, pose_distance, se3_exp, se3_log
+from services.slam.keyframes import KeyframeStore
+from services.slam.loop_closure import LoopCloser
+from services.slam.preprocess import DepthProjector, voxel_downsample
+from services.slam.registration import RegistrationResult, register
+from services.slam.tracking import TrackingMonitor
+
+
+class FastBackend:
+    """CPU backend for D405-range depth (see the module docstring). Implements ``SlamBackend``."""
+
+    name = "fast"
+
+    def __init__(self, config: SlamConfig | None = None,
+                 initial_pose: np.ndarray | None = None) -> None:
+        self.config = config or SlamConfig()
+        validate(self.config)
+        c = self.config
+        if initial_pose is None:
+            initial_pose = np.array(c.initial_pose, float).reshape(4, 4) if c.initial_pose else np.eye(4)
+        self.initial_pose = orthonormalise(np.asarray(initial_pose, float))
+        self.projector = DepthProjector(c.preprocess, c.registration.num_threads)
+        self.monitor = TrackingMonitor(c.tracking)
+        # Relocalisation trusts geometry only: the prediction is stale after a lost stretch.
+        self._reloc_registration = replace(c.registration, prior_sigma_translation_m=1e3,
+                                           prior_sigma_rotation_rad=1e3)
+        self.reset()
+
+    # -- SlamBackend -------------------------------------------------------------------------
+
+    def reset(self) -> None:
+        c = self.config
+        self.store = KeyframeStore(c.keyframes.local_map_keyframes, c.preprocess.map_voxel_m,
+                                   c.registration.normal_neighbours, c.registration.num_threads,
+                                   covariances=c.registration.method == "gicp")
+        self.loops = LoopCloser(c.loop, c.registration, c.tracking)
+        self.monitor.reset()
+        self._T = self.initial_pose.copy()  # last trusted pose
+        self._velocity = np.zeros(6)  # twist per second, camera frame
+        self._last_stamp: int | None = None
+        self._last_tracked_stamp: int | None = None
+        self._lost = False
+        self._ref: int | None = None  # reference keyframe of the current frame
+        self._frames: list[tuple[int, int, int, np.ndarray]] = []  # seq, stamp, kf id, T_kf_frame
+        self._update: TrajectoryUpdate | None = None
+
+    def trajectory_updates(self) -> TrajectoryUpdate | None:
+        update, self._update = self._update, None
+        return update
+
+    def keyframes(self) -> list[KeyframePose]:
+        return [KeyframePose(kf.id, kf.seq, kf.stamp_ns, kf.T_world.copy()) for kf in self.store.frames]
+
+    def trajectory(self) -> list[tuple[int, int, np.ndarray]]:
+        return [(seq, stamp, self.store[kf].T_world @ T_rel) for seq, stamp, kf, T_rel in self._frames]
+
+    def process(self, frame: DepthFrameLike) -> PoseEstimate:
+        check_frame(frame)
+        stamp = int(frame.stamp_ns)
+        if self._last_stamp is not None and stamp <= self._last_stamp:
+            raise FrameError(f"frame stamp {stamp} is not after the previous one {self._last_stamp}")
+        c = self.config
+        points = self.projector.points(frame)
+        source = voxel_downsample(points, c.preprocess.voxel_m, c.registration.num_threads)
+        if len(source) > c.preprocess.max_source_points:
+            pick = np.random.default_rng(int(frame.seq)).choice(len(source), c.preprocess.max_source_points,
+                                                     replace=False)
+            source = source[np.sort(pick)]
+        self._last_stamp = stamp
+        seq = int(frame.seq)
+
+        if len(self.store) == 0:
+            return self._initialise(seq, stamp, points, source)
+        if self._lost:
+            return self._relocalise(seq, stamp, points, source)
+
+        dt = (stamp - (self._last_tracked_stamp or stamp)) * 1e-9
+        T_pred = self._T @ se3_exp(self._velocity * dt)
+        result = register(source, self.store.local_model(), T_pred, c.registration)
+        verdict = self.monitor.check(result, T_pred, residual_floor=0.5 * c.registration.kernel_m)
+        if not verdict.ok:
+            self._lost = True
+            self._velocity = np.zeros(6)
+            return self._estimate(seq, stamp, self._T, TrackingState.LOST, result, reason=verdict.reason)
+        return self._accept(seq, stamp, points, source, result, TrackingState.OK)
+
+    # -- steps ---------------------------------------------------------------------------------
+
+    def _initialise(self, seq: int, stamp: int, points: np.ndarray, source: np.ndarray) -> PoseEstimate:
+        if len(source) < self.config.tracking.min_inliers:
+            # Nothing to build a map from (lens covered, everything out of range): wait.
+            return PoseEstimate(seq, stamp, self._T.copy(), TrackingState.LOST, 0, 0.0,
+                                reason=f"too few points to start a map ({len(source)})")
+        kf = self.store.add(seq, stamp, self._T, points, source)
+        self._ref = kf.id
+        self._last_tracked_stamp = stamp
+        self._frames.append((seq, stamp, kf.id, np.eye(4)))
+        return PoseEstimate(seq, stamp, self._T.copy(), TrackingState.OK, 0, 0.0, keyframe=True)
+
+    def _accept(self, seq: int, stamp: int, points: np.ndarray, source: np.ndarray,
+                result: RegistrationResult, state: TrackingState) -> PoseEstimate:
+        c = self.config
+        T = orthonormalise(result.T)
+        if self._last_tracked_stamp is not None and state is TrackingState.OK:
+            dt = (stamp - self._last_tracked_stamp) * 1e-9
+            if dt > 0:
+                self._velocity = se3_log(inv(self._T) @ T) / dt
+        self.monitor.accept(result)
+        self._T = T
+        self._last_tracked_stamp = stamp
+        assert self._ref is not None
+        ref = self.store[self._ref]
+        dtrans, drot = pose_distance(ref.T_world, T)
+        is_kf = state is TrackingState.RELOCALISED or (
+            dtrans > c.keyframes.translation_m or drot > c.keyframes.rotation_rad)
+        loop_closed = False
+        if is_kf:
+            kf = self.store.add(seq, stamp, T, points, source)
+            self.loops.add_odometry(self.store, self._ref, kf.id)
+            self._ref = kf.id
+            loops = self.loops.try_close(self.store, kf.id)
+            if loops:
+                loop_closed = True
+                self._T = self.store[kf.id].T_world.copy()
+                self._update = TrajectoryUpdate(stamp, self.keyframes(), list(self.loops.loops))
+        ref = self.store[self._ref]
+        self._frames.append((seq, stamp, ref.id, inv(ref.T_world) @ self._T))
+        return self._estimate(seq, stamp, self._T, state, result, keyframe=is_kf,
+                              loop_closed=loop_closed)
+
+    def _relocalise(self, seq: int, stamp: int, points: np.ndarray, source: np.ndarray) -> PoseEstimate:
+        """Register the frame against stored keyframes; resume tracking on the first that verifies."""
+        c = self.config
+        r = c.relocalisation
+        ids = [self._ref] if self._ref is not None else []
+        ids += [i for i in self.store.nearest(self._T, r.candidates) if i not in ids]
+        best: RegistrationResult | None = None
+        for kf_id in ids[: r.candidates]:
+            kf = self.store[kf_id]
+            model = self.store.submap(kf_id, 1)
+            T_rel = inv(kf.T_world) @ self._T
+            result = None
+            for gate in r.max_correspondence_m:
+                result = register(source, model, T_rel, self._reloc_registration,
+                                  max_correspondence_m=gate)
+                T_rel = result.T
+            assert result is not None
+            if (result.inlier_ratio >= r.min_inlier_ratio and result.residual <= r.max_residual_m
+                    and result.min_eigenvalue >= c.tracking.degeneracy_min_eigenvalue
+                    and result.inliers >= c.tracking.min_inliers):
+                world = replace(result, T=kf.T_world @ result.T)
+                self._lost = False
+                self._ref = kf_id
+                self._velocity = np.zeros(6)
+                # The local map restarts from the keyframes around the one we relocalised on.
+                w = c.keyframes.local_map_keyframes
+                self.store.set_window(list(range(max(0, kf_id - w + 2), kf_id + 1)))
+                return self._accept(seq, stamp, points, source, world, TrackingState.RELOCALISED)
+            if best is None or result.inliers > best.inliers:
+                best = result
+        empty = RegistrationResult(self._T, 0, 0.0, float("inf"), 0.0, 0, False)
+        return self._estimate(seq, stamp, self._T, TrackingState.LOST, best or empty,
+                              reason="relocalisation failed")
+
+    def _estimate(self, seq: int, stamp: int, T: np.ndarray, state: TrackingState,
+                  result: RegistrationResult, keyframe: bool = False, loop_closed: bool = False,
+                  reason: str = "") -> PoseEstimate:
+        residual = float(result.residual) if np.isfinite(result.residual) else -1.0
+        return PoseEstimate(seq, stamp, T.copy(), state, int(result.inliers), residual,
+                            conditioning=float(result.min_eigenvalue), keyframe=keyframe, loop_closed=loop_closed, reason=reason)

@@ -1,0 +1,136 @@
+"""Offline frame sources for ``slam run`` and ``bench/slam.py``: ``tum:DIR``, ``mcap:FILE``, ``sim:PLANT``.
+
+Each source yields depth frames (``DepthFrameLike``) in time order and, where it has one, the
+ground-truth trajectory. This module does file I/O and may import the simulator; the node never
+uses it (the node reads ``camera/rgbd``).
+
+- ``tum:DIR``: a TUM RGB-D folder or the Open3D reconstruction layout (``tum_reader``).
+- ``mcap:FILE``: a recording; frames are ``camera/rgbd`` messages (``common.messages.Frame``),
+  ground truth is ``sim/truth`` if the recording has it (the simulator publishes it).
+- ``sim:PLANT[:SEED]``: a simulated climb (``sim.sequence.climb_sequence``) with the D405 noise
+  model; ground truth is the simulator's camera pose.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any, Callable, Iterator
+
+import numpy as np
+
+from services.slam.backend import DepthFrameLike, SlamError
+
+
+class SourceError(SlamError):
+    """A source spec is malformed or the source cannot be opened."""
+
+
+@dataclass
+class FrameSource:
+    """Frames of one sequence, with optional ground truth ``(stamp_ns, T_world_camera)``."""
+
+    name: str
+    frames: Callable[[], Iterator[DepthFrameLike]]
+    ground_truth: list[tuple[int, np.ndarray]] | None
+    preset: str  # the config preset that suits this data ('d405' or 'room')
+    info: dict[str, Any] = field(default_factory=dict)
+
+
+def open_source(spec: str, **kwargs: Any) -> FrameSource:
+    """Open ``tum:DIR``, ``mcap:FILE`` or ``sim:PLANT[:SEED]``. Raises ``SourceError``."""
+    kind, sep, arg = spec.partition(":")
+    if not sep or not arg:
+        raise SourceError(f"source {spec!r} must be tum:DIR, mcap:FILE or sim:PLANT[:SEED]")
+    if kind == "tum":
+        return tum_source(arg, **kwargs)
+    if kind == "mcap":
+        return mcap_source(arg)
+    if kind == "sim":
+        plant, _, seed = arg.partition(":")
+        try:
+            seed_i = int(seed) if seed else 0
+        except ValueError:
+            raise SourceError(f"sim seed {seed!r} is not an integer") from None
+        return sim_source(plant, seed_i, **kwargs)
+    raise SourceError(f"unknown source kind {kind!r}; use tum:, mcap: or sim:")
+
+
+def tum_source(path: str, intrinsics: tuple[float, float, float, float] | None = None,
+               **_: Any) -> FrameSource:
+    from services.slam.tum_reader import DatasetError, open_sequence
+
+    try:
+        seq = open_sequence(path, intrinsics=intrinsics)
+    except DatasetError as exc:
+        raise SourceError(str(exc)) from exc
+    return FrameSource(f"tum:{path}", lambda: seq.frames(), seq.ground_truth, "room",
+                       {"frames": len(seq)})
+
+
+def mcap_source(path: str) -> FrameSource:
+    from common.errors import DecodeError
+    from common.keys import topic_of
+    from common.messages import Frame, Pose
+    from common.recording import RecordingError, read_mcap
+
+    try:
+        truth = []
+        for rec in read_mcap(path):
+            if topic_of(rec.key) == "sim/truth":
+                try:
+                    p = Pose.decode(rec.payload)
+                except DecodeError:
+                    continue
+                truth.append((int(p.stamp_ns), np.asarray(p.T_world_camera, float)))
+    except RecordingError as exc:
+        raise SourceError(str(exc)) from exc
+
+    def frames() -> Iterator[DepthFrameLike]:
+        last = None
+        for rec in read_mcap(path):
+            if topic_of(rec.key) != "camera/rgbd":
+                continue
+            try:
+                f = Frame.decode(rec.payload)
+            except DecodeError:
+                continue  # a damaged message in a recording: skip it, as the node would
+            if last is not None and f.stamp_ns <= last:
+                continue
+            last = f.stamp_ns
+            yield f
+
+    return FrameSource(f"mcap:{path}", frames, truth or None, "d405")
+
+
+def sim_source(plant: str, seed: int = 0, frames: int = 240, fps: float = 30.0,
+               noise: bool = True, up_down: bool = True, **kwargs: Any) -> FrameSource:
+    """A simulated climb of ``plant`` (``sim.sequence.climb_sequence``: the robot, the D405
+    camera and its noise model). With ``up_down`` the robot turns back half-way and comes down
+    the same way, so the second half revisits the first (what loop closure needs)."""
+    try:
+        from sim.sequence import ClimbController, climb_sequence
+    except ImportError as exc:
+        raise SourceError(f"the simulator's sequences are not available: {exc}") from exc
+
+    controller = None
+    if up_down:
+        class UpThenDown(ClimbController):
+            """The sequence's controller, driving down after ``turn_s`` seconds."""
+
+            turn_s: float = frames / fps / 2
+
+            def command(self, robot, dt):  # type: ignore[no-untyped-def]
+                vertical, yaw, pitch = super().command(robot, dt)
+                if robot.time > self.turn_s and vertical > 0:
+                    vertical = -vertical
+                return vertical, yaw, pitch
+
+        controller = UpThenDown()
+    try:
+        items = list(climb_sequence(plant, n_frames=frames, seed=seed, fps=fps, noise=noise,
+                                    controller=controller, **kwargs))
+    except (ValueError, KeyError, TypeError) as exc:  # sim's PlantError is a ValueError
+        raise SourceError(f"cannot simulate {plant!r}: {exc}") from exc
+    gt = [(int(f.stamp_ns), np.asarray(f.T_world_camera, float)) for f in items]
+    return FrameSource(f"sim:{plant}:{seed}", lambda: iter(items), gt, "d405",
+                       {"frames": len(items)})

@@ -1,0 +1,70 @@
+"""Tracking-loss detection: is a registration result trustworthy?
+
+A frame is ``lost`` when any of these holds (each is a config field of ``TrackingConfig``):
+
+- too few inliers, absolutely or as a fraction of the source points (the view left the model, or
+  the prediction was too far off for the correspondence gate);
+- the robust residual exceeds an absolute ceiling, or jumps above a multiple of its running
+  average (a wrong basin: the cloud slid onto a neighbouring leaf or stem);
+- the geometry is degenerate: the smallest eigenvalue of the normalised point-to-plane Hessian is
+  below a floor (a bare cylinder seen too close, a flat leaf filling the view), so some direction
+  of motion is not observed and the pose there is only the motion prior's guess;
+- the registration moved the pose farther from the constant-velocity prediction than the robot
+  can move in one frame.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from services.slam.config import TrackingConfig
+from services.slam.geometry import pose_distance
+from services.slam.registration import RegistrationResult
+
+
+@dataclass(frozen=True)
+class Verdict:
+    ok: bool
+    reason: str = ""
+
+
+class TrackingMonitor:
+    """Judges registrations; keeps the running residual average of the accepted ones."""
+
+    def __init__(self, config: TrackingConfig) -> None:
+        self.config = config
+        self.residual_avg: float | None = None
+
+    def reset(self) -> None:
+        self.residual_avg = None
+
+    def check(self, result: RegistrationResult, T_pred: np.ndarray | None = None,
+              residual_floor: float = 0.0) -> Verdict:
+        c = self.config
+        if result.inliers < c.min_inliers:
+            return Verdict(False, f"too few inliers ({result.inliers} < {c.min_inliers})")
+        if result.inlier_ratio < c.min_inlier_ratio:
+            return Verdict(False, f"inlier ratio {result.inlier_ratio:.2f} < {c.min_inlier_ratio}")
+        if not np.isfinite(result.residual) or result.residual > c.residual_max_m:
+            return Verdict(False, f"residual {result.residual * 1e3:.2f} mm above "
+                                  f"{c.residual_max_m * 1e3:.2f} mm")
+        if (self.residual_avg is not None and result.residual > residual_floor
+                and result.residual > c.residual_jump * self.residual_avg):
+            return Verdict(False, f"residual jumped to {result.residual * 1e3:.2f} mm "
+                                  f"(average {self.residual_avg * 1e3:.2f} mm)")
+        if result.min_eigenvalue < c.degeneracy_min_eigenvalue:
+            return Verdict(False, f"degenerate geometry (min eigenvalue {result.min_eigenvalue:.4f} "
+                                  f"< {c.degeneracy_min_eigenvalue})")
+        if T_pred is not None:
+            dt, dr = pose_distance(T_pred, result.T)
+            if dt > c.max_correction_m or dr > c.max_correction_rad:
+                return Verdict(False, f"pose jumped {dt * 1e3:.1f} mm / {np.degrees(dr):.1f} deg "
+                                      "from the prediction")
+        return Verdict(True)
+
+    def accept(self, result: RegistrationResult) -> None:
+        """Fold an accepted registration's residual into the running average."""
+        r = float(result.residual)
+        self.residual_avg = r if self.residual_avg is None else 0.9 * self.residual_avg + 0.1 * r

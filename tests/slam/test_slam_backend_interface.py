@@ -1,0 +1,73 @@
+import numpy as np
+import pytest
+
+from services.slam.backend import (
+    BACKENDS,
+    BackendUnavailable,
+    DepthFrame,
+    FrameError,
+    Intrinsics,
+    SlamBackend,
+    TrackingState,
+    make_backend,
+)
+from services.slam.config import SlamConfig
+
+K = Intrinsics(200.0, 200.0, 63.5, 47.5, 128, 96)
+
+
+def _frame(seq, stamp, depth=None, k=K, scale=10000.0):
+    if depth is None:
+        # A four-sided pyramid pointing at the camera from 20-30 cm: every direction constrained.
+        v, u = np.mgrid[0:k.height, 0:k.width]
+        z = 0.2 + 0.0012 * np.abs(u - 64) + 0.0015 * np.abs(v - 48)
+        depth = np.round(z * scale).astype(np.uint16)
+    return DepthFrame(seq, stamp, k, scale, depth)
+
+
+def test_registry_and_protocol():
+    assert set(BACKENDS) >= {"fast", "pin"}
+    backend = make_backend(SlamConfig())
+    assert isinstance(backend, SlamBackend) and backend.name == "fast"
+    with pytest.raises(BackendUnavailable):
+        make_backend(SlamConfig(backend="nope"))
+
+
+def test_first_frame_defines_the_world_and_bad_frames_change_nothing():
+    backend = make_backend(SlamConfig(initial_pose=tuple(np.eye(4).ravel())))
+    est = backend.process(_frame(0, 1000))
+    assert est.state is TrackingState.OK and est.keyframe
+    assert np.allclose(est.T_world_camera, np.eye(4))
+    with pytest.raises(FrameError):
+        backend.process(_frame(1, 500))  # time going backwards
+    with pytest.raises(FrameError):
+        backend.process(_frame(2, 2000, depth=np.zeros((96, 128), np.float32)))
+    with pytest.raises(FrameError):
+        backend.process(_frame(3, 3000, depth=np.zeros((10, 10), np.uint16)))
+    with pytest.raises(FrameError):
+        backend.process(_frame(4, 4000, k=Intrinsics(0.0, 200.0, 63.5, 47.5, 128, 96)))
+    assert len(backend.keyframes()) == 1 and len(backend.trajectory()) == 1
+    # The same view again tracks fine (nothing was corrupted by the bad frames).
+    est = backend.process(_frame(5, 5000))
+    assert est.state is TrackingState.OK and np.allclose(est.T_world_camera, np.eye(4), atol=1e-3)
+    assert backend.trajectory_updates() is None
+
+
+def test_empty_view_is_lost_then_relocalises():
+    backend = make_backend(SlamConfig())
+    backend.process(_frame(0, 0))
+    blank = _frame(1, 33_000_000, depth=np.zeros((96, 128), np.uint16))  # lens covered
+    est = backend.process(blank)
+    assert est.state is TrackingState.LOST and "inliers" in est.reason
+    est = backend.process(_frame(2, 66_000_000))
+    assert est.state is TrackingState.RELOCALISED
+    assert np.allclose(est.T_world_camera, np.eye(4), atol=2e-3)
+    assert backend.process(_frame(3, 99_000_000)).state is TrackingState.OK
+
+
+def test_no_map_until_there_is_geometry():
+    backend = make_backend(SlamConfig())
+    est = backend.process(_frame(0, 0, depth=np.zeros((96, 128), np.uint16)))
+    assert est.state is TrackingState.LOST and not backend.keyframes()
+    backend.reset()
+    assert backend.process(_frame(1, 10)).state is TrackingState.OK

@@ -1,0 +1,129 @@
+"""The SLAM node over the in-process bus: frames in, poses and trajectories out."""
+
+import threading
+import time
+
+import numpy as np
+
+from common.bus import MemoryBus
+from common.keys import Keys
+from common.messages import Frame, Intrinsics, Pose, Trajectory
+from common.runtime import Service
+from services.slam.backend import KeyframePose, PoseEstimate, TrackingState, TrajectoryUpdate
+from services.slam.config import SlamConfig
+from services.slam.node import SlamNode
+
+from slam_fixtures import pyramid_depth
+
+K = Intrinsics(fx=200.0, fy=200.0, cx=63.5, cy=47.5, width=128, height=96)
+
+
+def _frame(seq, stamp_ns, depth=None):
+    return Frame(seq=seq, stamp_ns=stamp_ns, intrinsics=K, depth_scale=10000.0,
+                 depth=pyramid_depth() if depth is None else depth)
+
+
+def _sent(bus, keys, topic, cls):
+    return [cls.decode(p) for k, p in bus.sent if k == keys.topic(topic)]
+
+
+def test_publishes_a_pose_per_frame_and_drops_bad_frames():
+    bus, keys = MemoryBus(), Keys("r1")
+    with Service("slam", bus, keys) as svc:
+        node = SlamNode(svc, SlamConfig())
+        for i in range(3):
+            node.handle(_frame(i, 1_000_000 + i * 33_000_000))
+        node.handle(_frame(9, 10))  # older than the previous frame: dropped, not fatal
+        node.handle(_frame(3, 1_000_000 + 3 * 33_000_000, depth=np.zeros((96, 128), np.uint16)))
+    poses = _sent(bus, keys, "slam/pose", Pose)
+    assert [p.seq for p in poses] == [0, 1, 2, 3]
+    assert [p.state for p in poses] == ["ok", "ok", "ok", "lost"]
+    assert poses[1].inliers > 100 and poses[1].latency_ms > 0
+    assert np.allclose(poses[2].T_world_camera, np.eye(4), atol=1e-3)
+    assert node.stats.bad_frames == 1 and node.stats.lost == 1
+
+
+class _LoopingBackend:
+    """A backend double that reports a loop closure on its third frame."""
+
+    name = "double"
+
+    def __init__(self):
+        self.n = 0
+        self._update = None
+
+    def process(self, frame):
+        self.n += 1
+        if self.n == 3:
+            self._update = TrajectoryUpdate(frame.stamp_ns, [KeyframePose(0, 0, 0, np.eye(4)),
+                                                            KeyframePose(1, 2, frame.stamp_ns, np.eye(4))])
+        return PoseEstimate(frame.seq, frame.stamp_ns, np.eye(4), TrackingState.OK, 10, 0.001,
+                            loop_closed=self.n == 3)
+
+    def trajectory_updates(self):
+        u, self._update = self._update, None
+        return u
+
+    def keyframes(self):
+        return []
+
+    def trajectory(self):
+        return []
+
+    def reset(self):
+        pass
+
+
+def test_trajectory_after_loop_closure_starts_a_new_epoch():
+    bus, keys = MemoryBus(), Keys()
+    with Service("slam", bus, keys) as svc:
+        node = SlamNode(svc, SlamConfig(), backend=_LoopingBackend())
+        for i in range(5):
+            node.handle(_frame(i, 1 + i))
+    trajs = _sent(bus, keys, "slam/trajectory", Trajectory)
+    poses = _sent(bus, keys, "slam/pose", Pose)
+    assert len(trajs) == 1 and trajs[0].epoch == 1 and list(trajs[0].seqs) == [0, 2]
+    assert [p.epoch for p in poses] == [0, 0, 1, 1, 1]
+
+
+def test_worker_takes_the_newest_frame_only():
+    bus, keys = MemoryBus(), Keys()
+    with Service("slam", bus, keys) as svc:
+        node = SlamNode(svc, SlamConfig())
+        svc.start()
+        worker = threading.Thread(target=node.run, daemon=True)
+        worker.start()
+        # A burst much faster than processing: the slot of one keeps only the newest.
+        for i in range(30):
+            bus.put(keys.topic("camera/rgbd"), _frame(i, 1_000 + i * 1_000_000).encode())
+        bus.put(keys.topic("camera/rgbd"), b"garbage")  # logged, counted, dropped
+        bus.put(keys.topic("camera/rgbd"), _frame(99, 10_000_000_000).encode())
+        deadline = time.monotonic() + 20
+        while time.monotonic() < deadline:
+            seqs = [p.seq for p in _sent(bus, keys, "slam/pose", Pose)]
+            if 99 in seqs:
+                break
+            time.sleep(0.05)
+        svc.stop()
+        worker.join(5)
+    seqs = [p.seq for p in _sent(bus, keys, "slam/pose", Pose)]
+    assert seqs[-1] == 99
+    assert len(seqs) < 31  # frames that arrived while one was processed were dropped
+    assert seqs == sorted(seqs)
+
+
+class _BrokenBackend(_LoopingBackend):
+    def process(self, frame):
+        if frame.seq == 1:
+            raise np.linalg.LinAlgError("singular")
+        return super().process(frame)
+
+
+def test_a_backend_exception_does_not_stop_the_node():
+    bus, keys = MemoryBus(), Keys()
+    with Service("slam", bus, keys) as svc:
+        node = SlamNode(svc, SlamConfig(), backend=_BrokenBackend())
+        for i in range(3):
+            node.handle(_frame(i, 1 + i))
+    assert [p.seq for p in _sent(bus, keys, "slam/pose", Pose)] == [0, 2]
+    assert node.stats.errors == 1 and svc.errors == 1
