@@ -11,7 +11,7 @@ import argparse
 import importlib
 import sys
 
-from common.errors import StembotError
+from common.errors import ConnectError, Interrupted, StembotError
 
 EXAMPLES = """\
 examples:
@@ -42,7 +42,7 @@ COMMAND_MODULES: dict[str, str] = {
     "sim": "sim.cli",
     "nano": "services.bridge.cli",
     "slam": "services.slam.cli",
-    "segment": "services.semantics.segmenter.cli",
+    "segmenter": "services.semantics.segmenter.cli",
     "map": "services.semantics.mapper.cli",
     "plan": "services.planner.cli",
 }
@@ -81,6 +81,11 @@ def main(argv: list[str] | None = None) -> int:
             parser.print_help()
             return 2
         return int(args.func(args) or 0)
+    except Interrupted:
+        return 0  # SIGINT/SIGTERM before the command got going: a clean stop, like later on
+    except ConnectError as exc:
+        print(f"stembot: {exc}", file=sys.stderr)
+        return 1
     except StembotError as exc:
         print(f"stembot: error: {exc}", file=sys.stderr)
         return 2

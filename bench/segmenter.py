@@ -1,0 +1,138 @@
+"""Segmenter benchmark: per-class IoU and frames/s of every backend available, per preset.
+
+Every backend runs on the same simulated frames (rendered once per preset): inspection views
+around the stems (several plants per preset, several views of each) and the climbing robot's
+own camera. IoU pools the pixels of all frames of a row; frames/s times ``segment`` alone.
+Ground truth: 1 traversable stem (``trunk``), 2 obstacle (``leaves``), 3 other (background
+classes). Targets (issue 6): traversable IoU >= 0.85 on dracaena and olea, >= 0.7 on monstera
+and ficus, for the default backend.
+
+    python -m bench.segmenter                      # table
+    python -m bench.segmenter --json               # JSON list of flat rows
+    python -m bench.segmenter --quick              # fewer frames (CI smoke)
+    python -m bench.segmenter --samclip-weights /weights       # also the paper's SAM + CLIP
+    python -m bench.segmenter --samclip-random     # SAM + CLIP code path, random weights: rate only
+
+samclip needs its checkpoints; without them its rows say why it did not run. With
+``--samclip-random`` it runs the published architecture sizes (SAM vit_b, CLIP ViT-B-32) with
+random weights: its frames/s are real, its IoU meaningless (reported as NaN).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+
+PLANTS = ("dracaena", "olea", "monstera", "ficus")
+
+
+def _backends(args) -> dict:
+    """name -> segmenter, or name -> str (why it is unavailable)."""
+    from common.errors import StembotError
+    from services.semantics.segmenter.config import SamClipConfig, SegmenterConfig
+    from services.semantics.segmenter.registry import make_segmenter
+
+    out: dict = {}
+    for name in args.backends:
+        if name == "samclip" and args.samclip_random:
+            out["samclip-random"] = _random_samclip()
+            continue
+        cfg = SegmenterConfig(backend=name)
+        if name == "samclip":
+            cfg.samclip = SamClipConfig(weights_dir=args.samclip_weights or "")
+        try:
+            out[name] = make_segmenter(cfg)
+        except StembotError as exc:
+            out[name] = f"unavailable: {exc}"
+    return out
+
+
+def _random_samclip():
+    try:
+        import open_clip
+
+        from services.semantics.segmenter.backends.samclip import SamClipSegmenter, make_mask_generator, resolve_device
+        from services.semantics.segmenter.backends.samclip_models import build_clip, build_sam
+        from services.semantics.segmenter.config import SamClipConfig
+    except ImportError as exc:
+        return f"unavailable: {exc}"
+    device = resolve_device("auto")
+    cfg = SamClipConfig(pred_iou_thresh=0.0, stability_score_thresh=0.0)
+    sam = build_sam(seed=0).to(device)
+    return SamClipSegmenter(cfg, make_mask_generator(sam, cfg), build_clip(seed=0).to(device),
+                            open_clip.get_tokenizer("ViT-B-32"), device=device)
+
+
+def run(args) -> list[dict]:
+    from services.semantics.segmenter.evaluate import climb_frames, render_frames, score
+
+    backends = _backends(args)
+    rows = []
+    for plant in args.plants:
+        sets = {}
+        if args.inspect_views:
+            sets["inspect"] = list(render_frames(plant, args.seeds, args.inspect_views))
+        if args.climb_frames:
+            sets["climb"] = list(climb_frames(plant, args.seeds[:1], args.climb_frames))
+        for views, frames in sets.items():
+            for name, seg in backends.items():
+                row = {"backend": name, "plant": plant, "views": views, "frames": len(frames),
+                       "iou_traversable": math.nan, "iou_obstacle": math.nan, "iou_other": math.nan,
+                       "fps": math.nan, "s_per_frame": math.nan, "status": "ok"}
+                if isinstance(seg, str):
+                    row["status"] = seg
+                else:
+                    use = frames[:args.slow_frames] if name == "samclip-random" else frames
+                    s = score(seg, use)
+                    row.update(frames=s.frames, fps=round(s.fps, 4), s_per_frame=round(1.0 / s.fps, 3) if s.fps > 0 else math.nan)
+                    if name == "samclip-random":
+                        row["status"] = "random weights: rate only"
+                    else:
+                        row.update({f"iou_{k}": round(v, 4) for k, v in s.iou.items()})
+                rows.append(row)
+                print(f"# {name} {plant} {views}: done", file=sys.stderr, flush=True)
+    return rows
+
+
+def _table(rows: list[dict]) -> str:
+    head = f"{'backend':16s} {'plant':9s} {'views':8s} {'frames':>6s} {'trav IoU':>9s} {'obst IoU':>9s} " \
+           f"{'other IoU':>9s} {'frames/s':>9s}  status"
+    lines = [head, "-" * len(head)]
+    for r in rows:
+        def f(x):
+            return f"{x:9.3g}" if isinstance(x, float) and not math.isnan(x) else f"{'-':>9s}"
+        lines.append(f"{r['backend']:16s} {r['plant']:9s} {r['views']:8s} {r['frames']:6d} {f(r['iou_traversable'])} "
+                     f"{f(r['iou_obstacle'])} {f(r['iou_other'])} {f(r['fps'])}  {r['status'][:90]}")
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m bench.segmenter", description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--plants", nargs="+", default=list(PLANTS), choices=PLANTS)
+    p.add_argument("--backends", nargs="+", default=["geometric", "colour", "samclip"])
+    p.add_argument("--seeds", default="20,21,22", help="plant seeds (comma-separated; default 20,21,22)")
+    p.add_argument("--inspect-views", type=int, default=4, help="inspection views per seed (default 4)")
+    p.add_argument("--climb-frames", type=int, default=4, help="climbing-camera frames, first seed (default 4)")
+    p.add_argument("--samclip-weights", metavar="DIR", help="directory with the SAM and CLIP checkpoints")
+    p.add_argument("--samclip-random", action="store_true", help="run samclip with random weights (rate only)")
+    p.add_argument("--slow-frames", type=int, default=2, help="frames per row for samclip-random (default 2)")
+    p.add_argument("--quick", action="store_true", help="one seed, two views, two climbing frames")
+    p.add_argument("--json", action="store_true", help="print the rows as a JSON list")
+    args = p.parse_args(argv)
+    args.seeds = [int(s) for s in args.seeds.split(",") if s.strip()]
+    if args.quick:
+        args.seeds, args.inspect_views, args.climb_frames = args.seeds[:1], 2, min(args.climb_frames, 2)
+    rows = run(args)
+    if args.json:   # NaN (not measured) becomes null: strict JSON has no NaN
+        print(json.dumps([{k: None if isinstance(v, float) and math.isnan(v) else v for k, v in r.items()}
+                          for r in rows]))
+    else:
+        print(_table(rows))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,1 @@
+"""Segmenter backends. Each module holds one backend; ``registry.BACKENDS`` names them."""

@@ -1,0 +1,154 @@
+"""``stembot segmenter ...``: list backends, score one on simulated frames, write label pictures.
+
+Heavy modules (the simulator, torch) are imported inside the commands, so building the
+``stembot`` parser stays fast.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+EXAMPLES = """\
+examples:
+  stembot segmenter backends
+  stembot segmenter eval --plant monstera --seeds 0,1,2 --views 4
+  stembot segmenter eval --plant olea --backend colour --climb 4 --json
+  stembot segmenter eval --plant ficus --backend samclip --set samclip.weights_dir=/weights
+  stembot segmenter label --plant dracaena --views 3 --out /tmp/labels
+"""
+
+
+def add_arguments(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser("segmenter", help="segmenter backends: list, evaluate on the simulator, picture labels",
+                              description="Segmenter tools.", epilog=EXAMPLES,
+                              formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = p.add_subparsers(dest="segmenter_command", metavar="SUBCOMMAND")
+    p.set_defaults(func=lambda args: (p.print_help(), 1)[1])
+
+    b = sub.add_parser("backends", help="list the backends and whether each can start here",
+                       epilog=EXAMPLES, formatter_class=argparse.RawDescriptionHelpFormatter)
+    _settings(b)
+    b.set_defaults(func=cmd_backends)
+
+    ev = sub.add_parser("eval", help="per-class IoU and frames/s of a backend on simulated frames",
+                        epilog=EXAMPLES, formatter_class=argparse.RawDescriptionHelpFormatter)
+    _frames(ev)
+    ev.add_argument("--json", action="store_true", help="print one JSON object")
+    ev.set_defaults(func=cmd_eval)
+
+    lb = sub.add_parser("label", help="write RGB | ground truth | prediction pictures of simulated frames",
+                        epilog=EXAMPLES, formatter_class=argparse.RawDescriptionHelpFormatter)
+    _frames(lb)
+    lb.add_argument("--out", required=True, help="output directory (created)")
+    lb.set_defaults(func=cmd_label)
+
+
+def _settings(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--backend", default=None, help="geometric (default), colour, samclip")
+    p.add_argument("--config", metavar="FILE", help="segmenter settings file (.toml, .json)")
+    p.add_argument("--set", action="append", metavar="KEY=VALUE",
+                   help="override one segmenter setting, e.g. --set geometric.max_depth_m=0.4")
+
+
+def _frames(p: argparse.ArgumentParser) -> None:
+    _settings(p)
+    p.add_argument("--plant", default="olea", help="simulator preset (dracaena, olea, monstera, ficus)")
+    p.add_argument("--seeds", default="0", help="plant seeds, comma-separated (default 0)")
+    p.add_argument("--views", type=int, default=4, help="inspection views per seed (default 4)")
+    p.add_argument("--climb", type=int, default=0, help="also this many frames of the climbing robot's camera")
+
+
+def _config(args: argparse.Namespace):
+    from common.config import load_config, parse_sets
+    from services.semantics.segmenter.config import SegmenterConfig
+
+    sets = parse_sets(getattr(args, "set", None))
+    if args.backend:
+        sets["backend"] = args.backend
+    return load_config(SegmenterConfig, file=args.config, env_prefix="STEMBOT_SEGMENTER_SEGMENTER__",
+                       overrides=sets)
+
+
+def _segmenter(args: argparse.Namespace):
+    from services.semantics.segmenter.registry import make_segmenter
+
+    return make_segmenter(_config(args))
+
+
+def _load_frames(args: argparse.Namespace) -> list:
+    from services.semantics.segmenter.evaluate import climb_frames, render_frames
+
+    seeds = [int(s) for s in str(args.seeds).split(",") if s.strip()]
+    frames = list(render_frames(args.plant, seeds, args.views)) if args.views else []
+    if args.climb:
+        frames += list(climb_frames(args.plant, seeds[:1], args.climb))
+    return frames
+
+
+def cmd_backends(args: argparse.Namespace) -> int:
+    from common.errors import StembotError
+    from services.semantics.segmenter.config import SegmenterConfig
+    from services.semantics.segmenter.registry import BACKENDS, DESCRIPTIONS, make_segmenter
+
+    base = _config(args)
+    for name in BACKENDS:
+        try:
+            make_segmenter(SegmenterConfig(backend=name, geometric=base.geometric, samclip=base.samclip))
+            state = "ready"
+        except StembotError as exc:
+            state = f"cannot start: {exc}"
+        print(f"{name:10s} {DESCRIPTIONS[name]}\n{'':10s} {state}")
+    return 0
+
+
+def cmd_eval(args: argparse.Namespace) -> int:
+    from common.errors import StembotError
+    from services.semantics.segmenter.evaluate import score
+
+    try:
+        seg = _segmenter(args)
+        frames = _load_frames(args)
+        s = score(seg, frames)
+    except StembotError as exc:
+        print(f"error: {exc}")
+        return 2
+    row = {"backend": seg.name, "plant": args.plant, "frames": s.frames, "fps": round(s.fps, 2),
+           **{f"iou_{k}": round(v, 4) for k, v in s.iou.items()}}
+    if args.json:
+        print(json.dumps(row))
+    else:
+        print(f"{seg.name} on {args.plant}: {s.frames} frames, {s.fps:.2f} frames/s")
+        for k, v in s.iou.items():
+            print(f"  IoU {k:12s} {v:.3f}")
+    return 0
+
+
+def cmd_label(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    import cv2
+    import numpy as np
+
+    from common.errors import StembotError
+    from services.semantics.segmenter.vocabulary import to_gt_ids
+
+    palette = np.array([[0, 0, 0], [220, 60, 40], [40, 190, 60], [140, 140, 140]], np.uint8)  # RGB
+    try:
+        seg = _segmenter(args)
+        frames = _load_frames(args)
+    except StembotError as exc:
+        print(f"error: {exc}")
+        return 2
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    for i, f in enumerate(frames):
+        res = seg.segment(f.rgb, f.depth_m, f.intrinsics)
+        pred = palette[to_gt_ids(res.classes, res.index)]
+        conf = (np.dstack([res.confidence] * 3) * 255).astype(np.uint8)
+        img = np.concatenate([f.rgb, palette[f.labels], pred, conf], axis=1)
+        path = out / f"{args.plant}_{i:02d}.png"
+        cv2.imwrite(str(path), img[:, :, ::-1])
+        print(path)
+    print("columns: RGB | ground truth | prediction (red trunk, green leaves, grey other) | confidence")
+    return 0

@@ -1,0 +1,192 @@
+"""Configuration of the segmenter: one dataclass per backend, one for the service around them.
+
+Resolved by ``common.config`` (defaults here, then a file, then ``STEMBOT_SEGMENTER_*``
+variables, then ``--set`` flags), e.g. ``--set backend=samclip --set samclip.weights_dir=/w``
+or ``STEMBOT_SEGMENTER_GEOMETRIC__RADII_M=0.004,0.008,0.016``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from common.errors import ConfigError
+
+
+@dataclass
+class GeometricConfig:
+    """The weight-free default backend: colour indices for plant, depth geometry for stem.
+
+    Defaults are chosen for the D405 at 424x240 and for stems of 7-33 mm diameter; the curvature
+    and thickness figures below were read off simulated frames of all four presets (seeds 0-1)
+    and are evaluated on other seeds.
+    """
+
+    #: depth range used by the geometry [m]: the D405 sees from ~2 cm at 424x240 (7 cm at
+    #: 1280x720) to 50 cm, where its noise (sigma_z grows with z^2) swamps a stem's curvature
+    min_depth_m: float = 0.02
+    max_depth_m: float = 0.50
+    #: ball radius for thin stems [m]: just above the thinnest stem radius (3.5 mm)
+    small_radius_m: float = 0.004
+    #: ball radius of the main curvature cue [m]: inside every climbable stem thicker than
+    #: 7 mm radius, and large enough (~50 voxel centroids) to average the depth noise
+    middle_radius_m: float = 0.008
+    #: voxel size for each scale as a fraction of its radius: ~4 voxels per radius keeps the cost
+    #: per ball constant and samples surfaces uniformly (not with the perspective's bias)
+    voxel_fraction: float = 0.25
+    #: stereo depth noise model sigma_z = z^2 sigma_d / (f B) (D405: 18 mm baseline, ~0.08 px
+    #: subpixel disparity RMS). The geometry is trusted fully up to ``max_depth_noise_m`` of
+    #: noise and not at all beyond twice that: the sag of the thickest stem within the middle
+    #: ball is only 0.75 r^2 / (8 R) = 0.4 mm, so beyond ~2 mm of noise colour decides alone
+    stereo_baseline_m: float = 0.018
+    disparity_sigma_px: float = 0.08
+    max_depth_noise_m: float = 0.001
+    #: parts (one colour, near-constant thickness) with fewer pixels than this are decided by
+    #: colour alone: a median over fewer pixels is noise
+    min_part_pixels: int = 30
+    #: curvature [1/m] above which a surface counts as a cylinder. Stems measure 55-110 /m at
+    #: 8 mm (1/R is 60-290); flat blades scatter around 0 with a spread of ~25 /m; V-folded
+    #: blades reach ~50 /m along their crease
+    min_stem_curvature: float = 30.0
+    #: linearity (l1 - l2) / l1 at the middle radius that marks a thin stem (narrower than that
+    #: ball): thin stems measure 0.6-0.95 there, round blobs and wide blades 0.1-0.4
+    min_thin_linearity: float = 0.5
+    #: curvature per unit of log-odds [1/m]
+    curvature_scale: float = 8.0
+    #: cap of the geometric log-odds either way: the curvature says "a cylinder", not which
+    #: one, so it must not outvote the size and colour terms
+    max_geometry_logodds: float = 4.0
+    #: half-width [px] below which a part has too few voxels across for a curvature: the
+    #: geometry's vote fades in from this to twice this width (colour decides thinner parts)
+    min_width_px: float = 3.0
+    #: climbable radius range [m] as measured by the part thickness: 7-33 mm stems, so
+    #: 3.5-16.5 mm radius; a 36 mm moss pole is not one. The margin below is wide because a thin
+    #: stem far away loses a pixel to each occlusion edge and measures as little as 1.5 mm
+    min_stem_radius_m: float = 0.0012
+    max_stem_radius_m: float = 0.0165
+    #: green cylinders thinner than this are petioles (obstacles), not herbaceous stems [m]
+    min_green_stem_radius_m: float = 0.006
+    #: ExG - ExR threshold of foliage; between bark (<= -0.14) and pale olive leaves (>= -0.02)
+    exgr_offset: float = -0.06
+    #: HSV saturation below which a pixel is grey, not plant (walls, pots, grates, floors)
+    min_saturation: float = 0.15
+    #: log-odds the colour adds for a bark-coloured part, and removes for a green one: bark is
+    #: strong evidence of a stem; green only weak evidence of a leaf (herbaceous stems are green)
+    bark_weight: float = 2.0
+    green_weight: float = 1.0
+    #: mean HSV saturation above which a brown part is soil, peat or a moss pole, not bark:
+    #: bark is a greyish brown (part means 0.21-0.27 in the simulator), peat and coir 0.35
+    max_bark_saturation: float = 0.30
+    #: relative depth jump between neighbouring pixels that marks an occlusion edge (and its
+    #: flying pixels); edges never join two regions
+    depth_edge_ratio: float = 0.03
+    #: smallest stem region kept [m^2 of surface]: a 7 mm stem seen over 1 cm; smaller blobs are
+    #: curled leaf margins or noise
+    min_stem_area_m2: float = 7e-5
+    #: confidence given to plant pixels that have no depth (colour alone decides them)
+    colour_only_confidence: float = 0.7
+    #: pixels whose winning class probability stays below this are left unlabelled (255)
+    min_confidence: float = 0.55
+
+    def validate(self) -> None:
+        if not 0 <= self.min_depth_m < self.max_depth_m:
+            raise ConfigError(f"geometric: need 0 <= min_depth_m < max_depth_m, got {self.min_depth_m}, {self.max_depth_m}")
+        if not 0 < self.small_radius_m < self.middle_radius_m:
+            raise ConfigError(f"geometric: need 0 < small_radius_m < middle_radius_m, got "
+                              f"{self.small_radius_m}, {self.middle_radius_m}")
+        if not 0.05 <= self.voxel_fraction <= 1.0:
+            raise ConfigError(f"geometric.voxel_fraction: need 0.05-1, got {self.voxel_fraction}")
+        if self.min_part_pixels < 1:
+            raise ConfigError(f"geometric.min_part_pixels: need >= 1, got {self.min_part_pixels}")
+        if not 0 <= self.min_stem_radius_m < self.max_stem_radius_m:
+            raise ConfigError("geometric: need 0 <= min_stem_radius_m < max_stem_radius_m")
+        if self.curvature_scale <= 0:
+            raise ConfigError("geometric.curvature_scale: need > 0")
+        if not 0.0 <= self.min_confidence < 1.0:
+            raise ConfigError(f"geometric.min_confidence: need 0-1, got {self.min_confidence}")
+
+
+DEFAULT_TEMPLATES: tuple[str, ...] = (
+    "a photo of {}.",
+    "a close-up photo of {}.",
+    "a photo of the {} of a plant.",
+    "a cropped photo of {}.",
+)
+# prompts per vocabulary class: the paper's single words, said the way a photo caption says them
+DEFAULT_CLASS_PROMPTS: tuple[str, ...] = (
+    "leaves", "a trunk", "the sky", "a light", "a wall", "a curtain", "a grate",
+)
+
+
+@dataclass
+class SamClipConfig:
+    """The paper's backend: SAM proposes masks, CLIP names each mask against the vocabulary."""
+
+    #: local directory holding the two checkpoints (nothing is ever downloaded)
+    weights_dir: str = ""
+    #: SAM architecture (segment-anything registry name: vit_b, vit_l, vit_h) and its checkpoint
+    sam_model_type: str = "vit_b"
+    sam_checkpoint: str = "sam_vit_b_01ec64.pth"
+    #: open_clip architecture and its checkpoint file (laion/CLIP-ViT-B-32-laion2B-s34B-b79K)
+    clip_model: str = "ViT-B-32"
+    clip_checkpoint: str = "open_clip_pytorch_model.bin"
+    #: "auto" picks CUDA when torch sees a GPU
+    device: str = "auto"
+    #: SAM automatic mask generator: a 16x16 prompt grid (SAM's default is 32x32) is 4x faster and
+    #: still finds stems at the D405's close range, where they are tens of pixels wide
+    points_per_side: int = 16
+    points_per_batch: int = 64
+    pred_iou_thresh: float = 0.86
+    stability_score_thresh: float = 0.92
+    min_mask_region_area: int = 50
+    #: the paper's gate: trunk and leaves masks count only if CLIP's probability exceeds it
+    gate: float = 0.90
+    #: crop margin around a mask's box, as a fraction of the box size, so CLIP sees some context
+    crop_margin: float = 0.1
+    #: fill pixels outside the mask with grey so CLIP classifies the mask, not its neighbours
+    mask_background: bool = True
+    templates: tuple[str, ...] = DEFAULT_TEMPLATES
+    class_prompts: tuple[str, ...] = DEFAULT_CLASS_PROMPTS
+
+    def validate(self) -> None:
+        if not 0.0 < self.gate < 1.0:
+            raise ConfigError(f"samclip.gate: need 0-1, got {self.gate}")
+        if self.points_per_side < 1:
+            raise ConfigError("samclip.points_per_side: need >= 1")
+        if not self.templates or any("{}" not in t for t in self.templates):
+            raise ConfigError("samclip.templates: each template needs a '{}' for the class prompt")
+        if len(self.class_prompts) != 7:
+            raise ConfigError("samclip.class_prompts: one prompt per vocabulary class (7)")
+
+
+@dataclass
+class SegmenterConfig:
+    """Which backend, and the settings of each (only the chosen one is used)."""
+
+    backend: str = "geometric"
+    geometric: GeometricConfig = field(default_factory=GeometricConfig)
+    samclip: SamClipConfig = field(default_factory=SamClipConfig)
+
+    def validate(self) -> None:
+        from services.semantics.segmenter.registry import BACKENDS
+
+        if self.backend not in BACKENDS:
+            raise ConfigError(f"backend {self.backend!r} is unknown; known: {', '.join(BACKENDS)}")
+        self.geometric.validate()
+        self.samclip.validate()
+
+
+@dataclass
+class SegmenterServiceConfig:
+    """The segmenter process: its backend and how often it labels."""
+
+    segmenter: SegmenterConfig = field(default_factory=SegmenterConfig)
+    #: most labels per second: the paper maps at 1 Hz; the geometric backend labels a 424x240
+    #: frame in well under 0.2 s on two cores, so 5 Hz keeps the map fresh while the robot moves
+    max_rate_hz: float = 5.0
+    #: encode the index image as PNG on the wire (lossless, ~20x smaller for label images)
+    png_index: bool = True
+
+    def validate(self) -> None:
+        if not self.max_rate_hz > 0:
+            raise ConfigError(f"max_rate_hz: need > 0, got {self.max_rate_hz}")
+        self.segmenter.validate()

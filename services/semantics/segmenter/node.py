@@ -1,0 +1,106 @@
+"""The segmenter on the bus: ``camera/rgbd`` in, ``semantics/labels`` out.
+
+The only module of the package that touches the bus. One worker loop takes the newest frame
+(``LatestInput``: a slot of one, so frames that arrive while one is being labelled are dropped,
+never queued), runs the configured backend, and publishes a ``Labels`` message with the frame's
+seq and capture time, at most ``max_rate_hz`` times a second (the paper maps at 1 Hz). After a
+publication the loop sleeps out the rest of the period and then takes whatever frame is newest,
+so labels always describe the freshest frame, not one that waited.
+
+A frame the backend cannot use (``SegmenterError``: wrong size, no RGB for an RGB-only backend)
+is logged (rate-limited) and dropped; the service never dies of one.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Callable, Optional
+
+import numpy as np
+
+from common.errors import ConfigError
+from common.messages import Frame, Labels
+from common.runtime import Service
+from services.semantics.segmenter.base import Segmenter, SegmenterError
+from services.semantics.segmenter.config import SegmenterServiceConfig
+from services.semantics.segmenter.registry import make_segmenter
+
+INPUTS = {"camera/rgbd": "Frame: RGB (uint8) + depth (uint16) + intrinsics; newest only"}
+OUTPUTS = {"semantics/labels": "Labels: class names, index uint8 (255 = none), confidence float32, "
+                               "frame seq and stamp, backend name"}
+
+
+@dataclass
+class NodeStats:
+    processed: int = 0
+    bad_frames: int = 0
+    process_ms: list[float] = field(default_factory=list)
+
+    def as_dict(self) -> dict:
+        recent = self.process_ms[-100:]
+        return {"processed": self.processed, "bad_frames": self.bad_frames,
+                "process_ms_mean": round(float(np.mean(recent)), 2) if recent else 0.0}
+
+
+class SegmenterNode:
+    """Glue between the bus and a ``Segmenter``; ``handle`` is the whole per-frame job."""
+
+    def __init__(self, service: Service, config: SegmenterServiceConfig,
+                 segmenter: Segmenter | None = None) -> None:
+        self.service = service
+        self.config = config
+        self.segmenter = segmenter or make_segmenter(config.segmenter)
+        self.frames = service.latest("camera/rgbd", Frame)
+        self.labels_out = service.output("semantics/labels", "stream")
+        self.stats = NodeStats()
+        service.extra_stats = lambda: {"segmenter": {**self.stats.as_dict(), "backend": self.segmenter.name,
+                                                     "max_rate_hz": self.config.max_rate_hz}}
+
+    def label(self, frame: Frame) -> Optional[Labels]:
+        """Labels of one frame (None, logged, when the backend refuses the frame)."""
+        t0 = time.perf_counter()
+        try:
+            result = self.segmenter.segment(frame.rgb, frame.depth_m(), frame.intrinsics)
+        except SegmenterError as exc:
+            self.stats.bad_frames += 1
+            self.service._warn.warning("segmenter:bad-frame", "dropped a frame", seq=frame.seq, error=str(exc))
+            return None
+        self.stats.processed += 1
+        self.stats.process_ms.append((time.perf_counter() - t0) * 1e3)
+        del self.stats.process_ms[:-1000]
+        return Labels(seq=frame.seq, stamp_ns=frame.stamp_ns, classes=list(result.classes), index=result.index,
+                      confidence=result.confidence, index_codec="png" if self.config.png_index else "raw",
+                      backend=self.segmenter.name)
+
+    def handle(self, frame: Frame) -> Optional[Labels]:
+        """Label one frame and publish the result."""
+        labels = self.label(frame)
+        if labels is not None:
+            self.labels_out.put(labels)
+        return labels
+
+    def run(self) -> None:
+        """The worker loop: newest frame, label, publish, rest until the next slot, until stop."""
+        period = 1.0 / self.config.max_rate_hz
+        while not self.service.stopping:
+            frame = self.frames.get(timeout=0.5)
+            if frame is None:
+                continue
+            t0 = time.monotonic()
+            self.handle(frame)
+            rest = period - (time.monotonic() - t0)
+            if rest > 0 and self.service.wait(rest):
+                break
+
+
+def build(service: Service, config: SegmenterServiceConfig,
+          segmenter: Segmenter | None = None) -> Callable[[], None]:
+    """``run_service`` hook: build the backend (a backend that cannot start, e.g. samclip without
+    its weights, is a configuration error: the service exits 2 with the reason), declare the
+    input and output, return the worker loop."""
+    try:
+        node = SegmenterNode(service, config, segmenter)
+    except SegmenterError as exc:
+        raise ConfigError(str(exc)) from None
+    return node.run
