@@ -1,7 +1,9 @@
 """Bus commands for people: router, list, status, echo, hz, pub, record, replay.
 
 Every command takes the same connection flags (``--connect tcp/HOST:7447`` and friends), so it
-works the same on the rig and on a laptop that joins the rig's router as a client.
+works the same on the rig and on a laptop that joins the rig's router as a client. A command
+gives up on an endpoint that does not answer within ``--timeout`` seconds (exit 1, saying so);
+SIGINT/SIGTERM end it cleanly at any point, also while it still waits for the router.
 """
 
 from __future__ import annotations
@@ -46,6 +48,11 @@ def _settings(args: argparse.Namespace) -> BusSettings:
     return bus_settings(args)
 
 
+def _open(s: BusSettings, stop: threading.Event):
+    """The command's session; the stop event (set by SIGINT/SIGTERM) also ends the wait for it."""
+    return open_session(s, stop)
+
+
 # --------------------------------------------------------------------------------------------
 def cmd_router(args: argparse.Namespace) -> int:
     s = _settings(args)
@@ -53,7 +60,7 @@ def cmd_router(args: argparse.Namespace) -> int:
     if not s.listen and not s.config_file:
         s.listen = [f"tcp/0.0.0.0:{args.port}"]
     stop = _stop_event()
-    with open_session(s) as session:
+    with _open(s, stop) as session:
         print(f"router up: {s.describe()} (Ctrl-C to stop)", flush=True)
         print(f"router id {session.info.zid()}", flush=True)
         t_start = time.monotonic()
@@ -61,10 +68,6 @@ def cmd_router(args: argparse.Namespace) -> int:
             if args.duration and time.monotonic() - t_start > args.duration:
                 break
     return 0
-
-
-def _alive_services(bus: ZenohBus, keys: Keys, timeout: float = 1.0) -> list[str]:
-    return [k.rsplit("/", 1)[-1] for k in bus.alive(keys.alive_all, timeout=timeout)]
 
 
 def cmd_list(args: argparse.Namespace) -> int:
@@ -78,10 +81,11 @@ def cmd_list(args: argparse.Namespace) -> int:
             seen[key][0] += 1
             seen[key][1] += len(payload)
 
-    with open_session(s) as session:
+    stop = _stop_event()
+    with _open(s, stop) as session:
         bus = ZenohBus(session)
         sub = bus.subscribe("stembot/**", on_sample)
-        time.sleep(args.duration)
+        stop.wait(args.duration)
         alive = bus.alive("stembot/*/alive/*", timeout=1.0)
         sub.undeclare()
     with lock:
@@ -95,10 +99,17 @@ def cmd_list(args: argparse.Namespace) -> int:
     return 0
 
 
-def gather_status(bus: ZenohBus, keys: Keys, wait_s: float) -> list[dict[str, Any]]:
-    """Alive services and their latest ServiceInfo (published every ~2 s)."""
+def gather_status(bus: ZenohBus, keys: Keys, wait_s: float, settle_s: float = 0.5,
+                  stop: threading.Event | None = None) -> list[dict[str, Any]]:
+    """Alive services and their latest ServiceInfo (published every ~2 s).
+
+    Liveliness is watched for the whole wait (a service that comes up meanwhile is shown alive,
+    one that goes is shown gone); the wait ends early once every alive service has sent its info
+    and nothing has changed for ``settle_s``."""
     infos: dict[str, ServiceInfo] = {}
+    alive: set[str] = set()
     lock = threading.Lock()
+    changed = [time.monotonic()]
 
     def on_info(key: str, payload: bytes) -> None:
         try:
@@ -106,21 +117,32 @@ def gather_status(bus: ZenohBus, keys: Keys, wait_s: float) -> list[dict[str, An
         except DecodeError:
             return
         with lock:
+            if info.name not in infos:
+                changed[0] = time.monotonic()
             infos[info.name] = info
 
-    sub = bus.subscribe(keys.info_all, on_info)
-    deadline = time.monotonic() + wait_s
-    alive = set(_alive_services(bus, keys, timeout=1.0))
-    while time.monotonic() < deadline:
+    def on_alive(key: str, up: bool) -> None:
+        name = key.rsplit("/", 1)[-1]
         with lock:
-            if alive and alive <= set(infos):
+            if (name in alive) != up:
+                changed[0] = time.monotonic()
+            (alive.add if up else alive.discard)(name)
+
+    subs = [bus.subscribe(keys.info_all, on_info), bus.watch_alive(keys.alive_all, on_alive)]
+    deadline = time.monotonic() + wait_s
+    stop = stop or threading.Event()
+    while not stop.wait(0.05) and time.monotonic() < deadline:
+        with lock:
+            if alive and alive <= set(infos) and time.monotonic() - changed[0] >= settle_s:
                 break
-        time.sleep(0.1)
-    sub.undeclare()
+    for sub in subs:
+        sub.undeclare()  # type: ignore[attr-defined]
+    with lock:
+        up, got = set(alive), dict(infos)
     rows = []
-    for name in sorted(alive | set(infos)):
-        info = infos.get(name)
-        row: dict[str, Any] = {"service": name, "alive": name in alive}
+    for name in sorted(up | set(got)):
+        info = got.get(name)
+        row: dict[str, Any] = {"service": name, "alive": name in up}
         if info:
             outs = info.stats.get("outputs", {})
             ins = info.stats.get("inputs", {})
@@ -138,8 +160,9 @@ def gather_status(bus: ZenohBus, keys: Keys, wait_s: float) -> list[dict[str, An
 
 def cmd_status(args: argparse.Namespace) -> int:
     s = _settings(args)
-    with open_session(s) as session:
-        rows = gather_status(ZenohBus(session), s.keys, args.wait)
+    stop = _stop_event()
+    with _open(s, stop) as session:
+        rows = gather_status(ZenohBus(session), s.keys, args.wait, stop=stop)
     if args.json:
         print(json.dumps(rows, default=str))
         return 0
@@ -174,7 +197,7 @@ def cmd_echo(args: argparse.Namespace) -> int:
             del pending[:-64]  # a terminal cannot keep up with frames: keep the newest
             cond.notify()
 
-    with open_session(s) as session:
+    with _open(s, stop) as session:
         sub = ZenohBus(session).subscribe(key, on_sample)
         while not stop.is_set():
             with cond:
@@ -211,7 +234,7 @@ def cmd_hz(args: argparse.Namespace) -> int:
 
     t_start = time.time()
     rows: list[dict[str, Any]] = []
-    with open_session(s) as session:
+    with _open(s, stop) as session:
         sub = ZenohBus(session).subscribe(key, on_sample)
         window_start, prev = t_start, {}
         while not stop.wait(args.window):
@@ -251,7 +274,8 @@ def cmd_pub(args: argparse.Namespace) -> int:
     else:
         msg = EStop(engaged=not args.release, reason=args.reason, stamp_ns=now_ns(), source="cli")
         key, kind = keys.topic("cmd/estop"), "command"
-    with open_session(s) as session:
+    stop = _stop_event()
+    with _open(s, stop) as session:
         pub = ZenohBus(session).publisher(key, kind)
         deadline = time.monotonic() + args.wait
         while not pub.matching() and time.monotonic() < deadline:
@@ -271,7 +295,7 @@ def cmd_record(args: argparse.Namespace) -> int:
     s = _settings(args)
     exprs = [resolve_key(s.keys, k) for k in (args.keys or [])] or [s.keys.everything]
     stop = _stop_event()
-    with open_session(s) as session, McapRecorder(args.file) as rec:
+    with _open(s, stop) as session, McapRecorder(args.file) as rec:
         bus = ZenohBus(session)
         subs = [bus.subscribe(e, lambda k, p: rec.add(k, p)) for e in exprs]
         print(f"recording {', '.join(exprs)} to {args.file} (Ctrl-C to stop)", file=sys.stderr, flush=True)
@@ -302,7 +326,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
     stop = _stop_event()
     span = (msgs[-1].log_time_ns - msgs[0].log_time_ns) / 1e9
     print(f"replaying {len(msgs)} messages over {span / args.rate:.1f} s from {args.file}", file=sys.stderr, flush=True)
-    with open_session(s) as session:
+    with _open(s, stop) as session:
         n = replay(ZenohBus(session), msgs, rate=args.rate, loop=args.loop, stop=stop, include_commands=include_cmd)
         time.sleep(0.3)
     print(f"replayed {n} messages", file=sys.stderr)
@@ -314,6 +338,9 @@ def add_arguments(sub: argparse._SubParsersAction) -> None:
         p = sub.add_parser(name, help=help_, description=help_, epilog="examples:\n" + examples,
                            formatter_class=argparse.RawDescriptionHelpFormatter)
         add_bus_arguments(p)
+        if name != "router":  # a router, like a service, waits for its peers as long as it takes
+            p.add_argument("--timeout", dest="connect_timeout", type=float, default=5.0, metavar="S",
+                           help="give up when the --connect endpoints do not answer within S seconds (default 5)")
         p.set_defaults(func=func)
         return p
 

@@ -59,7 +59,7 @@ class MissionConfig:
 class MissionLog:
     """Everything the supervisor saw on the bus (thread-safe appends from zenoh callbacks)."""
 
-    poses: list[tuple[int, int, np.ndarray, str, float]] = field(default_factory=list)  # seq, stamp, T, state, latency
+    poses: list[tuple[int, int, np.ndarray, str, float, float]] = field(default_factory=list)  # seq, stamp, T, state, latency, t
     truth: dict[int, tuple[int, np.ndarray]] = field(default_factory=dict)            # seq -> (stamp, T)
     actions: list[tuple[float, Action]] = field(default_factory=list)
     statuses: list[tuple[float, ActionStatus]] = field(default_factory=list)
@@ -105,7 +105,7 @@ def _subscribe(bus: ZenohBus, keys, log: MissionLog) -> list[object]:
 
     subs = [
         bus.subscribe(keys.topic("slam/pose"), guard(Pose, lambda m, t: log.poses.append(
-            (m.seq, m.stamp_ns, np.array(m.T_world_camera), m.state, m.latency_ms)))),
+            (m.seq, m.stamp_ns, np.array(m.T_world_camera), m.state, m.latency_ms, t)))),
         bus.subscribe(keys.topic("sim/truth"), guard(Pose, lambda m, t: log.truth.__setitem__(
             m.seq, (m.stamp_ns, np.array(m.T_world_camera))))),
         bus.subscribe(keys.topic("cmd/action"), guard(Action, lambda m, t: log.actions.append((t, m)))),
@@ -130,7 +130,8 @@ def mission_services(cfg: MissionConfig, mission, T0: np.ndarray) -> list[Servic
                    "--set", f"sim.start_s={mission.start_s}", "--set", f"sim.start_angle={mission.start_angle}",
                    "--set", f"pid.setpoint_m={mission.d_tof_m}", "--set", f"actions.settle_s={cfg.settle_s}",
                    "--set", f"camera.rate_hz={cfg.camera_rate_hz}"],
-        "slam": ["--set", "initial_pose=" + json.dumps([float(v) for v in T0.ravel()])],
+        "slam": ["--set", "initial_pose=" + json.dumps([float(v) for v in T0.ravel()]),
+                 "--set", f"resume_file={os.path.abspath(os.path.join(cfg.out_dir, 'slam-resume.json'))}"],
         # A live map is sparser than the ground-truth maps the planner's defaults were tuned on:
         # a 2.5-voxel step (7.5 mm at 3 mm) leaves a voxel whose neighbour was never observed,
         # and 0.5 s at the robot's 15 mm/s full speed covers it.
@@ -158,6 +159,9 @@ def run_mission(cfg: MissionConfig, *, on_running: Callable[[Launcher, MissionLo
     mission = mission_for(plant, climb_m=cfg.climb_m)
     T0 = SimRobot(plant, start=SimStart(mission.start_segment, mission.start_s, mission.start_angle)).camera_pose()
     os.makedirs(cfg.out_dir, exist_ok=True)
+    stale = os.path.join(cfg.out_dir, "slam-resume.json")
+    if os.path.exists(stale):
+        os.remove(stale)  # a new mission starts from the robot's true start, not an old run's end
     port = cfg.port or free_port()
     launcher = Launcher(mission_services(cfg, mission, T0), listen=f"tcp/127.0.0.1:{port}", restart=cfg.restart,
                         log_dir=os.path.join(cfg.out_dir, "logs"),

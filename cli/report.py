@@ -44,7 +44,7 @@ class MissionFigures:
 
 def _pairs(result: MissionResult) -> tuple[np.ndarray, np.ndarray]:
     with result.log.lock:
-        est = [(seq, T) for seq, _, T, state, _ in result.log.poses if state != "lost"]
+        est = [(p[0], p[2]) for p in result.log.poses if p[3] != "lost"]
         truth = dict(result.log.truth)
     P = np.array([T[:3, 3] for seq, T in est if seq in truth])
     Q = np.array([truth[seq][1][:3, 3] for seq, T in est if seq in truth])

@@ -31,7 +31,9 @@ MATERIALS: dict[str, Material] = {
     "bark_olea": Material((0.52, 0.44, 0.33), "bark", (0.02, 0.05), 0.35, 0.10, 0.05, 10, segment_class="trunk"),
     "stem_monstera": Material((0.16, 0.30, 0.12), "bark", (0.03, 0.08), 0.18, 0.08, 0.15, 25, segment_class="trunk"),
     "bark_ficus": Material((0.40, 0.34, 0.27), "bark", (0.02, 0.04), 0.30, 0.10, 0.05, 10, segment_class="trunk"),
-    "pla": Material((0.85, 0.85, 0.82), "noise", (0.01, 0.01), 0.04, 0.02, 0.25, 30, segment_class="trunk"),
+    # wood-filled PLA: a white print is grey like the lab walls, and no colour cue could tell it
+    # from them (the paper does not say which filament its bench used)
+    "pla": Material((0.58, 0.44, 0.30), "noise", (0.01, 0.01), 0.04, 0.02, 0.25, 30, segment_class="trunk"),
     # leaves and petioles (obstacles)
     "leaf_dracaena": Material((0.16, 0.36, 0.10), "leaf", (0.02, 0.02), 0.25, 0.20, 0.25, 30, segment_class="leaves"),
     "leaf_olive": Material((0.30, 0.38, 0.22), "leaf", (0.01, 0.01), 0.15, 0.25, 0.15, 20, segment_class="leaves"),

@@ -165,6 +165,11 @@ class SlamConfig:
     """World pose of the first tracked camera frame: 16 numbers, row-major 4x4 (empty: identity,
     so the world frame is the first camera frame). The simulator's start pose goes here when
     SLAM poses should share the simulator's world frame (plant base at the origin, z up)."""
+    resume_file: str = ""
+    """Crash recovery (empty: off). The service writes its latest trusted pose here (twice a
+    second) and, when it starts and the file exists, starts from that pose instead of
+    ``initial_pose``. While SLAM is down the planner sends nothing and the bridge holds the
+    motors, so the robot is still where the last pose says when the service comes back."""
 
     def validate(self) -> None:
         validate(self)

@@ -16,8 +16,10 @@ with its traceback and counted; the service never dies of either.
 
 from __future__ import annotations
 
+import json
+import os
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Callable
 
 import numpy as np
@@ -65,6 +67,7 @@ class SlamNode:
         self.trajectory_out = service.output("slam/trajectory", "state")
         self.epoch = 0
         self.stats = NodeStats()
+        self._saved_t = 0.0
         service.extra_stats = lambda: {"slam": {**self.stats.as_dict(), "backend": self.backend.name,
                                                 "keyframes": len(self.backend.keyframes()),
                                                 "epoch": self.epoch}}
@@ -99,6 +102,9 @@ class SlamNode:
         self.pose_out.put(Pose(seq=est.seq, stamp_ns=est.stamp_ns, T_world_camera=est.T_world_camera,
                                state=est.state.value, inliers=est.inliers, residual=est.residual,
                                latency_ms=latency_ms, epoch=self.epoch))
+        if self.config.resume_file and est.state.value != "lost" and time.monotonic() - self._saved_t > 0.5:
+            self._saved_t = time.monotonic()
+            save_resume_pose(self.config.resume_file, est.T_world_camera, est.stamp_ns)
         return est
 
     def _trajectory(self, update: TrajectoryUpdate) -> Trajectory:
@@ -116,6 +122,34 @@ class SlamNode:
                 self.handle(frame)
 
 
+def save_resume_pose(path: str, T: np.ndarray, stamp_ns: int) -> None:
+    tmp = f"{path}.tmp"
+    with open(tmp, "w") as fh:
+        json.dump({"stamp_ns": int(stamp_ns), "T_world_camera": np.asarray(T, float).ravel().tolist()}, fh)
+    os.replace(tmp, path)  # atomic: a crash mid-write leaves the previous pose
+
+
+def load_resume_pose(path: str) -> tuple[float, ...] | None:
+    """The pose saved by a previous run of the service, or None (absent or unreadable: logged)."""
+    if not path or not os.path.isfile(path):
+        return None
+    try:
+        with open(path) as fh:
+            T = [float(v) for v in json.load(fh)["T_world_camera"]]
+        if len(T) != 16 or not np.isfinite(T).all():
+            raise ValueError("not 16 finite numbers")
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        import logging
+
+        logging.getLogger("slam").warning("ignoring resume file %s: %s", path, exc)
+        return None
+    return tuple(T)
+
+
 def build(service: Service, config: SlamConfig) -> Callable[[], None]:
     """``run_service`` hook: declare inputs and outputs, return the worker loop."""
+    resumed = load_resume_pose(config.resume_file)
+    if resumed is not None:
+        service.log.info("resuming from the pose in %s", config.resume_file)
+        config = replace(config, initial_pose=resumed)
     return SlamNode(service, config).run

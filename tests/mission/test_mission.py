@@ -1,0 +1,26 @@
+"""The whole system as separate processes on the simulator: the mission's goal is reached, in
+the simulator's truth, with every service in its own process talking over a real router."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from cli.mission import MissionConfig, run_mission
+
+pytestmark = pytest.mark.timeout(600)
+
+
+@pytest.mark.parametrize("plant,climb", [("dracaena", 0.15)])
+def test_the_mission_reaches_its_goal(tmp_path, plant, climb):
+    result = run_mission(MissionConfig(plant=plant, climb_m=climb, timeout_s=240, out_dir=str(tmp_path), quiet=True))
+    assert result.reached, result.reason
+    assert result.steps > 5
+    # the goal is reached in the simulator's truth, not only in the SLAM estimate
+    from sim.robot import default_T_body_camera
+
+    with result.log.lock:
+        last = result.log.truth[max(result.log.truth)][1]
+    body = last @ np.linalg.inv(default_T_body_camera())
+    assert np.linalg.norm(body[:3, 3] - result.mission.goal) < 0.03
+    assert result.snapshot is not None and len(result.snapshot.keys) > 0
