@@ -14,6 +14,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from common.messages import Intrinsics  # noqa: F401  (re-exported: sim.camera.Intrinsics)
+
 from .depth_model import DepthNoiseConfig, degrade, ideal, min_z
 from .errors import CameraError
 from .materials import MATERIALS, MATERIAL_ID
@@ -33,24 +35,6 @@ D405_MODES: dict[tuple[int, int], float] = {
     (424, 240): 424 / 1280,
 }
 D405_DEPTH_SCALE = 10000.0  # depth units per metre (0.1 mm), the D405's default depth unit
-
-
-@dataclass(frozen=True)
-class Intrinsics:
-    fx: float
-    fy: float
-    cx: float
-    cy: float
-    width: int
-    height: int
-
-    @property
-    def K(self) -> np.ndarray:
-        return np.array([[self.fx, 0, self.cx], [0, self.fy, self.cy], [0, 0, 1.0]])
-
-    def as_dict(self) -> dict:
-        return {"fx": self.fx, "fy": self.fy, "cx": self.cx, "cy": self.cy,
-                "width": self.width, "height": self.height}
 
 
 def d405_intrinsics(width: int, height: int) -> Intrinsics:

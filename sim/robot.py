@@ -27,21 +27,12 @@ import numpy as np
 
 from .docking import docking_value, inner_corner, radial_direction
 from .errors import RobotError
+from common.robot_geometry import default_T_body_camera  # noqa: F401  (re-exported)
+
 from .frames import cross3, make_T, normalize, rot_y, rotation_between, slerp_rotation, unit3
 from .plant import Plant
 from .scene import Scene, make_scene
 from .tof import ToFConfig, VL6180X
-
-
-def default_T_body_camera(tilt: float = 0.2, offset=(0.030, 0.0, 0.050)) -> np.ndarray:
-    """The D405 above the body, 3 cm off the stem surface, looking along the stem and tilted
-    ``tilt`` rad towards it, so the stem ahead runs up the image from its bottom edge (as in the
-    paper's Fig. perception). Image down (camera +y) points towards the stem."""
-    xb, zb = np.array([1.0, 0, 0]), np.array([0, 0, 1.0])
-    zc = np.cos(tilt) * zb - np.sin(tilt) * xb
-    yc = -(np.cos(tilt) * xb + np.sin(tilt) * zb)
-    xc = np.cross(yc, zc)
-    return make_T(np.stack([xc, yc, zc], 1), np.asarray(offset, float))
 
 
 @dataclass

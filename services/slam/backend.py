@@ -43,6 +43,8 @@ from typing import TYPE_CHECKING, Callable, Protocol, runtime_checkable
 
 import numpy as np
 
+from common.messages import Intrinsics  # noqa: F401  (re-exported for the readers)
+
 from common.errors import StembotError
 
 if TYPE_CHECKING:  # the config imports nothing from here at run time; avoid the cycle
@@ -67,18 +69,6 @@ class TrackingState(str, enum.Enum):
     OK = "ok"
     LOST = "lost"
     RELOCALISED = "relocalised"
-
-
-@dataclass(frozen=True)
-class Intrinsics:
-    """Pinhole intrinsics of the depth image (pixels). Same fields as ``common.messages.Intrinsics``."""
-
-    fx: float
-    fy: float
-    cx: float
-    cy: float
-    width: int
-    height: int
 
 
 @runtime_checkable

@@ -1,3 +1,5 @@
+from types import SimpleNamespace
+
 import numpy as np
 import pytest
 
@@ -45,7 +47,8 @@ def test_first_frame_defines_the_world_and_bad_frames_change_nothing():
     with pytest.raises(FrameError):
         backend.process(_frame(3, 3000, depth=np.zeros((10, 10), np.uint16)))
     with pytest.raises(FrameError):
-        backend.process(_frame(4, 4000, k=Intrinsics(0.0, 200.0, 63.5, 47.5, 128, 96)))
+        # a frame from elsewhere (any object with the six fields) may carry what a message never could
+        backend.process(_frame(4, 4000, k=SimpleNamespace(fx=0.0, fy=200.0, cx=63.5, cy=47.5, width=128, height=96)))
     assert len(backend.keyframes()) == 1 and len(backend.trajectory()) == 1
     # The same view again tracks fine (nothing was corrupted by the bad frames).
     est = backend.process(_frame(5, 5000))

@@ -127,3 +127,18 @@ def test_a_backend_exception_does_not_stop_the_node():
             node.handle(_frame(i, 1 + i))
     assert [p.seq for p in _sent(bus, keys, "slam/pose", Pose)] == [0, 2]
     assert node.stats.errors == 1 and svc.errors == 1
+
+
+def test_resume_file_round_trip_and_bad_files_are_ignored(tmp_path):
+    import numpy as np
+
+    from services.slam.node import load_resume_pose, save_resume_pose
+
+    path = str(tmp_path / "resume.json")
+    assert load_resume_pose(path) is None
+    T = np.eye(4)
+    T[:3, 3] = [0.01, 0.02, 0.3]
+    save_resume_pose(path, T, 123)
+    assert np.allclose(np.array(load_resume_pose(path)).reshape(4, 4), T)
+    (tmp_path / "resume.json").write_text("{not json")
+    assert load_resume_pose(path) is None

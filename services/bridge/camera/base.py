@@ -16,6 +16,7 @@ import numpy as np
 
 from common.errors import StembotError
 from common.messages import Intrinsics
+from common.robot_geometry import default_T_body_camera  # noqa: F401  (re-exported)
 
 
 class CameraError(StembotError):
@@ -24,20 +25,6 @@ class CameraError(StembotError):
 
 class CameraUnavailable(CameraError):
     """An optional dependency of a source is missing; the text says what to install."""
-
-
-def default_T_body_camera(tilt: float = 0.2, offset: tuple[float, float, float] = (0.030, 0.0, 0.050)) -> np.ndarray:
-    """The D405 mount on the robot body: 3 cm off the stem surface, 5 cm up, looking along the
-    stem and tilted ``tilt`` rad towards it (the same mount as ``sim.robot``; body frame x out
-    of the stem, z along it). Used by the sources that do not know their own mount."""
-    xb, zb = np.array([1.0, 0, 0]), np.array([0, 0, 1.0])
-    zc = np.cos(tilt) * zb - np.sin(tilt) * xb
-    yc = -(np.cos(tilt) * xb + np.sin(tilt) * zb)
-    xc = np.cross(yc, zc)
-    T = np.eye(4)
-    T[:3, :3] = np.stack([xc, yc, zc], 1)
-    T[:3, 3] = offset
-    return T
 
 
 @dataclass

@@ -1,0 +1,24 @@
+"""Fixed geometry of the STEMbot body that every part shares: the camera mount.
+
+Body frame (the bridge, the simulator, the planner): origin at the drive-wheel contact on the
+stem surface, x out of the stem (the surface normal), z along the stem (the heading), y = z x x.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def default_T_body_camera(tilt: float = 0.2, offset: tuple[float, float, float] = (0.030, 0.0, 0.050)) -> np.ndarray:
+    """The D405 mount: 3 cm off the stem surface, 5 cm up the stem, looking along it and tilted
+    ``tilt`` rad towards it, so the stem ahead runs up the image from its bottom edge (the
+    paper's Fig. "perception"); image down (camera +y) points towards the stem. The planner's
+    ``CameraConfig`` (offset_n, offset_b, pitch_deg) describes the same mount."""
+    xb, zb = np.array([1.0, 0, 0]), np.array([0, 0, 1.0])
+    zc = np.cos(tilt) * zb - np.sin(tilt) * xb
+    yc = -(np.cos(tilt) * xb + np.sin(tilt) * zb)
+    xc = np.cross(yc, zc)
+    T = np.eye(4)
+    T[:3, :3] = np.stack([xc, yc, zc], 1)
+    T[:3, 3] = offset
+    return T
