@@ -65,7 +65,9 @@ def test_node_in_sim_mode_over_the_memory_bus():
         assert f.source == "sim" and f.depth_codec == "png" and f.rgb_codec == "jpeg"
         assert f.depth.shape == (240, 424) and f.rgb.shape == (240, 424, 3) and f.depth_scale == 10000.0
         assert [x.seq for x in frames] == list(range(len(frames)))
-        assert np.count_nonzero(f.depth) > 1000  # the stem is in view
+        # the stem is in view (under e-stop the PID is off too, and the body may tip back and
+        # look past the stem in later frames: that is the robot, not the camera)
+        assert max(np.count_nonzero(x.depth) for x in frames) > 1000
         truth = _decoded(bus, keys, "sim/truth", Pose)
         assert truth and truth[0].seq == frames[0].seq
         tofs = _decoded(bus, keys, "robot/tof", TofReading)
