@@ -1,27 +1,46 @@
 """Transport cost of the message layer against bare Zenoh, for a 640x480 RGB-D frame and a pose.
 
 examples:
-  python -m bench.transport                      # table
+  python -m bench.transport                      # table, both sessions in this process
+  python -m bench.transport --processes 1 2      # and with the receiver in a child process
   python -m bench.transport --json               # JSON list of flat rows
   python -m bench.transport --n 500 --duration 3 --messages pose
 
-Two Zenoh sessions in this process, peers on loopback (one listens on 127.0.0.1, the other
-connects; multicast off). For each message, the same bytes travel four ways:
+Two Zenoh sessions, peers on loopback (one listens on 127.0.0.1, the other connects; multicast
+off), in this process or (``--processes 2``) with the receiver in a child process. For each
+message the same bytes travel six ways, three per QoS, each compared with its bare equivalent:
 
-- ``zenoh/stream``: a bare publisher with the stream QoS (best effort, drop) puts the encoded
-  bytes; the subscriber callback takes them out (``payload.to_bytes()``). Reference for:
-- ``layer/latest``: ``Output.put(msg)`` (encode + put) -> the runtime's subscriber ->
-  ``LatestInput`` slot -> the consumer thread's ``get()`` decodes it. What a frame consumer sees.
-- ``zenoh/command``: bare, with the command QoS (reliable, block, express). Reference for:
-- ``layer/ordered``: ``Output.put(msg)`` -> FIFO -> worker thread decodes -> handler. What a
-  command consumer sees.
+  stream QoS (best effort, drop)             command QoS (reliable, block, express)
+  zenoh/stream/callback  floor               zenoh/command/callback  floor
+  zenoh/stream/ring      vs callback         zenoh/command/fifo      vs callback
+  layer/latest           vs zenoh ring       layer/ordered           vs zenoh fifo
 
-Latency is publish-to-callback, one message in flight (send, wait for it, repeat), so no
-queueing hides in it; the layer's time includes encoding and decoding, the bare path's does not
-(it sends pre-encoded bytes), which is exactly the overhead the layer adds. Throughput is a
-producer putting as fast as it can for ``--duration`` seconds (the layer encodes each message);
-``recv_per_s`` counts what the consumer got (a latest-value input decodes only the newest, by
-design). ``ratio_p50``/``ratio_p99`` are layer latency over bare latency of the same QoS.
+- ``callback``: a bare publisher puts the pre-encoded bytes; the subscriber's callback takes them
+  out of Zenoh (``payload.to_bytes()``). Work happens in Zenoh's callback thread.
+- ``ring`` / ``fifo``: the same, received through Zenoh's own ``RingChannel(1)`` /
+  ``FifoChannel(1024)`` drained by a thread of ours (``recv()`` then ``to_bytes()``): what a
+  hand-written Zenoh program pays to keep its work out of the callback, as the layer does.
+- ``layer/latest``: ``Output.put(msg)`` (encode + put) -> ``Service.latest`` -> the consumer
+  thread's ``get()`` (take the newest, copy it out, decode). What a frame consumer sees.
+- ``layer/ordered``: ``Output.put(msg)`` -> ``Service.ordered`` FIFO -> worker decodes -> handler.
+  What a command consumer sees.
+
+``ratio_p50``/``ratio_p99`` divide a path's latency by that of the path in ``vs`` (the bare
+pattern that does the same job): for the layer rows, that is the overhead of the message layer
+(encoding, decoding, its thread hand-off) over bare Zenoh moving the same bytes the same way.
+``vs_callback_p50`` compares with the callback floor. The target is ratio_p50 <= 1.2.
+
+Both processes run with glibc's allocator tuned as every service runs (``common/malloc.py``:
+freed frame buffers are reused instead of page-faulted in afresh, which costs bare and layer paths
+alike ~700 faults per frame); ``--malloc default`` measures without it.
+
+Latency is publish-to-arrival, one message in flight (send, wait for it, repeat), so no queueing
+hides in it; the layer's includes encoding and decoding, the bare paths' do not (they send
+pre-encoded bytes), which is exactly the overhead the layer adds. Throughput is a producer
+putting as fast as it can for ``--duration`` seconds (the layer encodes each message);
+``recv_per_s`` counts what the consumer got (a latest-value input, like a ring of one, takes
+only the newest, by design). The paths take turns ``--rounds`` times so that a slow spell of a
+shared machine falls on all of them.
 """
 
 from __future__ import annotations
@@ -50,6 +69,19 @@ from common.runtime import Service  # noqa: E402
 from common.session import free_port, loopback, open_session  # noqa: E402
 
 KEYS = Keys("bench")
+MALLOC = ["tuned"]  # this run's allocator setting, passed on to the receiver process
+
+
+def set_malloc(mode: str) -> str:
+    """Tune the allocator as services do (``tuned``) or leave glibc's default; returns what holds."""
+    MALLOC[0] = mode
+    if mode == "tuned":
+        try:
+            from common.malloc import tune_for_large_payloads
+        except ImportError:  # a layer from before the tuning existed: measured as it was
+            return "default"
+        return "tuned" if tune_for_large_payloads() else "default"
+    return "default"
 
 
 def make_frame(seq: int = 0) -> Frame:
@@ -116,12 +148,13 @@ def make_receiver(session: zenoh.Session, name: str, kind: str, path: str, recv:
         return sub.undeclare
     if path in ("ring", "fifo"):
         sub = session.declare_subscriber(key, zenoh.handlers.RingChannel(1) if path == "ring" else zenoh.handlers.FifoChannel(1024))
+        handler = sub.handler  # recv() on the handler, so undeclaring the subscriber can close it
 
         def drain() -> None:
             try:
-                for sample in sub:  # ends when the subscriber is undeclared
-                    recv.hit(len(sample.payload.to_bytes()))
-            except Exception:
+                while True:
+                    recv.hit(len(handler.recv().payload.to_bytes()))
+            except zenoh.ZError:  # the channel is closed: the subscriber was undeclared
                 pass
 
         drainer = threading.Thread(target=drain, daemon=True)
@@ -232,7 +265,8 @@ def one_path_two_processes(sa: zenoh.Session, endpoint: str, name: str, kind: st
     ack_sub = sa.declare_subscriber(f"{KEYS.prefix}/ack", lambda s: ack.set())
     stop_pub = sa.declare_publisher(f"{KEYS.prefix}/stop", **_qos("command"))
     child = subprocess.Popen([sys.executable, "-m", "bench.transport", "--role", "recv", "--connect", endpoint,
-                              "--messages", name, "--kind", kind, "--path", path, "--acks", str(n + warmup)],
+                              "--messages", name, "--kind", kind, "--path", path, "--acks", str(n + warmup),
+                              "--malloc", MALLOC[0]],
                              stdout=subprocess.PIPE, text=True)
     send, matching, close_tx = make_sender(sa, name, kind, path)
     try:
@@ -317,14 +351,20 @@ def run(messages: list[str], n: int, warmup: int, duration: float, rounds: int, 
                             r = one_path_two_processes(sa, endpoint, name, kind, p, nn, warmup, duration / rounds)
                         parts[p].append(r)
                 res = {p: summarise(parts[p]) for p in paths}
+                labels = {"callback": f"zenoh/{kind}/callback", channel: f"zenoh/{kind}/{channel}",
+                          "layer": "layer/latest" if kind == "stream" else "layer/ordered"}
                 for p in paths:
-                    label = f"layer/{'latest' if kind == 'stream' else 'ordered'}" if p == "layer" else f"zenoh/{kind}/{p}"
+                    ref = {"callback": None, channel: "callback", "layer": channel}[p]
                     r = res[p]
-                    rows.append({**base, "path": label, **r,
-                                 "ratio_p50": round(r["p50_us"] / res["callback"]["p50_us"], 2),
-                                 "ratio_p99": round(r["p99_us"] / res["callback"]["p99_us"], 2),
-                                 "ratio_p50_vs_channel": round(r["p50_us"] / res[channel]["p50_us"], 2)})
+                    rows.append({**base, "path": labels[p], "vs": labels[ref] if ref else "", **r,
+                                 "ratio_p50": _ratio(r["p50_us"], res[ref]["p50_us"]) if ref else None,
+                                 "ratio_p99": _ratio(r["p99_us"], res[ref]["p99_us"]) if ref else None,
+                                 "vs_callback_p50": _ratio(r["p50_us"], res["callback"]["p50_us"])})
     return rows
+
+
+def _ratio(a: float, b: float) -> float | None:
+    return round(a / b, 2) if b and np.isfinite(a) and np.isfinite(b) else None
 
 
 def _median_s(fn, reps: int) -> float:
@@ -361,6 +401,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--rounds", type=int, default=3, help="the paths take turns this many times")
     ap.add_argument("--processes", type=int, choices=[1, 2], nargs="+", default=[1],
                     help="1: both sessions in this process; 2: the receiver in a child process (both: 1 2)")
+    ap.add_argument("--malloc", choices=["tuned", "default"], default="tuned",
+                    help="glibc allocator: tuned as services run it (default), or glibc's default")
     ap.add_argument("--json", action="store_true", help="print a JSON list of flat rows")
     ap.add_argument("--role", choices=["recv"], help=argparse.SUPPRESS)  # the child of --processes 2
     ap.add_argument("--connect", help=argparse.SUPPRESS)
@@ -368,17 +410,19 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--path", help=argparse.SUPPRESS)
     ap.add_argument("--acks", type=int, default=0, help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
+    malloc = set_malloc(args.malloc)
     if args.role == "recv":
         return receiver_main(args.connect, args.messages[0], args.kind, args.path, args.acks)
     rows = [r for p in args.processes for r in run(args.messages, args.n, args.warmup, args.duration, args.rounds, p)]
     rows += codec_costs(args.messages)
+    rows = [{**r, "malloc": malloc} for r in rows]
     if args.json:
         print(json.dumps(rows))
         return 0
     from cli.format import table
 
-    cols = ["message", "processes", "path", "payload_B", "p50_us", "p99_us", "ratio_p50", "ratio_p99", "ratio_p50_vs_channel", "samples", "sent_per_s",
-            "recv_per_s", "recv_MB_per_s", "lost"]
+    cols = ["message", "processes", "malloc", "path", "vs", "payload_B", "p50_us", "p99_us", "ratio_p50", "ratio_p99",
+            "vs_callback_p50", "samples", "sent_per_s", "recv_per_s", "recv_MB_per_s", "lost"]
     print(table([r for r in rows if "p50_us" in r], cols))
     print()
     print(table([r for r in rows if "encode_us" in r], ["message", "path", "payload_B", "encode_us", "decode_us"]))

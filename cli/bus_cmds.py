@@ -49,8 +49,17 @@ def _settings(args: argparse.Namespace) -> BusSettings:
 
 
 def _open(s: BusSettings, stop: threading.Event):
-    """The command's session; the stop event (set by SIGINT/SIGTERM) also ends the wait for it."""
-    return open_session(s, stop)
+    """The command's session; the stop event (set by SIGINT/SIGTERM) also ends the wait for it.
+    A wait of more than a second is announced, so nobody stares at a silent terminal."""
+    wait = f" (up to {s.connect_timeout_s:g} s)" if s.connect_timeout_s is not None else ""
+    notice = threading.Timer(1.0, lambda: print(f"waiting for {', '.join(s.connect) or 'the bus'}{wait}; Ctrl-C to stop",
+                                                file=sys.stderr, flush=True))
+    notice.daemon = True
+    notice.start()
+    try:
+        return open_session(s, stop)
+    finally:
+        notice.cancel()
 
 
 # --------------------------------------------------------------------------------------------

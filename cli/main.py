@@ -70,9 +70,11 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     from common.log import setup_logging
+    from common.malloc import tune_for_large_payloads
 
     argv = sys.argv[1:] if argv is None else argv
     setup_logging()
+    tune_for_large_payloads()  # echo, hz, record and replay move whole frames
     first = next((a for a in argv if not a.startswith("-")), None)
     try:
         parser = build_parser(first if first in COMMAND_MODULES else None)

@@ -14,7 +14,9 @@ Publication kinds map to Zenoh QoS:
 
 from __future__ import annotations
 
+import queue
 import threading
+import time
 from dataclasses import dataclass
 from typing import Callable, Protocol
 
@@ -33,12 +35,135 @@ class Bus(Protocol):
     """What a service needs from a transport."""
 
     def subscribe(self, key: str, callback: Callback) -> object: ...
+    def latest(self, key: str) -> "Slot": ...
+    def fifo(self, key: str, maxsize: int) -> "Fifo": ...
     def publisher(self, key: str, kind: str = "stream") -> Publisher: ...
     def queryable(self, key: str, handler: Callable[[str, str], bytes | None]) -> object: ...
     def get(self, key: str, timeout: float = 2.0) -> list[tuple[str, bytes]]: ...
     def token(self, key: str) -> object: ...
     def alive(self, key: str, timeout: float = 1.0) -> list[str]: ...
     def watch_alive(self, key: str, callback: Callable[[str, bool], None]) -> object: ...
+
+
+_WAKE = object()  # put into a slot by ``wake``: makes a waiting ``take`` look at its stop event
+
+
+class Slot:
+    """The newest payload of a key: a slot of one, where a new sample replaces an unread one.
+
+    The subscriber callback only swaps a reference (it never copies, never decodes, never
+    blocks): over Zenoh the slot holds the sample's ``ZBytes``, so a sample that is replaced
+    before anyone reads it is never copied out of Zenoh at all, and a flood costs the callback
+    thread a few microseconds per sample instead of a copy of every frame. ``take`` copies out the
+    one sample that is read. ``dropped`` counts the samples replaced unread.
+
+    Built on a C ``SimpleQueue`` holding at most the newest item (``offer`` takes out an unread
+    one first): its hand-off between threads is ~3x quicker than a ``threading.Condition``'s."""
+
+    def __init__(self) -> None:
+        self._q: queue.SimpleQueue = queue.SimpleQueue()
+        self._replaced = 0  # counted by the offering thread
+        self._skipped = 0   # counted by the taking thread (offers from several threads at once)
+        self.handle: object = None  # the subscriber feeding the slot (undeclared by ``undeclare``)
+
+    @property
+    def dropped(self) -> int:
+        return self._replaced + self._skipped
+
+    def offer(self, item: object) -> None:
+        if self._q.qsize():
+            try:
+                if self._q.get_nowait() is not _WAKE:
+                    self._replaced += 1
+            except queue.Empty:  # taken meanwhile
+                pass
+        self._q.put(item)
+
+    def take(self, timeout: float | None = None, stop: threading.Event | None = None) -> bytes | None:
+        """The unread payload, waiting up to ``timeout`` s (None: forever) for one; None on
+        timeout or once ``stop`` is set (``wake`` makes a waiting ``take`` look at it)."""
+        deadline = None if timeout is None else time.monotonic() + timeout
+        while True:
+            remaining = None if deadline is None else max(0.0, deadline - time.monotonic())
+            try:
+                item = self._q.get(timeout=remaining) if remaining != 0.0 else self._q.get_nowait()
+            except queue.Empty:
+                return None
+            while self._q.qsize():  # more than one: offers raced; keep the newest
+                try:
+                    newer = self._q.get_nowait()
+                except queue.Empty:
+                    break
+                if item is not _WAKE:
+                    self._skipped += 1
+                item = newer
+            if item is not _WAKE:
+                return item if type(item) is bytes else bytes(item)  # type: ignore[call-overload]  # ZBytes: the one copy
+            if (stop is not None and stop.is_set()) or remaining == 0.0:
+                return None
+
+    def wake(self) -> None:
+        self._q.put(_WAKE)
+
+    def undeclare(self) -> None:
+        if self.handle is not None:
+            self.handle.undeclare()  # type: ignore[attr-defined]
+            self.handle = None
+
+
+class Fifo:
+    """Payloads of a key in arrival order, for one consumer; beyond ``maxsize`` waiting ones a
+    new payload is dropped and counted (``dropped``), so a stuck consumer never blocks the
+    producer. Like ``Slot`` it holds Zenoh's ``ZBytes`` (as Zenoh's own FIFO channel does) and
+    the consumer copies each out, so the callback costs a few microseconds, never a frame copy."""
+
+    def __init__(self, maxsize: int) -> None:
+        self._q: queue.SimpleQueue = queue.SimpleQueue()
+        self.maxsize = maxsize
+        self.dropped = 0  # counted by the offering thread
+        self.handle: object = None
+
+    def offer(self, item: object) -> None:
+        if self._q.qsize() >= self.maxsize:  # exact for one producer (a Zenoh subscriber's callback)
+            self.dropped += 1
+        else:
+            self._q.put(item)
+
+    def take(self, timeout: float | None = None) -> bytes | None:
+        """The oldest waiting payload, or None on timeout or after ``wake``."""
+        try:
+            item = self._q.get(timeout=timeout)
+        except queue.Empty:
+            return None
+        if item is _WAKE:
+            return None
+        return item if type(item) is bytes else bytes(item)  # type: ignore[call-overload]
+
+    def wake(self) -> None:
+        self._q.put(_WAKE)
+
+    def undeclare(self) -> None:
+        if self.handle is not None:
+            self.handle.undeclare()  # type: ignore[attr-defined]
+            self.handle = None
+
+
+def latest_slot(bus: Bus, key: str) -> Slot:
+    """``bus.latest(key)``, or a slot fed by ``bus.subscribe`` for a bus that has no ``latest``."""
+    if hasattr(bus, "latest"):
+        return bus.latest(key)
+    slot = Slot()
+    slot.handle = bus.subscribe(key, lambda k, payload: slot.offer(payload))
+    return slot
+
+
+def fifo(bus: Bus, key: str, maxsize: int) -> Fifo:
+    """``bus.fifo(key, maxsize)``, or a FIFO fed by ``bus.subscribe`` for a bus that has no ``fifo``."""
+    if hasattr(bus, "fifo"):
+        return bus.fifo(key, maxsize)
+    q = Fifo(maxsize)
+    q.handle = bus.subscribe(key, lambda k, payload: q.offer(payload))
+    return q
 
 
 def _qos(kind: str) -> dict:
@@ -76,6 +201,26 @@ class ZenohBus:
             if sample.kind == zenoh.SampleKind.PUT:
                 callback(str(sample.key_expr), sample.payload.to_bytes())
         return self.session.declare_subscriber(key, on_sample)
+
+    def latest(self, key: str) -> Slot:
+        slot = Slot()
+        put = zenoh.SampleKind.PUT
+
+        def on_sample(sample: zenoh.Sample) -> None:
+            if sample.kind == put:
+                slot.offer(sample.payload)  # the ZBytes: copied only if it is ever read
+        slot.handle = self.session.declare_subscriber(key, on_sample)
+        return slot
+
+    def fifo(self, key: str, maxsize: int) -> Fifo:
+        q = Fifo(maxsize)
+        put = zenoh.SampleKind.PUT
+
+        def on_sample(sample: zenoh.Sample) -> None:
+            if sample.kind == put:
+                q.offer(sample.payload)
+        q.handle = self.session.declare_subscriber(key, on_sample)
+        return q
 
     def publisher(self, key: str, kind: str = "stream") -> Publisher:
         return _ZenohPublisher(self.session.declare_publisher(key, **_qos(kind)))
@@ -165,6 +310,16 @@ class MemoryBus:
         with self._lock:
             if item in items:
                 items.remove(item)
+
+    def latest(self, key: str) -> Slot:
+        slot = Slot()
+        slot.handle = self.subscribe(key, lambda k, payload: slot.offer(payload))
+        return slot
+
+    def fifo(self, key: str, maxsize: int) -> Fifo:
+        q = Fifo(maxsize)
+        q.handle = self.subscribe(key, lambda k, payload: q.offer(payload))
+        return q
 
     def put(self, key: str, payload: bytes) -> None:
         with self._lock:

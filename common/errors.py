@@ -18,3 +18,11 @@ class DecodeError(StembotError):
 
 class ConfigError(StembotError):
     """A configuration value is missing, of the wrong type or out of range."""
+
+
+class ConnectError(StembotError):
+    """The bus endpoints did not answer within the time a command line allows."""
+
+
+class Interrupted(StembotError):
+    """A signal asked the process to stop before its work began (e.g. while it waited for a router)."""

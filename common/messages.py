@@ -1,10 +1,13 @@
 """Every message type of the project, with strict msgpack encoding and decoding.
 
 Each message is a dataclass. ``encode()`` gives bytes: a msgpack map holding ``schema`` (the
-class name), ``v`` (its version) and one entry per field. ``decode(bytes)`` on a class checks the
-schema, the version and every field (type, dtype, shape, allowed values, finiteness of poses)
-and raises one ``DecodeError`` naming the message and field at fault, so a service can log and
-drop a bad sample and carry on. ``decode_any`` picks the class from the payload's schema.
+class name), ``v`` (its version) and one entry per field, followed by the raw bytes of large
+arrays, which the map references (``common/codec.py`` has the exact layout). ``decode(bytes)`` on
+a class checks the schema, the version and every field (type, dtype, shape, allowed values,
+finiteness of poses, every out-of-band reference) and raises one ``DecodeError`` naming the
+message and field at fault, so a service can log and drop a bad sample and carry on.
+``decode_any`` picks the class from the payload's schema. What to check per field is worked out
+once per class (``_Plan``), not per message.
 
 Conventions: metres, radians, nanosecond timestamps (``time.time_ns()``), 4x4 float64
 homogeneous matrices named ``T_a_b`` (maps points from frame b to frame a). Camera frames follow
@@ -16,13 +19,15 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
+import types
 import typing
 from dataclasses import dataclass, field
-from typing import Any, ClassVar, Optional
+from typing import Any, Callable, ClassVar, Optional
 
 import numpy as np
 
-from common.codec import decode_array, decode_image, encode_array, encode_image, packb, unpackb
+from common.codec import (Segments, Tail, decode_array, decode_image, encode_array, encode_image, packb,
+                          unpack_payload)
 from common.errors import DecodeError
 
 
@@ -35,15 +40,31 @@ class ArraySpec:
     image: bool = False  # may travel JPEG/PNG-compressed (codec named by ``codec_field``)
     codec_field: str = ""
     finite: bool = False
+    # worked out once: ``dtype.name`` and a generator over the shape cost ~8 us per check
+    _strs: frozenset = field(init=False, repr=False, compare=False)
+    _fixed: tuple = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "_strs", frozenset(np.dtype(d).newbyteorder("<").str for d in self.dtypes))
+        object.__setattr__(self, "_fixed", tuple((i, s) for i, s in enumerate(self.shape) if s is not None))
 
     def check(self, arr: np.ndarray, what: str) -> np.ndarray:
-        if np.dtype(arr.dtype).name not in self.dtypes:
+        if arr.dtype.str not in self._strs:
             raise DecodeError(f"{what}: dtype {arr.dtype} not in {self.dtypes}")
-        if arr.ndim != len(self.shape) or any(s is not None and s != d for s, d in zip(self.shape, arr.shape)):
-            raise DecodeError(f"{what}: shape {arr.shape} does not match {self.shape}")
-        if self.finite and arr.dtype.kind == "f" and not np.isfinite(arr).all():
+        shape = arr.shape
+        if len(shape) != len(self.shape) or any(shape[i] != s for i, s in self._fixed):
+            raise DecodeError(f"{what}: shape {shape} does not match {self.shape}")
+        if self.finite and arr.dtype.kind == "f" and not _all_finite(arr):
             raise DecodeError(f"{what}: contains NaN or infinity")
         return arr
+
+
+def _all_finite(arr: np.ndarray) -> bool:
+    """True if no element is NaN or infinite. For small arrays (poses) the flags are read as bytes:
+    ``np.isfinite(a).all()`` costs ~2 us there, nearly all of it the reduction's overhead."""
+    if arr.size <= 256:
+        return b"\x00" not in np.isfinite(arr).tobytes()
+    return bool(np.isfinite(arr).all())
 
 
 def array(dtypes: str | tuple[str, ...], shape: tuple[Optional[int], ...], *, optional: bool = False,
@@ -78,7 +99,11 @@ REGISTRY: dict[str, type["Message"]] = {}
 
 
 class Message:
-    """Base of all messages: strict encode/decode driven by the dataclass fields."""
+    """Base of all messages: strict encode/decode driven by the dataclass fields.
+
+    Each class is compiled once, on first use, into a ``_Plan``: per field, its kind and checks
+    (optional, ArraySpec, allowed strings, nested class). Encoding and decoding then run the plan
+    and do no typing introspection per message."""
 
     SCHEMA: ClassVar[str] = ""
     VERSION: ClassVar[int] = 1
@@ -89,157 +114,226 @@ class Message:
         REGISTRY[cls.__name__] = cls
 
     # -- encoding ----------------------------------------------------------------------------
-    def to_obj(self) -> dict[str, Any]:
+    def to_obj(self, tail: Tail | None = None) -> dict[str, Any]:
+        """The field map of this message. Array bytes go to ``tail`` when given and large;
+        without one every array is inline (a plain msgpack map, e.g. for tests and tools)."""
         out: dict[str, Any] = {}
-        for f in dataclasses.fields(self):  # type: ignore[arg-type]
-            v = getattr(self, f.name)
-            spec: ArraySpec | None = f.metadata.get("array")
-            if v is None:
-                out[f.name] = None
-            elif spec is not None:
-                codec = getattr(self, spec.codec_field) if spec.codec_field else "raw"
-                out[f.name] = encode_image(v, codec) if spec.image else encode_array(v)
-            elif isinstance(v, Message):
-                out[f.name] = v.to_obj()
-            elif isinstance(v, list) and v and isinstance(v[0], Message):
-                out[f.name] = [x.to_obj() for x in v]
-            else:
-                out[f.name] = v
+        for name, kind, spec in _plan(type(self)).encoders:
+            v = getattr(self, name)
+            if v is None or kind == _PLAIN:
+                out[name] = v
+            elif kind == _ARRAY:
+                out[name] = encode_array(v, tail)
+            elif kind == _IMAGE:
+                out[name] = encode_image(v, getattr(self, spec.codec_field) if spec.codec_field else "raw", tail=tail)
+            elif kind == _MESSAGE:
+                out[name] = v.to_obj(tail)
+            else:  # a list of messages
+                out[name] = [x.to_obj(tail) for x in v]
         return out
 
     def encode(self) -> bytes:
-        obj = self.to_obj()
-        obj["schema"] = self.SCHEMA
-        obj["v"] = self.VERSION
-        return packb(obj)
+        """The payload: the msgpack map (schema, v, fields), then the tail of large arrays."""
+        tail = Tail()
+        obj: dict[str, Any] = {"schema": self.SCHEMA, "v": self.VERSION}
+        obj.update(self.to_obj(tail))
+        return tail.join(packb(obj))
 
     # -- decoding ----------------------------------------------------------------------------
     @classmethod
-    def from_obj(cls, obj: Any, what: str | None = None):
+    def from_obj(cls, obj: Any, what: str | None = None, tail: Segments | None = None):
+        """Build a message from a decoded field map (``tail``: the payload's out-of-band bytes)."""
         what = what or cls.SCHEMA
         if not isinstance(obj, dict):
             raise DecodeError(f"{what}: expected a map, got {type(obj).__name__}")
-        hints = _hints(cls)
         kwargs: dict[str, Any] = {}
-        for f in dataclasses.fields(cls):  # type: ignore[arg-type]
-            name = f"{what}.{f.name}"
-            if f.name not in obj:
-                if f.default is not dataclasses.MISSING or f.default_factory is not dataclasses.MISSING:  # type: ignore[misc]
-                    continue
-                raise DecodeError(f"{name}: missing")
-            kwargs[f.name] = _decode_value(obj[f.name], hints[f.name], f, name, obj)
+        for name, decode, nullable, required in _plan(cls).decoders:
+            try:
+                v = obj[name]
+            except KeyError:
+                if required:
+                    raise DecodeError(f"{what}.{name}: missing") from None
+                continue
+            if v is None:
+                if not nullable:
+                    raise DecodeError(f"{what}.{name}: must not be null")
+                kwargs[name] = None
+            else:
+                kwargs[name] = decode(v, what, name, tail)
         try:
-            msg = cls(**kwargs)
+            return cls(**kwargs)
         except (TypeError, ValueError) as exc:
             raise DecodeError(f"{what}: {exc}") from None
-        return msg
 
     @classmethod
     def decode(cls, data: bytes | bytearray | memoryview):
-        obj = unpackb(data, cls.SCHEMA)
+        obj, tail = unpack_payload(data, cls.SCHEMA)
         schema, version = obj.get("schema"), obj.get("v")
         if schema != cls.SCHEMA:
             raise DecodeError(f"{cls.SCHEMA}: payload schema is {schema!r}")
         if version != cls.VERSION:
             raise DecodeError(f"{cls.SCHEMA}.v: version {version!r} is not {cls.VERSION}")
-        return cls.from_obj(obj)
+        return cls._decode_top(obj, tail)
+
+    @classmethod
+    def _decode_top(cls, obj: dict[str, Any], tail: Segments | None):
+        msg = cls.from_obj(obj, cls.SCHEMA, tail)
+        if tail is not None:
+            tail.finish(cls.SCHEMA)  # every byte after the map belongs to exactly one field
+        return msg
 
 
 def decode_any(data: bytes | bytearray | memoryview) -> Message:
     """Decode a payload of any registered type, chosen by its ``schema`` entry."""
-    obj = unpackb(data, "message")
+    obj, tail = unpack_payload(data, "message")
     schema = obj.get("schema")
     cls = REGISTRY.get(schema) if isinstance(schema, str) else None
     if cls is None:
         raise DecodeError(f"message.schema: unknown schema {schema!r}")
     if obj.get("v") != cls.VERSION:
         raise DecodeError(f"{cls.SCHEMA}.v: version {obj.get('v')!r} is not {cls.VERSION}")
-    return cls.from_obj(obj)
+    return cls._decode_top(obj, tail)
 
 
-_HINTS: dict[type, dict[str, Any]] = {}
+# -- the per-class plans -------------------------------------------------------------------------
+_PLAIN, _ARRAY, _IMAGE, _MESSAGE, _MESSAGES = "plain", "array", "image", "message", "messages"
+Decoder = Callable[[Any, str, str, Optional[Segments]], Any]  # (value, message path, field, tail)
 
 
-def _hints(cls: type) -> dict[str, Any]:
-    if cls not in _HINTS:
-        _HINTS[cls] = typing.get_type_hints(cls)
-    return _HINTS[cls]
+@dataclass(frozen=True)
+class _Plan:
+    """What encoding and decoding do with each field of one class, worked out once."""
+
+    encoders: tuple[tuple[str, str, Optional[ArraySpec]], ...]  # (name, kind, spec)
+    decoders: tuple[tuple[str, Decoder, bool, bool], ...]        # (name, decode, nullable, required)
 
 
-_SCALARS = (type(None), bool, int, float, str)
+_PLANS: dict[type, _Plan] = {}
+
+
+def _plan(cls: type) -> _Plan:
+    plan = _PLANS.get(cls)
+    if plan is None:
+        plan = _PLANS[cls] = _compile(cls)
+    return plan
+
+
+def _compile(cls: type) -> _Plan:
+    """The plan of ``cls``; a field type that cannot travel is a bug in the class (``TypeError``)."""
+    hints = typing.get_type_hints(cls)
+    encoders, decoders = [], []
+    for f in dataclasses.fields(cls):  # type: ignore[arg-type]
+        hint, nullable = hints[f.name], bool(f.metadata.get("optional"))
+        if typing.get_origin(hint) in (typing.Union, types.UnionType):
+            args = [a for a in typing.get_args(hint) if a is not type(None)]
+            nullable = nullable or len(args) < len(typing.get_args(hint))
+            hint = args[0]
+        spec: ArraySpec | None = f.metadata.get("array")
+        kind = _ARRAY if spec is not None and not spec.image else _IMAGE if spec is not None else _PLAIN
+        if spec is None and isinstance(hint, type) and issubclass(hint, Message):
+            kind = _MESSAGE
+        elif spec is None and typing.get_origin(hint) is list:
+            (item,) = typing.get_args(hint)
+            if isinstance(item, type) and issubclass(item, Message):
+                kind = _MESSAGES
+        required = f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING  # type: ignore[misc]
+        encoders.append((f.name, kind, spec))
+        decoders.append((f.name, _decoder(cls, f, hint, spec), nullable, required))
+    return _Plan(tuple(encoders), tuple(decoders))
+
+
+def _decoder(cls: type, f: dataclasses.Field, hint: Any, spec: ArraySpec | None) -> Decoder:
+    """A function that checks and converts one (non-null) field value."""
+    if spec is not None:
+        decode_arr = decode_image if spec.image else decode_array
+        check = spec.check
+
+        def dec_array(v: Any, what: str, name: str, tail: Segments | None) -> Any:
+            where = f"{what}.{name}"
+            return check(decode_arr(v, where, tail), where)
+        return dec_array
+    if hint is bool:
+        def dec_bool(v: Any, what: str, name: str, tail: Segments | None) -> Any:
+            if type(v) is not bool:
+                raise DecodeError(f"{what}.{name}: expected a bool, got {type(v).__name__}")
+            return v
+        return dec_bool
+    if hint is int:
+        def dec_int(v: Any, what: str, name: str, tail: Segments | None) -> Any:
+            if type(v) is not int:  # msgpack gives exact types; a bool is not an int here
+                raise DecodeError(f"{what}.{name}: expected an int, got {type(v).__name__}")
+            return v
+        return dec_int
+    if hint is float:
+        finite = f.metadata.get("finite", True)
+
+        def dec_float(v: Any, what: str, name: str, tail: Segments | None) -> Any:
+            t = type(v)
+            if t is not float and t is not int:
+                raise DecodeError(f"{what}.{name}: expected a number, got {t.__name__}")
+            v = float(v)
+            if finite and not math.isfinite(v):
+                raise DecodeError(f"{what}.{name}: must be finite")
+            return v
+        return dec_float
+    if hint is str:
+        choices = f.metadata.get("choices")
+        allowed = frozenset(choices) if choices else None
+
+        def dec_str(v: Any, what: str, name: str, tail: Segments | None) -> Any:
+            if type(v) is not str:
+                raise DecodeError(f"{what}.{name}: expected a string, got {type(v).__name__}")
+            if allowed is not None and v not in allowed:
+                raise DecodeError(f"{what}.{name}: {v!r} is not one of {', '.join(choices)}")
+            return v
+        return dec_str
+    if typing.get_origin(hint) is list:
+        (item,) = typing.get_args(hint)
+        if isinstance(item, type) and issubclass(item, Message):
+            def dec_messages(v: Any, what: str, name: str, tail: Segments | None) -> Any:
+                if type(v) is not list:
+                    raise DecodeError(f"{what}.{name}: expected a list, got {type(v).__name__}")
+                return [item.from_obj(x, f"{what}.{name}[{i}]", tail) for i, x in enumerate(v)]
+            return dec_messages
+        if item not in (bool, int, float, str):
+            raise TypeError(f"{cls.__name__}.{f.name}: list of {item!r} cannot travel")
+        ok = (float, int) if item is float else (item,)
+
+        def dec_list(v: Any, what: str, name: str, tail: Segments | None) -> Any:
+            if type(v) is not list:
+                raise DecodeError(f"{what}.{name}: expected a list, got {type(v).__name__}")
+            for i, x in enumerate(v):
+                if type(x) not in ok:
+                    raise DecodeError(f"{what}.{name}[{i}]: expected {item.__name__}, got {type(x).__name__}")
+            return [float(x) for x in v] if item is float else v
+        return dec_list
+    if hint is dict or typing.get_origin(hint) is dict:
+        def dec_dict(v: Any, what: str, name: str, tail: Segments | None) -> Any:
+            if type(v) is not dict or not _plain(v):
+                raise DecodeError(f"{what}.{name}: expected a map of plain values")
+            return v
+        return dec_dict
+    if isinstance(hint, type) and issubclass(hint, Message):
+        def dec_message(v: Any, what: str, name: str, tail: Segments | None) -> Any:
+            return hint.from_obj(v, f"{what}.{name}", tail)
+        return dec_message
+    raise TypeError(f"{cls.__name__}.{f.name}: field type {hint!r} cannot travel")
+
+
+_SCALARS = (type(None), bool, int, float, str, bytes)
 
 
 def _plain(v: Any, depth: int = 0) -> bool:
     """True if ``v`` is built only of msgpack scalars, lists and str-keyed maps."""
     if depth > 8:
         return False
-    if isinstance(v, _SCALARS) or isinstance(v, bytes):
+    if isinstance(v, _SCALARS):
         return True
     if isinstance(v, list):
         return all(_plain(x, depth + 1) for x in v)
     if isinstance(v, dict):
         return all(isinstance(k, str) and _plain(x, depth + 1) for k, x in v.items())
     return False
-
-
-def _decode_value(v: Any, hint: Any, f: dataclasses.Field, name: str, obj: dict) -> Any:
-    optional = False
-    origin = typing.get_origin(hint)
-    if origin in (typing.Union, getattr(__import__("types"), "UnionType", None)):
-        args = [a for a in typing.get_args(hint) if a is not type(None)]
-        optional = len(args) < len(typing.get_args(hint))
-        hint = args[0]
-        origin = typing.get_origin(hint)
-    if v is None:
-        if optional or f.metadata.get("optional"):
-            return None
-        raise DecodeError(f"{name}: must not be null")
-    spec: ArraySpec | None = f.metadata.get("array")
-    if spec is not None:
-        arr = decode_image(v, name) if spec.image else decode_array(v, name)
-        return spec.check(arr, name)
-    if hint is bool:
-        if not isinstance(v, bool):
-            raise DecodeError(f"{name}: expected a bool, got {type(v).__name__}")
-        return v
-    if hint is int:
-        if not isinstance(v, int) or isinstance(v, bool):
-            raise DecodeError(f"{name}: expected an int, got {type(v).__name__}")
-        return v
-    if hint is float:
-        if not isinstance(v, (int, float)) or isinstance(v, bool):
-            raise DecodeError(f"{name}: expected a number, got {type(v).__name__}")
-        v = float(v)
-        if f.metadata.get("finite", True) and not math.isfinite(v):
-            raise DecodeError(f"{name}: must be finite")
-        return v
-    if hint is str:
-        if not isinstance(v, str):
-            raise DecodeError(f"{name}: expected a string, got {type(v).__name__}")
-        choices = f.metadata.get("choices")
-        if choices and v not in choices:
-            raise DecodeError(f"{name}: {v!r} is not one of {', '.join(choices)}")
-        return v
-    if origin is list:
-        (item,) = typing.get_args(hint)
-        if not isinstance(v, list):
-            raise DecodeError(f"{name}: expected a list, got {type(v).__name__}")
-        if isinstance(item, type) and issubclass(item, Message):
-            return [item.from_obj(x, f"{name}[{i}]") for i, x in enumerate(v)]
-        for i, x in enumerate(v):
-            ok = isinstance(x, item) and not (item is int and isinstance(x, bool))
-            if item is float and isinstance(x, int) and not isinstance(x, bool):
-                ok = True
-            if not ok:
-                raise DecodeError(f"{name}[{i}]: expected {item.__name__}, got {type(x).__name__}")
-        return [float(x) for x in v] if item is float else list(v)
-    if origin is dict or hint is dict:
-        if not isinstance(v, dict) or not _plain(v):
-            raise DecodeError(f"{name}: expected a map of plain values")
-        return v
-    if isinstance(hint, type) and issubclass(hint, Message):
-        return hint.from_obj(v, name)
-    raise DecodeError(f"{name}: field type {hint!r} is not decodable")  # a bug in a message class
 
 
 # ---------------------------------------------------------------------------------------------
@@ -262,6 +356,14 @@ class Intrinsics(Message):
 
     def matrix(self) -> np.ndarray:
         return np.array([[self.fx, 0, self.cx], [0, self.fy, self.cy], [0, 0, 1]], float)
+
+    @property
+    def K(self) -> np.ndarray:
+        return self.matrix()
+
+    def as_dict(self) -> dict:
+        """The six numbers (as written to a dataset's ``intrinsics.json``)."""
+        return {"fx": self.fx, "fy": self.fy, "cx": self.cx, "cy": self.cy, "width": self.width, "height": self.height}
 
 
 @dataclass

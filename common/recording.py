@@ -21,7 +21,7 @@ from pathlib import Path
 from typing import Callable, Iterable, Iterator
 
 from common.bus import Bus, key_matches
-from common.codec import unpackb
+from common.codec import read_map
 from common.errors import DecodeError, StembotError
 from common.keys import topic_of
 
@@ -42,8 +42,9 @@ class Recorded:
 
 
 def schema_of(payload: bytes) -> str:
+    """The ``schema`` a payload names in its map ("" if none): the tail of arrays is not read."""
     try:
-        s = unpackb(payload, "recording").get("schema")
+        s = read_map(payload, "recording")[0].get("schema")
     except DecodeError:
         return ""
     return s if isinstance(s, str) else ""

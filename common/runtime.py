@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import logging
 import os
-import queue
 import signal
 import socket
 import threading
@@ -24,7 +23,7 @@ import time
 from dataclasses import dataclass, field
 from typing import Any, Callable, Generic, Optional, TypeVar
 
-from common.bus import Bus
+from common.bus import Bus, Fifo, Slot, fifo, latest_slot
 from common.config import config_dict
 from common.errors import DecodeError
 from common.keys import TOPICS, Keys
@@ -60,34 +59,25 @@ class TopicStats:
 class LatestInput(Generic[M]):
     """The newest sample of a stream. ``get`` waits for one not yet read, decodes it, returns it.
 
-    The Zenoh callback only swaps a reference under a lock (never blocks, never decodes)."""
+    Fed by the bus's ``Slot``: the Zenoh callback only swaps a reference (no copy, no decode), so
+    samples that arrive while the service is busy are dropped without costing it anything, and
+    the service's own thread copies and decodes only the one it reads."""
 
-    def __init__(self, service: "Service", topic: str, cls: type[M]) -> None:
+    def __init__(self, service: "Service", topic: str, cls: type[M], slot: Slot) -> None:
         self.service, self.topic, self.cls = service, topic, cls
         self.stats = TopicStats()
-        self._cond = threading.Condition()
-        self._payload: Optional[bytes] = None
-        self._recv_ns = 0
-
-    def _on_payload(self, key: str, payload: bytes) -> None:
-        with self._cond:
-            if self._payload is not None:
-                self.stats.dropped += 1
-            self._payload = payload
-            self._recv_ns = now_ns()
-            self._cond.notify_all()
+        self._slot = slot
 
     def get(self, timeout: float | None = None) -> Optional[M]:
         """Newest unread message, or None on timeout/stop. Bad payloads are dropped and counted."""
         deadline = None if timeout is None else time.monotonic() + timeout
-        while not self.service.stopping:
-            with self._cond:
-                while self._payload is None and not self.service.stopping:
-                    remaining = None if deadline is None else deadline - time.monotonic()
-                    if remaining is not None and remaining <= 0:
-                        return None
-                    self._cond.wait(0.1 if remaining is None else min(remaining, 0.1))
-                payload, self._payload = self._payload, None
+        stop = self.service._stop
+        while not stop.is_set():
+            remaining = None if deadline is None else deadline - time.monotonic()
+            if remaining is not None and remaining <= 0:
+                return None
+            payload = self._slot.take(remaining, stop)
+            self.stats.dropped = self._slot.dropped
             if payload is None:
                 return None
             msg = self.service._decode(self.topic, self.cls, payload, self.stats)
@@ -96,8 +86,7 @@ class LatestInput(Generic[M]):
         return None
 
     def wake(self) -> None:
-        with self._cond:
-            self._cond.notify_all()
+        self._slot.wake()
 
 
 class Output(Generic[M]):
@@ -135,7 +124,7 @@ class Service:
         self._inputs: dict[str, Any] = {}
         self._outputs: dict[str, Output] = {}
         self._latest: list[LatestInput] = []
-        self._fifos: list[queue.Queue] = []
+        self._fifos: list[Fifo] = []
         self.errors = 0
         self.crashed = False
         self.started_ns = now_ns()
@@ -146,40 +135,36 @@ class Service:
 
     # -- declaration -------------------------------------------------------------------------
     def latest(self, topic: str, cls: type[M], *, key: str | None = None) -> LatestInput[M]:
-        inp: LatestInput[M] = LatestInput(self, topic, cls)
-        self._handles.append(self.bus.subscribe(key or self.keys.topic(topic), inp._on_payload))
+        slot = latest_slot(self.bus, key or self.keys.topic(topic))
+        inp: LatestInput[M] = LatestInput(self, topic, cls, slot)
+        self._handles.append(slot)
         self._inputs[topic] = inp
         self._latest.append(inp)
         return inp
 
     def ordered(self, topic: str, cls: type[M], handler: Callable[[M], None], *, key: str | None = None,
                 maxsize: int = 1024) -> None:
-        """Every message of ``topic`` reaches ``handler`` in order, in one worker thread."""
-        q: queue.Queue = queue.Queue(maxsize=maxsize)
-        stats = TopicStats()
+        """Every message of ``topic`` reaches ``handler`` in order, in one worker thread.
 
-        def on_payload(k: str, payload: bytes) -> None:
-            try:
-                q.put_nowait(payload)
-            except queue.Full:
-                stats.dropped += 1
+        Fed by the bus's ``Fifo``: the callback only appends the sample (no copy); beyond
+        ``maxsize`` waiting messages new ones are dropped and counted, so a stuck handler never
+        blocks Zenoh's receive path (Zenoh's own FIFO channel would block it when full)."""
+        q = fifo(self.bus, key or self.keys.topic(topic), maxsize)
+        stats = TopicStats()
 
         def drain() -> None:
             while not self._stop.is_set():
-                try:
-                    payload = q.get(timeout=0.1)
-                except queue.Empty:
-                    continue
-                if payload is None:
-                    break
-                msg = self._decode(topic, cls, payload, stats)
-                if msg is not None:
-                    self._guard(f"handler for {topic}", handler, msg)
+                payload = q.take(0.5)
+                stats.dropped = q.dropped
+                if payload is not None:
+                    msg = self._decode(topic, cls, payload, stats)
+                    if msg is not None:
+                        self._guard(f"handler for {topic}", handler, msg)
 
         self._fifos.append(q)
         self._inputs[topic] = type("OrderedInput", (), {"stats": stats})()
         self.spawn(drain, name=f"in:{topic}")
-        self._handles.append(self.bus.subscribe(key or self.keys.topic(topic), on_payload))
+        self._handles.append(q)
 
     def output(self, topic: str, kind: str = "stream", *, key: str | None = None) -> Output:
         out = Output(self, topic, key or self.keys.topic(topic), kind)
@@ -310,10 +295,7 @@ class Service:
         """Stop workers (bounded wait), undeclare everything. Idempotent."""
         self.stop()
         for q in self._fifos:
-            try:
-                q.put_nowait(None)
-            except queue.Full:
-                pass
+            q.wake()  # the worker sees the stop at once
         deadline = time.monotonic() + self.shutdown_timeout_s
         for t in self._threads:
             if t is not threading.current_thread() and t.is_alive():
@@ -347,8 +329,9 @@ def run_service(name: str, config_cls: type, build: Callable[[Service, Any], Opt
 
     from common.bus import ZenohBus
     from common.config import add_config_arguments, config_from_args, config_summary
-    from common.errors import ConfigError
+    from common.errors import ConfigError, Interrupted, StembotError
     from common.log import setup_logging
+    from common.malloc import tune_for_large_payloads
     from common.session import add_bus_arguments, bus_settings, open_session
 
     parser = argparse.ArgumentParser(prog=f"python -m services.{name}", description=description,
@@ -358,6 +341,7 @@ def run_service(name: str, config_cls: type, build: Callable[[Service, Any], Opt
     parser.add_argument("--log-level", default=None, help="DEBUG, INFO, WARNING (default STEMBOT_LOG or INFO)")
     args = parser.parse_args(argv)
     setup_logging(args.log_level)
+    tune_for_large_payloads()  # frames are allocated afresh several times each: reuse, not page faults
     log = logging.getLogger(name)
     try:
         bus_cfg = bus_settings(args)
@@ -366,13 +350,31 @@ def run_service(name: str, config_cls: type, build: Callable[[Service, Any], Opt
         log.error("bad configuration: %s", exc)
         return 2
     log_event(log, logging.INFO, "config", bus=bus_cfg.describe(), settings=config_summary(cfg))
+    # handlers first: a client waits for its router as long as it takes, and a SIGTERM meanwhile
+    # must still end the process cleanly (``Service.run`` installs its own once it runs)
+    stop = threading.Event()
+    early: list[Service] = []
+
+    def on_signal(signum: int, frame: Any) -> None:
+        stop.set()
+        for svc in early:
+            svc.stop()
+    if threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGINT, on_signal)
+        signal.signal(signal.SIGTERM, on_signal)
     try:
-        session = open_session(bus_cfg)
-    except ConfigError as exc:
+        session = open_session(bus_cfg, stop)
+    except Interrupted:
+        log_event(log, logging.INFO, "stopped before the session opened")
+        return 0
+    except StembotError as exc:  # ConfigError, or ConnectError where a timeout was configured
         log.error("%s", exc)
         return 2
     with session:
         with Service(name, ZenohBus(session), bus_cfg.keys, settings=cfg) as svc:
+            early.append(svc)
+            if stop.is_set():
+                return 0
             try:
                 main = build(svc, cfg)
             except ConfigError as exc:

@@ -1,9 +1,19 @@
 """The one place that opens Zenoh sessions.
 
 Settings come from command-line flags, then the environment (``STEMBOT_ROBOT``, ``ZENOH_MODE``,
-``ZENOH_CONNECT``, ``ZENOH_LISTEN``, ``ZENOH_CONFIG``, ``ZENOH_MULTICAST``), then defaults that
-work on one machine with no router: a peer with multicast scouting on. Tests and deployments
-switch scouting off and name endpoints explicitly (``tcp/127.0.0.1:7447``).
+``ZENOH_CONNECT``, ``ZENOH_LISTEN``, ``ZENOH_CONFIG``, ``ZENOH_MULTICAST``), then a Zenoh config
+file if one is named, then defaults that work on one machine with no router: a peer with
+multicast scouting on (with endpoints given: a client if it only connects, and no scouting).
+A config file's mode and scouting stand unless a flag or variable says otherwise; our own
+defaults apply only to what neither names. Tests and deployments switch scouting off and name
+endpoints explicitly (``tcp/127.0.0.1:7447``).
+
+A client (or a peer that connects) waits for its endpoints: forever when ``connect_timeout_s``
+is None, which is what services want (a service started before its router connects once the
+router appears), or that many seconds, after which opening fails with ``ConnectError`` (what a
+person at a command line wants). ``open_session(settings, stop)`` returns early with
+``Interrupted`` once ``stop`` is set, so a signal handler installed before opening can end a
+process that is still waiting for its router.
 
 Always open a session with ``with open_session(settings) as session:``: a session with a
 callback subscriber that is never closed hangs the interpreter at exit.
@@ -14,12 +24,13 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import threading
 from dataclasses import dataclass, field
-from typing import Mapping
+from typing import Any, Mapping
 
 import zenoh
 
-from common.errors import ConfigError
+from common.errors import ConfigError, ConnectError, Interrupted
 from common.keys import Keys, validate_robot_id
 
 MODES = ("peer", "client", "router")
@@ -48,6 +59,7 @@ class BusSettings:
     config_file: str | None = None
     user: str | None = None
     password: str | None = None
+    connect_timeout_s: float | None = None  # None: wait for the endpoints forever (services)
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:
@@ -60,17 +72,17 @@ class BusSettings:
         self.listen = [_check_endpoint(e) for e in self.listen]
         if self.config_file and not os.path.isfile(self.config_file):
             raise ConfigError(f"zenoh config file {self.config_file!r} does not exist")
+        if self.connect_timeout_s is not None and not self.connect_timeout_s > 0:
+            raise ConfigError(f"connect timeout must be > 0 s, got {self.connect_timeout_s}")
 
     @property
     def keys(self) -> Keys:
         return Keys(self.robot)
 
     def to_zenoh_config(self) -> zenoh.Config:
-        """Build the Zenoh config: the file first (if any), then our explicit settings over it."""
-        try:
-            conf = zenoh.Config.from_file(self.config_file) if self.config_file else zenoh.Config()
-        except Exception as exc:  # zenoh raises ZError with the parser's message
-            raise ConfigError(f"zenoh config file {self.config_file!r}: {exc}") from None
+        """Build the Zenoh config: the file first (if any), then our settings over it (``bus_settings``
+        has already taken mode and scouting from the file where no flag or variable named them)."""
+        conf = _load_file(self.config_file) if self.config_file else zenoh.Config()
         conf.insert_json5("mode", json.dumps(self.mode))
         if self.connect:
             conf.insert_json5("connect/endpoints", json.dumps(self.connect))
@@ -80,10 +92,16 @@ class BusSettings:
         if self.user:
             # the router's access control tells the planner from a laptop by this identity
             conf.insert_json5("transport/auth/usrpwd", json.dumps({"user": self.user, "password": self.password or ""}))
-        if self.mode == "client" and self.connect:
-            # a client started before its router keeps retrying instead of failing at open
-            conf.insert_json5("connect/timeout_ms", "-1")
-            conf.insert_json5("connect/exit_on_failure", "false")
+        if self.mode != "router" and _json(conf, "connect/endpoints"):
+            if self.connect_timeout_s is None:
+                if self.mode == "client":
+                    # a client started before its router keeps retrying instead of failing at open
+                    conf.insert_json5("connect/timeout_ms", "-1")
+                    conf.insert_json5("connect/exit_on_failure", "false")
+            else:
+                # a person is waiting: give up after the timeout, and say so
+                conf.insert_json5("connect/timeout_ms", str(max(1, round(self.connect_timeout_s * 1000))))
+                conf.insert_json5("connect/exit_on_failure", "true")
         return conf
 
     def describe(self) -> str:
@@ -96,6 +114,8 @@ class BusSettings:
             parts.append(f"config={self.config_file}")
         if self.user:
             parts.append(f"user={self.user}")
+        if self.connect_timeout_s is not None:
+            parts.append(f"timeout={self.connect_timeout_s:g}s")
         return " ".join(parts)
 
 
@@ -113,16 +133,23 @@ def add_bus_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def bus_settings(args: argparse.Namespace | None = None, env: Mapping[str, str] | None = None) -> BusSettings:
-    """Resolve settings: flags, then environment, then defaults."""
+    """Resolve settings: flags, then environment, then the Zenoh config file, then defaults.
+
+    ``args.connect_timeout`` (a command line's ``--timeout``), when present, bounds the wait for
+    the endpoints; services have no such flag and wait forever."""
     env = os.environ if env is None else env
     a = vars(args) if args is not None else {}
     connect = a.get("connect") or _split(env.get("ZENOH_CONNECT", ""))
     listen = a.get("listen") or _split(env.get("ZENOH_LISTEN", ""))
-    mode = a.get("mode") or env.get("ZENOH_MODE") or ("client" if connect and not listen else "peer")
+    config_file = a.get("zenoh_config") or env.get("ZENOH_CONFIG") or None
+    named = _named_in_file(config_file) if config_file else {}
+    mode = a.get("mode") or env.get("ZENOH_MODE") or named.get("mode") or ("client" if connect and not listen else "peer")
     if a.get("no_multicast"):
         multicast = False
     elif "ZENOH_MULTICAST" in env:
         multicast = env["ZENOH_MULTICAST"].strip().lower() in ("1", "true", "on", "yes")
+    elif "multicast" in named:
+        multicast = bool(named["multicast"])
     else:
         # explicit endpoints mean a known topology: do not also scout
         multicast = not (connect or listen)
@@ -132,10 +159,54 @@ def bus_settings(args: argparse.Namespace | None = None, env: Mapping[str, str] 
         listen=list(listen),
         robot=a.get("robot") or env.get("STEMBOT_ROBOT") or "stembot",
         multicast=multicast,
-        config_file=a.get("zenoh_config") or env.get("ZENOH_CONFIG") or None,
+        config_file=config_file,
         user=a.get("user") or env.get("ZENOH_USER") or None,
         password=_password(a.get("password_file"), env),
+        connect_timeout_s=a.get("connect_timeout"),
     )
+
+
+def _load_file(path: str) -> zenoh.Config:
+    if not os.path.isfile(path):
+        raise ConfigError(f"zenoh config file {path!r} does not exist")
+    try:
+        return zenoh.Config.from_file(path)
+    except Exception as exc:  # zenoh raises ZError with the parser's message
+        raise ConfigError(f"zenoh config file {path!r}: {exc}") from None
+
+
+def _named_in_file(path: str) -> dict[str, Any]:
+    """The mode and multicast scouting a Zenoh config file sets itself (not zenoh's defaults for
+    what it leaves out), so that exactly those stand over our defaults.
+
+    Zenoh parses the file (JSON5, as zenoh reads it) into a free-form plugin section of a scratch
+    config, which gives back just what the file says. A file zenoh reads that is not JSON5 (YAML)
+    counts a value as set where it differs from zenoh's own default."""
+    conf = _load_file(path)  # checks that zenoh accepts the file at all (mode names included)
+    try:
+        probe = zenoh.Config()
+        probe.insert_json5("plugins/stembot_probe", open(path).read())
+        text = json.loads(probe.get_json("plugins/stembot_probe"))
+        named = {"mode": _dig(text, "mode"), "multicast": _dig(text, "scouting", "multicast", "enabled")}
+    except Exception:
+        default = zenoh.Config()
+        named = {name: value for name, key in (("mode", "mode"), ("multicast", "scouting/multicast/enabled"))
+                 if (value := _json(conf, key)) != _json(default, key)}
+    return {k: v for k, v in named.items() if v is not None}
+
+
+def _dig(obj: Any, *keys: str) -> Any:
+    for k in keys:
+        obj = obj.get(k) if isinstance(obj, dict) else None
+    return obj
+
+
+def _json(conf: zenoh.Config | None, key: str) -> Any:
+    """A value of a Zenoh config (its default where the file does not set it); None if unreadable."""
+    try:
+        return json.loads(conf.get_json(key)) if conf is not None else None
+    except Exception:  # an unknown key
+        return None
 
 
 def _password(path: str | None, env: Mapping[str, str]) -> str | None:
@@ -147,12 +218,54 @@ def _password(path: str | None, env: Mapping[str, str]) -> str | None:
     return env.get("ZENOH_PASSWORD") or None
 
 
-def open_session(settings: BusSettings) -> zenoh.Session:
-    """Open a Zenoh session; use it as a context manager so it is always closed."""
+def open_session(settings: BusSettings, stop: threading.Event | None = None) -> zenoh.Session:
+    """Open a Zenoh session; use it as a context manager so it is always closed.
+
+    With ``stop``, the session opens in a helper thread while this one waits, so a signal handler
+    that sets ``stop`` ends the wait (``Interrupted``) even while Zenoh is still waiting for a
+    router; a session that opens after that is closed at once. Raises ``ConnectError`` when the
+    endpoints did not answer within ``settings.connect_timeout_s``, ``ConfigError`` otherwise."""
     conf = settings.to_zenoh_config()
+    if stop is None:
+        return _open(conf, settings)
+    done, abandoned = threading.Event(), threading.Event()
+    lock = threading.Lock()
+    result: dict[str, Any] = {}
+
+    def opener() -> None:
+        try:
+            session = _open(conf, settings)
+        except Exception as exc:
+            result["error"] = exc
+        else:
+            with lock:
+                if abandoned.is_set():
+                    session.close()
+                    return
+                result["session"] = session
+        done.set()
+
+    threading.Thread(target=opener, name="zenoh-open", daemon=True).start()
+    while not done.wait(0.05):
+        if stop.is_set():
+            with lock:
+                if "session" not in result:
+                    abandoned.set()
+                    raise Interrupted(f"stopped while opening the zenoh session ({settings.describe()})")
+            break
+    if "error" in result:
+        raise result["error"]
+    return result["session"]
+
+
+def _open(conf: zenoh.Config, settings: BusSettings) -> zenoh.Session:
     try:
         return zenoh.open(conf)
     except Exception as exc:
+        if "Unable to connect" in str(exc):  # zenoh's words when no endpoint answered in time
+            within = f" within {settings.connect_timeout_s:g} s" if settings.connect_timeout_s is not None else ""
+            raise ConnectError(f"cannot reach {', '.join(settings.connect) or 'the configured endpoints'}{within}: "
+                               f"is the router running there? ({settings.describe()})") from None
         raise ConfigError(f"cannot open zenoh session ({settings.describe()}): {exc}") from None
 
 

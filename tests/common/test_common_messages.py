@@ -8,7 +8,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from common.codec import unpackb
+from common.codec import read_map, unpackb
 from common.errors import DecodeError
 from common.keys import TOPICS
 from common.messages import REGISTRY, Frame, Intrinsics, Labels, Pose, decode_any
@@ -25,7 +25,7 @@ def test_round_trip(name, data):
     cls = REGISTRY[name]
     msg = data.draw(messages(cls))
     payload = msg.encode()
-    obj = unpackb(payload, name)
+    obj = read_map(payload, name)[0]
     assert obj["schema"] == name and obj["v"] == cls.VERSION
     back = cls.decode(payload)
     assert_same(msg, back, name)

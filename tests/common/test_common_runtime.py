@@ -223,3 +223,72 @@ def test_sigterm_stops_run_quickly_and_closes(bus, restore_signals):
     assert rc == 0 and time.monotonic() - t0 < 0.3 + 2.0 + 1.0
     assert bus.alive(KEYS.alive_all) == []
     assert not [t for t in s._threads if t.is_alive()]
+
+
+def test_ordered_input_drops_and_counts_beyond_maxsize(bus, svc):
+    release = threading.Event()
+    seen: list[str] = []
+
+    def slow(a: Action) -> None:
+        release.wait(10)
+        seen.append(a.id)
+
+    svc.ordered("cmd/action", Action, slow, maxsize=3)
+    svc.start()
+    for i in range(10):  # the first is taken by the worker at once; 3 wait; the rest are dropped
+        bus.put(KEYS.topic("cmd/action"), Action(id=f"a{i}", primitive="UP").encode())
+    release.set()
+    stats = svc._inputs["cmd/action"].stats
+    wait_until(lambda: len(seen) + stats.dropped == 10)
+    assert seen == sorted(seen, key=lambda s: int(s[1:]))  # in order
+    assert stats.dropped >= 10 - 1 - 3  # one in the handler, three waiting: the rest dropped, counted
+    assert svc.info().stats["inputs"]["cmd/action"]["dropped"] == stats.dropped
+
+
+def test_latest_input_over_zenoh_takes_the_newest_of_a_flood():
+    # the slot holds zenoh's ZBytes and copies out only what is read
+    from common.bus import ZenohBus
+    from common.messages import Frame, Intrinsics
+    from common.session import free_port, loopback, open_session
+
+    port = free_port()
+    h, w = 120, 160
+    frames = [Frame(seq=i, stamp_ns=i, intrinsics=Intrinsics(100.0, 100.0, w / 2, h / 2, w, h), depth_scale=1000.0,
+                    depth=np.full((h, w), i, np.uint16)) for i in range(40)]
+    with open_session(loopback(port, listen=True)) as sa, open_session(loopback(port)) as sb:
+        with Service("sub", ZenohBus(sb), KEYS, info_period_s=60) as sub, Service("pub", ZenohBus(sa), KEYS, info_period_s=60) as pub:
+            inp = sub.latest("camera/rgbd", Frame)
+            out = pub.output("camera/rgbd", "command")  # reliable: every frame arrives, so the last one is 39
+            sub.start()
+            pub.start()
+            wait_until(out.matching)
+            for f in frames:
+                out.put(f)
+            newest = None
+            deadline = time.monotonic() + 10
+            while (newest is None or newest.seq != 39) and time.monotonic() < deadline:
+                got = inp.get(timeout=1.0)
+                newest = got or newest
+            assert newest is not None and newest.seq == 39 and int(newest.depth[0, 0]) == 39
+            assert inp.stats.count + inp.stats.dropped == 40 and inp.stats.bad == 0
+            assert inp.get(timeout=0.2) is None  # nothing left behind
+
+
+def test_allocator_tuning_stops_page_faults_on_frame_sized_buffers():
+    import subprocess
+    import sys
+
+    code = (
+        "import resource, sys, zenoh\n"
+        "from common.malloc import tune_for_large_payloads\n"
+        "ok = tune_for_large_payloads() if sys.argv[1] == 'tuned' else True\n"
+        "b = bytes(1536000)\n"
+        "zenoh.ZBytes(b).to_bytes()\n"
+        "n0 = resource.getrusage(resource.RUSAGE_SELF).ru_minflt\n"
+        "for _ in range(20): zenoh.ZBytes(b).to_bytes()\n"
+        "print(ok, (resource.getrusage(resource.RUSAGE_SELF).ru_minflt - n0) / 20)\n")
+    env = {k: v for k, v in os.environ.items() if not k.startswith("MALLOC_")}
+    out = subprocess.run([sys.executable, "-c", code, "tuned"], capture_output=True, text=True, timeout=60, env=env)
+    assert out.returncode == 0, out.stderr
+    ok, faults = out.stdout.split()
+    assert ok == "True" and float(faults) < 20  # a fresh 1.5 MB buffer would be ~375 faults each

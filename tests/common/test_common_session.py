@@ -106,3 +106,84 @@ def test_loopback_peers_talk():
             time.sleep(0.02)
         sub.undeclare()
         assert got == [b"hello"]
+
+
+def _file(tmp_path, text: str) -> str:
+    conf = tmp_path / "z.json5"
+    conf.write_text(text)
+    return str(conf)
+
+
+def test_a_config_file_sets_mode_and_scouting_over_our_defaults(tmp_path):
+    conf = _file(tmp_path, '{ mode: "client", // a comment, as JSON5 allows\n scouting: { multicast: { enabled: false } } }')
+    s = bus_settings(parse(), env={"ZENOH_CONFIG": conf})
+    assert (s.mode, s.multicast) == ("client", False)  # our defaults would say peer, multicast on
+    z = s.to_zenoh_config()
+    assert json.loads(z.get_json("mode")) == "client"
+    assert json.loads(z.get_json("scouting/multicast/enabled")) is False
+    conf = _file(tmp_path, '{ mode: "peer", scouting: { multicast: { enabled: true } } }')
+    s = bus_settings(parse("-e", "tcp/h:1"), env={"ZENOH_CONFIG": conf})
+    assert (s.mode, s.multicast) == ("peer", True)  # connect-only would default to a client without scouting
+
+
+def test_flags_and_environment_override_the_config_file(tmp_path):
+    conf = _file(tmp_path, '{ mode: "client", scouting: { multicast: { enabled: true } } }')
+    s = bus_settings(parse("--mode", "peer", "--no-multicast", "--zenoh-config", conf), env={})
+    assert (s.mode, s.multicast) == ("peer", False)
+    s = bus_settings(parse(), env={"ZENOH_CONFIG": conf, "ZENOH_MODE": "router", "ZENOH_MULTICAST": "off"})
+    assert (s.mode, s.multicast) == ("router", False)
+    z = s.to_zenoh_config()
+    assert json.loads(z.get_json("mode")) == "router" and json.loads(z.get_json("scouting/multicast/enabled")) is False
+
+
+def test_what_a_config_file_leaves_out_keeps_our_defaults(tmp_path):
+    conf = _file(tmp_path, '{ scouting: { gossip: { enabled: false } } }')
+    s = bus_settings(parse("-e", "tcp/h:1"), env={"ZENOH_CONFIG": conf})
+    assert (s.mode, s.multicast) == ("client", False)
+    assert bus_settings(parse(), env={"ZENOH_CONFIG": conf}).multicast is True
+
+
+def test_a_config_file_with_a_bad_mode_is_a_config_error(tmp_path):
+    with pytest.raises(ConfigError, match="banana"):
+        bus_settings(parse(), env={"ZENOH_CONFIG": _file(tmp_path, '{ mode: "banana" }')})
+
+
+def test_connect_timeout_bounds_the_wait_only_when_given():
+    forever = BusSettings(mode="client", connect=["tcp/127.0.0.1:7447"]).to_zenoh_config()
+    assert json.loads(forever.get_json("connect/timeout_ms")) == -1  # services wait for their router
+    assert json.loads(forever.get_json("connect/exit_on_failure")) is False
+    for mode in ("client", "peer"):
+        bounded = BusSettings(mode=mode, connect=["tcp/127.0.0.1:7447"], connect_timeout_s=2.5).to_zenoh_config()
+        assert json.loads(bounded.get_json("connect/timeout_ms")) == 2500
+        assert json.loads(bounded.get_json("connect/exit_on_failure")) is True
+    parser = argparse.ArgumentParser()
+    add_bus_arguments(parser)
+    parser.add_argument("--timeout", dest="connect_timeout", type=float)
+    assert bus_settings(parser.parse_args(["--timeout", "3"]), env={}).connect_timeout_s == 3.0
+    with pytest.raises(ConfigError, match="timeout"):
+        BusSettings(connect_timeout_s=0)
+
+
+@pytest.mark.timeout(30)
+def test_an_absent_router_fails_after_the_timeout():
+    from common.errors import ConnectError
+
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    with pytest.raises(ConnectError, match=ep):
+        open_session(BusSettings(mode="client", connect=[ep], multicast=False, connect_timeout_s=0.5))
+
+
+@pytest.mark.timeout(30)
+def test_a_stop_event_ends_the_wait_for_a_router():
+    import threading
+
+    from common.errors import Interrupted
+
+    stop = threading.Event()
+    threading.Timer(0.5, stop.set).start()
+    settings = BusSettings(mode="client", connect=[f"tcp/127.0.0.1:{free_port()}"], multicast=False)  # waits forever
+    with pytest.raises(Interrupted):
+        open_session(settings, stop)
+    port = free_port()
+    with open_session(loopback(port, listen=True), threading.Event()) as session:  # a stop never set: opens
+        assert session.info.zid()
