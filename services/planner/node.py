@@ -23,7 +23,7 @@ from services.planner.goals import StateGoal, VisibilityGoal
 from services.planner.horizon import Output, RecedingHorizon
 from services.planner.mapinput import split_voxels
 from services.planner.planner import Planner
-from services.planner.replica import MapReplicaState
+from services.semantics.mapper.replica import DUPLICATE, GAP, MapReplica
 
 INPUTS = {
     "map/delta": "changed voxels; the planner's replica applies them in order",
@@ -48,7 +48,7 @@ class PlannerNode:
         self.log = logging.getLogger("planner")
         self.planner = planner or Planner(config)
         self.horizon = RecedingHorizon(self.planner, config)
-        self.replica = MapReplicaState()
+        self.replica = MapReplica()
         self._lock = threading.Lock()
         self._map_dirty = threading.Event()
         self._need_snapshot = True
@@ -67,10 +67,10 @@ class PlannerNode:
     # -- handlers (worker threads) -----------------------------------------------------------
     def _on_delta(self, delta: MapDelta) -> None:
         with self._lock:
-            result = self.replica.apply(delta)
-            if result == "gap":
+            result = self.replica.apply_delta(delta)
+            if result == GAP:
                 self._need_snapshot = True
-        if result != "duplicate":
+        if result != DUPLICATE:
             self._map_dirty.set()
 
     def _on_goal(self, goal: Goal) -> None:
@@ -139,7 +139,7 @@ class PlannerNode:
                 self.log.warning("bad map snapshot: %s", exc)
                 continue
             with self._lock:
-                self.replica.load(snap.epoch, snap.seq, snap.resolution, snap.classes, snap.keys, snap.logodds)
+                self.replica.apply_snapshot(snap)
                 self._need_snapshot = False
             self._map_dirty.set()
             return

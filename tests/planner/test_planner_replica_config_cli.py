@@ -11,34 +11,12 @@ import numpy as np
 import pytest
 
 from common.errors import ConfigError
-from common.messages import MapDelta
 from services.planner.cli import main as cli_main
 from services.planner.config import PlannerConfig
 from services.planner.errors import PlannerInputError
 from services.planner.mapinput import split_voxels
-from services.planner.replica import MapReplicaState
 
 CLASSES = ["traversable", "obstacle"]
-
-
-def _delta(seq, keys, logodds, removed=None, full=False, epoch=1):
-    return MapDelta(epoch=epoch, seq=seq, stamp_ns=0, resolution=0.002, classes=CLASSES,
-                    keys=np.asarray(keys, np.int32).reshape(-1, 3),
-                    logodds=np.asarray(logodds, np.float32).reshape(-1, 2),
-                    removed=None if removed is None else np.asarray(removed, np.int32).reshape(-1, 3), full=full)
-
-
-def test_replica_applies_replacement_deltas_idempotently_and_detects_gaps():
-    r = MapReplicaState()
-    assert r.apply(_delta(3, [[0, 0, 0]], [[1, -1]])) == "gap"  # no epoch yet
-    assert r.apply(_delta(0, [[0, 0, 0], [1, 0, 0]], [[1, -1], [-1, 2]], full=True)) == "applied"
-    d1 = _delta(1, [[0, 0, 0], [2, 0, 0]], [[-3, 3], [2, -1]], removed=[[1, 0, 0]])
-    assert r.apply(d1) == "applied"
-    assert r.apply(d1) == "duplicate"
-    assert r.apply(_delta(3, [[5, 5, 5]], [[1, 0]])) == "gap"
-    assert r.apply(_delta(2, [[5, 5, 5]], [[1, 0]], epoch=2)) == "gap"
-    got = {tuple(k): tuple(v) for k, v in zip(r.keys.tolist(), r.logodds.tolist())}
-    assert got == {(0, 0, 0): (-3.0, 3.0), (2, 0, 0): (2.0, -1.0)} and r.seq == 1
 
 
 def test_map_classes_by_softmax_argmax_with_free_at_zero():
