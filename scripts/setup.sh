@@ -12,6 +12,7 @@ VENV="${STEMBOT_VENV:-.venv}"
 need_apt=()
 ldconfig -p 2>/dev/null | grep -q 'libusb-1.0.so.0' || need_apt+=(libusb-1.0-0)   # open3d links it
 command -v g++ >/dev/null 2>&1 || need_apt+=(g++)                                 # host build of the firmware
+command -v make >/dev/null 2>&1 || need_apt+=(make)
 if [ "${#need_apt[@]}" -gt 0 ]; then
   if [ "$(id -u)" = 0 ]; then
     echo "[setup] apt-get install ${need_apt[*]}" >&2
