@@ -132,6 +132,7 @@ class Service:
         self.shutdown_timeout_s = shutdown_timeout_s
         self.extra_stats: Callable[[], dict[str, Any]] | None = None
         self._token: object | None = None
+        self._closed = False
 
     # -- declaration -------------------------------------------------------------------------
     def latest(self, topic: str, cls: type[M], *, key: str | None = None) -> LatestInput[M]:
@@ -293,6 +294,9 @@ class Service:
 
     def close(self) -> None:
         """Stop workers (bounded wait), undeclare everything. Idempotent."""
+        if self._closed:
+            return
+        self._closed = True
         self.stop()
         for q in self._fifos:
             q.wake()  # the worker sees the stop at once

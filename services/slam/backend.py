@@ -190,6 +190,15 @@ def make_backend(config: "SlamConfig") -> SlamBackend:
     return factory(config)
 
 
+def check_next_frame(frame: DepthFrameLike, last_stamp: int | None) -> int:
+    """``check_frame``, plus: frames come in time order. Returns the frame's stamp."""
+    check_frame(frame)
+    stamp = int(frame.stamp_ns)
+    if last_stamp is not None and stamp <= last_stamp:
+        raise FrameError(f"frame stamp {stamp} is not after the previous one {last_stamp}")
+    return stamp
+
+
 def check_frame(frame: DepthFrameLike) -> None:
     """Raise ``FrameError`` unless ``frame`` carries a usable uint16 depth image and intrinsics."""
     try:

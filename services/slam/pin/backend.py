@@ -23,12 +23,11 @@ import torch
 
 from services.slam.backend import (
     DepthFrameLike,
-    FrameError,
     KeyframePose,
     PoseEstimate,
     TrackingState,
     TrajectoryUpdate,
-    check_frame,
+    check_next_frame,
 )
 from services.slam.config import SlamConfig, validate
 from services.slam.geometry import inv, orthonormalise, pose_distance, se3_exp, se3_log
@@ -89,10 +88,7 @@ class PinBackend:
         return [(seq, stamp, self.kfs[kf].T_world @ T_rel) for seq, stamp, kf, T_rel in self._frames]
 
     def process(self, frame: DepthFrameLike) -> PoseEstimate:
-        check_frame(frame)
-        stamp = int(frame.stamp_ns)
-        if self._last_stamp is not None and stamp <= self._last_stamp:
-            raise FrameError(f"frame stamp {stamp} is not after the previous one {self._last_stamp}")
+        stamp = check_next_frame(frame, self._last_stamp)
         c = self.pin
         points = self.projector.points(frame)
         mapping = voxel_pick(points, c.input_voxel_m)
