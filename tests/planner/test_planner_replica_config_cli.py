@@ -61,3 +61,11 @@ def test_cli_reports_bad_input_cleanly(tmp_path: Path):
                            "--start", "0", "0", "0", "--goal", "0", "0", "1", "--plot", ""],
                           capture_output=True, text=True, timeout=120)
     assert proc.returncode == 2 and "stembot plan:" in proc.stderr and "Traceback" not in proc.stderr
+
+
+@pytest.mark.parametrize("field, value", [("approach_max_m", -0.1), ("approach_radius_m", 0.0)])
+def test_bad_approach_settings_raise_config_error(field, value):
+    cfg = PlannerConfig()
+    setattr(cfg.horizon, field, value)
+    with pytest.raises(ConfigError, match="approach"):
+        cfg.validate()
