@@ -24,3 +24,13 @@ def test_the_mission_reaches_its_goal(tmp_path, plant, climb):
     body = last @ np.linalg.inv(default_T_body_camera())
     assert np.linalg.norm(body[:3, 3] - result.mission.goal) < 0.03
     assert result.snapshot is not None and len(result.snapshot.keys) > 0
+
+
+def test_demo_with_an_unknown_plant_exits_2_naming_the_known_ones(tmp_path):
+    import subprocess
+    import sys
+
+    out = subprocess.run([sys.executable, "-m", "cli.main", "demo", "--plant", "nope", "--out", str(tmp_path)],
+                         capture_output=True, text=True, timeout=120)
+    assert out.returncode == 2
+    assert "unknown plant 'nope'" in out.stderr and "dracaena" in out.stderr
