@@ -101,12 +101,15 @@ def test_estop_stops_at_once_and_latches(nano, make_bridge):
 
 
 BRIDGE_SCRIPT = textwrap.dedent("""
-    import sys, time
+    import sys, threading, time
     from common.messages import Action
     from services.bridge.config import BridgeConfig, SerialConfig
     from services.bridge.core import BridgeCore, BridgeOutputs
+    lock = threading.Lock()  # statuses come from two threads: keep each line whole
     def status(m):
-        print(m.state, flush=True)
+        with lock:
+            sys.stdout.write(m.state + "\\n")
+            sys.stdout.flush()
     core = BridgeCore(BridgeConfig(serial=SerialConfig(port=sys.argv[1])), BridgeOutputs(status=status)).start()
     core.wait_ready(5)
     core.submit(Action(id="doomed", primitive="UP", duration_s=2.0))
