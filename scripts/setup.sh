@@ -27,11 +27,11 @@ fi
 
 case "$profile" in
   run)  extras="" ;;
-  test) extras="[dev,bench,samclip,pin]" ;;
+  test) extras="[dev,bench,viewer,samclip,pin]" ;;
   *) echo "usage: scripts/setup.sh [run|test]" >&2; exit 2 ;;
 esac
 stamp="$VENV/.stembot-$profile.stamp"
-want="$(cat pyproject.toml | sha256sum | cut -c1-16)"
+want="$( (cat pyproject.toml; echo "$extras") | sha256sum | cut -c1-16)"
 if [ ! -f "$stamp" ] || [ "$(cat "$stamp")" != "$want" ]; then
   echo "[setup] installing stembot$extras into $VENV (first run takes a few minutes)" >&2
   "$VENV/bin/python" -m pip install -q --upgrade pip >/dev/null
