@@ -4,16 +4,15 @@ TUM RGB-D layout (as the public benchmark): ``rgb/<t>.png``, ``depth/<t>.png`` (
 default 5000 units per metre, the TUM convention, so stock TUM readers work), ``rgb.txt``,
 ``depth.txt``, ``groundtruth.txt`` (``t tx ty tz qx qy qz qw``, camera in world, seconds), plus
 ``intrinsics.json`` (fx fy cx cy width height depth_scale) and ``labels/<t>.png`` (0 none,
-1 traversable, 2 obstacle, 3 other) named like the depth images.
+1 traversable, 2 obstacle, 3 other) named like the depth images: the project's data-set folder
+format, written by ``common.datasets.FolderWriter`` (``docs/datasets.md``).
 """
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
-from typing import Iterable
+from typing import Callable, Iterable
 
-import cv2
 import numpy as np
 
 from .frames import matrix_to_quaternion
@@ -118,33 +117,19 @@ def read_tum_trajectory(path):
     return np.rint(a[:, 0] * 1e9).astype(np.int64), poses
 
 
-def write_tum_rgbd(out_dir, frames: Iterable, depth_scale: float = 5000.0) -> int:
+def write_tum_rgbd(out_dir, frames: Iterable, depth_scale: float = 5000.0,
+                   progress: Callable[[], None] | None = None) -> int:
     """Write frames (``SimFrame``-like: stamp_ns, rgb, depth, depth_scale, labels,
-    T_world_camera, intrinsics) as a TUM RGB-D folder; returns the number of frames."""
-    out = Path(out_dir)
-    for d in ("rgb", "depth", "labels"):
-        (out / d).mkdir(parents=True, exist_ok=True)
-    rgb_txt = ["# color images", "# timestamp filename"]
-    depth_txt = ["# depth maps", "# timestamp filename"]
-    gt = ["# ground truth trajectory", "# timestamp tx ty tz qx qy qz qw"]
-    n = 0
-    intr = None
+    T_world_camera, intrinsics) as a data-set folder in the project's one format
+    (``common.datasets``, ``docs/datasets.md``): exactly what ``stembot segment`` and
+    ``stembot map build --source tum:DIR`` read. Returns the number of frames."""
+    from common.datasets import FolderWriter
+
+    writer = FolderWriter(out_dir, depth_scale)
+    (writer.root / "labels").mkdir(parents=True, exist_ok=True)
     for fr in frames:
-        ts = f"{fr.stamp_ns / 1e9:.6f}"
-        cv2.imwrite(str(out / "rgb" / f"{ts}.png"), fr.rgb[:, :, ::-1])
-        d = fr.depth.astype(np.float64) * (depth_scale / fr.depth_scale)
-        cv2.imwrite(str(out / "depth" / f"{ts}.png"), np.clip(np.rint(d), 0, 65535).astype(np.uint16))
-        cv2.imwrite(str(out / "labels" / f"{ts}.png"), fr.labels.astype(np.uint8))
-        rgb_txt.append(f"{ts} rgb/{ts}.png")
-        depth_txt.append(f"{ts} depth/{ts}.png")
-        gt.append(tum_line(fr.stamp_ns, fr.T_world_camera))
-        intr = fr.intrinsics
-        n += 1
-    (out / "rgb.txt").write_text("\n".join(rgb_txt) + "\n")
-    (out / "depth.txt").write_text("\n".join(depth_txt) + "\n")
-    (out / "groundtruth.txt").write_text("\n".join(gt) + "\n")
-    if intr is not None:
-        info = dict(intr.as_dict(), depth_scale=float(depth_scale),
-                    labels={"0": "none", "1": "traversable", "2": "obstacle", "3": "other"})
-        (out / "intrinsics.json").write_text(json.dumps(info, indent=2) + "\n")
-    return n
+        writer.add(fr.stamp_ns, fr.depth, fr.depth_scale, fr.intrinsics, rgb=fr.rgb, labels=fr.labels,
+                   T_world_camera=fr.T_world_camera)
+        if progress is not None:
+            progress()
+    return writer.close()

@@ -5,6 +5,8 @@ examples:
   stembot plan --plant leafy --visible 0 0.1 0.4 --start 0 0.008 0.05
   stembot plan --plant olea --resolution 0.003 --save-snapshot olea.msgpack --start 0 0 0.05 --goal 0 0 0.5
   stembot plan --snapshot olea.msgpack --start 0 0 0.05 --goal 0 0 0.5 --set search.heuristic=graph
+  stembot map build --source tum:olea_tum --out olea_tum.msgpack   # a map from a data-set folder
+  stembot plan --snapshot olea_tum.msgpack --start 0.0075 -0.0045 0.2 --goal 0.0015 0.0045 0.3 --plot ''
 
 A snapshot file is a MapSnapshot message as bytes (what ``map/snapshot`` answers) or an .npz
 with keys, logodds, classes and resolution. ``--plant`` builds the map from a simulated plant's
@@ -64,13 +66,32 @@ def load_map(args) -> VoxelMap:
             from sim.plants import make_plant
             plant = make_plant(args.plant)
         return plant_map(plant, args.resolution)
-    path = Path(args.snapshot)
-    if path.suffix == ".npz":
-        z = np.load(path, allow_pickle=False)
-        return VoxelMap(z["keys"], z["logodds"], [str(c) for c in z["classes"]], float(z["resolution"]))
+    return load_snapshot_map(args.snapshot)
+
+
+def load_snapshot_map(file: str) -> VoxelMap:
+    """A snapshot file (``stembot map build|save``: MapSnapshot bytes, or .npz) as a VoxelMap;
+    ``StembotError`` naming the file when it is missing, unreadable or holds no traversable class."""
+    from common.errors import DecodeError
     from common.messages import MapSnapshot
-    snap = MapSnapshot.decode(path.read_bytes())
-    return VoxelMap(snap.keys, snap.logodds, list(snap.classes), snap.resolution)
+
+    path = Path(file)
+    if not path.is_file():
+        raise StembotError(f"snapshot file {file!r} does not exist")
+    try:
+        if path.suffix == ".npz":
+            with np.load(path, allow_pickle=False) as z:
+                vm = VoxelMap(np.asarray(z["keys"], np.int32), np.asarray(z["logodds"], np.float32),
+                              [str(c) for c in z["classes"]], float(z["resolution"]))
+        else:
+            snap = MapSnapshot.decode(path.read_bytes())
+            vm = VoxelMap(snap.keys, snap.logodds, list(snap.classes), snap.resolution)
+    except (DecodeError, KeyError, ValueError, OSError) as exc:
+        raise StembotError(f"{file}: not a map snapshot ({exc})") from None
+    if "traversable" not in vm.classes:
+        raise StembotError(f"{file}: the map has no 'traversable' class (classes {vm.classes}); the planner "
+                           "climbs traversable voxels")
+    return vm
 
 
 def save_snapshot(vm: VoxelMap, path: str) -> None:

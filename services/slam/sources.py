@@ -7,6 +7,9 @@ uses it (the node reads ``camera/rgbd``).
 - ``tum:DIR``: a TUM RGB-D folder or the Open3D reconstruction layout (``tum_reader``).
 - ``mcap:FILE``: a recording; frames are ``camera/rgbd`` messages (``common.messages.Frame``),
   ground truth is ``sim/truth`` if the recording has it (the simulator publishes it).
+
+Both are read by ``common.datasets``, the one reader of folders and recordings that the
+segmenter's and the mapper's offline commands use too.
 - ``sim:PLANT[:SEED]``: a simulated climb (``sim.sequence.climb_sequence``) with the D405 noise
   model; ground truth is the simulator's camera pose.
 """
@@ -68,38 +71,17 @@ def tum_source(path: str, intrinsics: tuple[float, float, float, float] | None =
 
 
 def mcap_source(path: str) -> FrameSource:
-    from common.errors import DecodeError
-    from common.keys import topic_of
-    from common.messages import Frame, Pose
-    from common.recording import RecordingError, read_mcap
+    from common.datasets import DatasetError, mcap_frames, mcap_truth
 
     try:
-        truth = []
-        for rec in read_mcap(path):
-            if topic_of(rec.key) == "sim/truth":
-                try:
-                    p = Pose.decode(rec.payload)
-                except DecodeError:
-                    continue
-                truth.append((int(p.stamp_ns), np.asarray(p.T_world_camera, float)))
-    except RecordingError as exc:
+        truth = mcap_truth(path)
+    except DatasetError as exc:
         raise SourceError(str(exc)) from exc
 
     def frames() -> Iterator[DepthFrameLike]:
-        last = None
-        for rec in read_mcap(path):
-            if topic_of(rec.key) != "camera/rgbd":
-                continue
-            try:
-                f = Frame.decode(rec.payload)
-            except DecodeError:
-                continue  # a damaged message in a recording: skip it, as the node would
-            if last is not None and f.stamp_ns <= last:
-                continue
-            last = f.stamp_ns
-            yield f
+        yield from mcap_frames(path)  # damaged and out-of-order frames skipped, as the node would
 
-    return FrameSource(f"mcap:{path}", frames, truth or None, "d405")
+    return FrameSource(f"mcap:{path}", frames, truth, "d405")
 
 
 def sim_source(plant: str, seed: int = 0, frames: int = 240, fps: float = 30.0,

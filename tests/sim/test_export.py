@@ -46,7 +46,7 @@ def test_tum_rgbd_folder(tmp_path):
     assert len(rgb) == len(depth) == len(gt) == 4
     assert all(len(g) == 8 for g in gt)
     intr = json.loads((tmp_path / "intrinsics.json").read_text())
-    assert {"fx", "fy", "cx", "cy", "width", "height", "depth_scale"} <= set(intr)
+    assert set(intr) == {"fx", "fy", "cx", "cy", "width", "height", "depth_scale"}  # exactly the folder format
     assert intr["depth_scale"] == 5000.0 and intr["width"] == 424
     for (ts, path), (ts2, dpath) in zip(rgb, depth):
         assert ts == ts2
@@ -74,3 +74,21 @@ def test_ground_truth_ply(tmp_path, olea):
     assert "element edge" in header and "property float radius" in header
     n_vert = int(header.split("element vertex ")[1].split()[0])
     assert n_vert == sum(len(s.points) for s in olea.skeleton.segments)
+
+
+def test_exported_folder_is_what_the_offline_reader_reads(tmp_path):
+    """The exporter writes the project's one folder format (common.datasets, docs/datasets.md)."""
+    from common.datasets import open_folder
+
+    frames = list(climb_sequence("dracaena", 3, seed=2, background=None))
+    ticks = []
+    assert write_tum_rgbd(tmp_path, frames, depth_scale=10000.0, progress=lambda: ticks.append(1)) == 3
+    assert len(ticks) == 3
+    f = open_folder(tmp_path)
+    assert len(f) == 3 and f.has_labels and f.depth_scale == 10000.0 and f.intrinsics_from == "intrinsics.json"
+    for i, fr in enumerate(frames):
+        got = f.frame(i, with_rgb=True)
+        assert np.array_equal(got.depth, fr.depth) and np.array_equal(got.rgb, fr.rgb)  # D405 units kept
+        assert np.array_equal(f.labels(i), fr.labels)
+        assert np.allclose(f.ground_truth[i][1], fr.T_world_camera, atol=1e-7)
+        assert abs(f.ground_truth[i][0] - fr.stamp_ns) < 1000

@@ -1,7 +1,8 @@
 """Frames from an MCAP recording made by ``stembot record`` (``common.recording``).
 
 Every ``camera/rgbd`` payload in the file (or those on ``topic``) is decoded into a ``Frame``
-and handed on with its original capture time and metadata. A payload that does not decode is
+(by ``common.datasets.mcap_frames``, the project's one reader of frames from a recording) and
+handed on with its original capture time and metadata. A payload that does not decode is
 skipped and counted (``bad``), never fatal.
 """
 
@@ -10,9 +11,8 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Iterator, Optional
 
-from common.errors import DecodeError
+from common.datasets import DatasetError, mcap_frames
 from common.messages import Frame
-from common.recording import RecordingError, read_mcap
 from services.bridge.camera.base import CameraError, CameraFrame, CameraSource
 
 
@@ -35,19 +35,17 @@ class McapFrames(CameraSource):
         self._it = self._frames()
         self._first = True
 
+    def _count_bad(self, exc: Exception) -> None:
+        self.bad += 1
+
     def _frames(self) -> Iterator[Frame]:
         while True:
             found = False
             try:
-                for rec in read_mcap(self.path, self._keys()):
-                    try:
-                        frame = Frame.decode(rec.payload)
-                    except DecodeError:
-                        self.bad += 1
-                        continue
+                for frame in mcap_frames(self.path, self._keys(), on_bad=self._count_bad, increasing=False):
                     found = True
                     yield frame
-            except RecordingError as exc:
+            except DatasetError as exc:
                 raise CameraError(str(exc)) from None
             if not found:
                 raise CameraError(f"{self.path}: no decodable camera/rgbd frames")

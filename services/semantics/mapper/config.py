@@ -44,9 +44,10 @@ class OctreeConfig:
     min_range: float = 0.03
     """Depth below this is ignored [m]: the D405 has no valid stereo depth closer than ~7 cm,
     shorter readings are artefacts of the robot's own body."""
-    max_range: float = 0.6
+    max_range: float = 0.5
     """Rays longer than this clear free space only up to max_range and add no hit [m]. The
-    D405 is accurate to ~50 cm; farther returns are noise for a stem map."""
+    D405 is accurate to ~50 cm (the planner's camera.far and SLAM's max_range_m agree); farther
+    returns are noise for a stem map and left stray voxels at 0.5-0.6 m."""
     free_margin: float = 0.0
     """A voxel is passed by a ray when the ray's depth exceeds the voxel centre's depth by this
     many voxel edges. 0: the ray reaches past the voxel centre (the endpoint voxel itself is
@@ -94,8 +95,11 @@ class FusionConfig:
     class_map: dict[str, str] = field(default_factory=lambda: {"trunk": "traversable", "leaves": "obstacle"})
     """Segmenter class name -> map class. Unlisted classes (sky, light, wall, curtain, grate)
     only clear free space: the paper keeps just trunk and leaves masks."""
-    min_confidence: float = 0.9
-    """Labels below this confidence add no class hit (the paper keeps masks with p > 0.90)."""
+    min_confidence: float = 0.5
+    """Labels below this confidence add no class hit. Each segmenter backend already gates its
+    own output at its calibrated threshold (samclip at the paper's p > 0.90, geometric at 0.55,
+    whose confident stem and leaf pixels sit at 0.7-0.8), so the mapper's gate is only a floor:
+    at 0.9 it dropped every leaf pixel of the geometric backend and the planner saw no obstacles."""
     buffer_frames: int = 64
     """Frames kept while waiting for their pose and labels (2 s at 30 Hz; labels come at ~1 Hz
     in the paper but are matched by seq, so only frames with a pending label matter)."""

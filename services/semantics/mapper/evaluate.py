@@ -2,7 +2,8 @@
 
 For every occupied voxel of the map (its most likely class is not free), the distance from its
 centre to the nearest ground-truth surface point: for "all" voxels the nearest plant point
-(ground-truth labels 1 traversable and 2 obstacle), for traversable voxels the nearest stem
+(ground-truth labels 1 traversable and 2 obstacle; every labelled point, 1-3, when the cloud has
+none of those, e.g. a room; every point of an unlabelled cloud), for traversable voxels the nearest stem
 point (label 1), for obstacle voxels the nearest leaf point (label 2). One-way: it measures how
 far the map's voxels are from the real surface (a precision), not how much of the plant was
 mapped; ``coverage`` (the share of ground-truth points within a distance of a voxel) is reported
@@ -58,6 +59,8 @@ def one_way_chamfer(points: np.ndarray, names: np.ndarray, gt_points: np.ndarray
             gsel = np.ones(len(gt_points), bool)
         elif lab is None:
             gsel = np.isin(gt_labels, PLANT_LABELS)
+            if not gsel.any():  # a labelled cloud with no stem or leaf points: every surface counts
+                gsel = np.asarray(gt_labels) > 0
         else:
             gsel = np.asarray(gt_labels) == lab
         g = gt_points[gsel]

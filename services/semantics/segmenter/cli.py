@@ -16,6 +16,23 @@ examples:
   stembot segmenter eval --plant olea --backend colour --climb 4 --json
   stembot segmenter eval --plant ficus --backend samclip --set samclip.weights_dir=/weights
   stembot segmenter label --plant dracaena --views 3 --out /tmp/labels
+  stembot sim export --plant olea --frames 30 --out olea_tum                    # a labelled folder
+  stembot segment --source tum:olea_tum --backend geometric --out seg --gt olea_tum/labels
+  stembot segment --source mcap:run.mcap --backend colour --out seg --every 10
+  stembot segment --source tum:../shared/datasets/livingroom1_clean_micro --intrinsics 525,525,319.5,239.5 --out seg
+"""
+
+SEGMENT_EXAMPLES = """\
+examples:
+  stembot segment --source tum:olea_tum --backend geometric --out seg --gt olea_tum/labels
+  stembot segment --source mcap:run.mcap --backend colour --out seg --every 10
+  stembot segment --source tum:room --intrinsics 525,525,319.5,239.5 --depth-scale 1000 --out seg
+  stembot map build --source tum:olea_tum --labels seg/labels --out olea.msgpack   # map the result
+
+Writes OUT/labels/<frame>.png (8-bit: 0 none, 1 traversable, 2 obstacle, 3 other), OUT/confidence/
+<frame>.png (16-bit, confidence x 65535) and OUT/segment.json; frames are named like the folder's
+depth images (a recording's: capture time in seconds). With --gt (a labels/ folder named like the
+frames, or a data-set folder holding one) it prints the per-class IoU. Folder format: docs/datasets.md.
 """
 
 
@@ -42,6 +59,25 @@ def add_arguments(subparsers: argparse._SubParsersAction) -> None:
     _frames(lb)
     lb.add_argument("--out", required=True, help="output directory (created)")
     lb.set_defaults(func=cmd_label)
+
+    add_segment_command(subparsers)
+
+
+def add_segment_command(subparsers: argparse._SubParsersAction) -> None:
+    """``stembot segment``: the backend on a data-set folder or a recording (``offline.py``)."""
+    from common.datasets import source_arguments
+
+    sg = subparsers.add_parser("segment", help="label every frame of a data-set folder or a recording",
+                               description=SEGMENT_EXAMPLES + "\nRun a segmenter backend on recorded frames, offline.",
+                               formatter_class=argparse.RawDescriptionHelpFormatter)
+    source_arguments(sg)
+    _settings(sg)
+    sg.add_argument("--out", required=True, help="output directory (created): labels/, confidence/, segment.json")
+    sg.add_argument("--gt", metavar="DIR", help="ground-truth labels/ folder (or a folder holding labels/): print IoU")
+    sg.add_argument("--every", type=int, default=1, help="label every n-th frame (default 1)")
+    sg.add_argument("--limit", type=int, help="label at most this many frames")
+    sg.add_argument("--json", action="store_true", help="print one JSON object")
+    sg.set_defaults(func=cmd_segment)
 
 
 def _settings(p: argparse.ArgumentParser) -> None:
@@ -151,4 +187,35 @@ def cmd_label(args: argparse.Namespace) -> int:
         cv2.imwrite(str(path), img[:, :, ::-1])
         print(path)
     print("columns: RGB | ground truth | prediction (red trunk, green leaves, grey other) | confidence")
+    return 0
+
+
+def cmd_segment(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from common.datasets import Progress, source_from_args
+    from services.semantics.segmenter.offline import LabelFolder, segment_source
+
+    source = source_from_args(args)
+    gt = LabelFolder(args.gt) if args.gt else None
+    every = max(1, args.every)
+    total = -(-len(source) // every)
+    if args.limit is not None:
+        total = min(total, args.limit)
+    if gt is not None and source.folder is not None:
+        gt.check(source.folder.names[::every][:total])
+    seg = _segmenter(args)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    progress = Progress(f"segment ({seg.name})", total)
+    items = source.items(with_rgb=True, every=every, limit=args.limit, with_labels=False)
+    run = segment_source(seg, items, out, gt, progress.step)
+    progress.done()
+    if args.json:
+        print(json.dumps({"source": args.source, "out": str(out), **run.as_dict()}))
+        return 0
+    print(f"{seg.name} on {args.source}: {run.frames} frames, {run.fps:.2f} frames/s; wrote {out}/labels, "
+          f"{out}/confidence")
+    for k, v in run.iou.items():
+        print(f"  IoU {k:12s} {v:.3f}")
     return 0
