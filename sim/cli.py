@@ -135,7 +135,11 @@ def cmd_export(args) -> int:
     plant = make_plant(args.plant, args.seed)
     frames = climb_sequence(plant, args.frames, args.width, args.height, args.seed, fps=args.fps,
                             noise=not args.no_noise, background=_background(args))
-    n = write_tum_rgbd(args.out, frames, depth_scale=args.depth_scale)
+    from common.datasets import Progress
+
+    bar = Progress("rendering", args.frames)
+    n = write_tum_rgbd(args.out, frames, depth_scale=args.depth_scale, progress=bar.step)
+    bar.done()
     export_ground_truth(plant, args.out)
     print(f"wrote {n} frames to {args.out} (TUM RGB-D, depth {args.depth_scale:g} units/m)")
     return 0
