@@ -1,25 +1,46 @@
-# Convenience targets. The two commands of the README do not need make.
+# Convenience targets for the Docker deployment (docs/deployment.md). The README's two commands
+# do not need make.
 #   make wheels      wheelhouse of every runtime dependency, so images build on an offline rig
-#   make images      the CPU images of every service (builds the base image first if needed)
-#   make gpu-images  the GPU variants of slam and the segmenter
+#   make images      the CPU images of every service (base image, wheels and credentials first)
+#   make gpu-images  the GPU variants of slam and the segmenter (compose.gpu.yaml)
+#   make sim         the whole stack in containers with the simulated robot, and its mission
+#   make ci-docker   the CI stage: images, the sim mission in containers, the fault checks
+#   make credentials fresh Zenoh passwords for every user (deploy/zenoh/secrets/)
 WHEELS ?= deploy/wheels
 BASE_IMAGE ?= stembot-base:bookworm
-PY ?= python3
+COMPOSE ?= docker compose
 
-.PHONY: wheels base-image images gpu-images credentials
+.PHONY: wheels gpu-wheels base-image secrets images gpu-images sim ci-docker credentials
 
 wheels:
 	deploy/make-wheels.sh $(WHEELS)
 
+gpu-wheels:
+	deploy/make-wheels.sh $(WHEELS) gpu
+
 base-image:
 	deploy/build-base-image.sh $(BASE_IMAGE)
 
-images: base-image wheels
-	BASE_IMAGE=$(BASE_IMAGE) docker compose --profile sim build
+# the passwords compose mounts as secrets; made once, kept (make credentials replaces them)
+secrets:
+	@[ -f deploy/zenoh/secrets/credentials.txt ] || deploy/zenoh/make-credentials.sh
 
-gpu-images: base-image
-	deploy/make-wheels.sh $(WHEELS) gpu
-	BASE_IMAGE=$(BASE_IMAGE) STEMBOT_VARIANT=gpu docker compose --profile perception build slam segmenter
+images: base-image wheels secrets
+	BASE_IMAGE=$(BASE_IMAGE) $(COMPOSE) --profile build build runtime
+	$(COMPOSE) --profile sim --profile robot build
+
+gpu-images: base-image gpu-wheels secrets
+	$(COMPOSE) -f compose.yaml -f compose.gpu.yaml --profile build build runtime-gpu
+	$(COMPOSE) -f compose.yaml -f compose.gpu.yaml --profile perception build slam segmenter
+
+# the mission container exits 0 when the goal is reached; its exit code is make's
+sim: images
+	$(COMPOSE) --profile sim up -d
+	$(COMPOSE) --profile sim logs -f --no-log-prefix mission
+	exit $$($(COMPOSE) --profile sim wait mission)
+
+ci-docker:
+	deploy/ci-docker.sh
 
 credentials:
 	deploy/zenoh/make-credentials.sh

@@ -91,7 +91,9 @@ class BusSettings:
         conf.insert_json5("scouting/multicast/enabled", json.dumps(bool(self.multicast)))
         if self.user:
             # the router's access control tells the planner from a laptop by this identity
-            conf.insert_json5("transport/auth/usrpwd", json.dumps({"user": self.user, "password": self.password or ""}))
+            # key by key, so that a config file's ``dictionary_file`` (a router's) survives
+            conf.insert_json5("transport/auth/usrpwd/user", json.dumps(self.user))
+            conf.insert_json5("transport/auth/usrpwd/password", json.dumps(self.password or ""))
         if self.mode != "router" and _json(conf, "connect/endpoints"):
             if self.connect_timeout_s is None:
                 if self.mode == "client":

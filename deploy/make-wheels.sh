@@ -16,6 +16,10 @@ if [ -f "$stamp" ] && [ "$(cat "$stamp")" = "$want" ]; then
   echo "[wheels] $dir is up to date ($variant)" >&2; exit 0
 fi
 echo "[wheels] collecting wheels for stembot$extras into $dir" >&2
-"$py" -m pip wheel -q --wheel-dir "$dir" ".$extras"
+# (this machine's pip config names local index folders that may not exist: keep their warnings out)
+"$py" -m pip wheel -q --wheel-dir "$dir" ".$extras" 2> >(grep -v 'is ignored: it is neither' >&2)
+# the project itself is installed from source in the image: its wheel would change with every
+# commit and make the image's dependency layer rebuild for nothing
+rm -f "$dir"/stembot-*.whl
 echo "$want" > "$stamp"
 echo "[wheels] $(ls "$dir" | wc -l) files, $(du -sh "$dir" | cut -f1)" >&2
