@@ -19,6 +19,10 @@ examples:
   python -m bench.slam --sequences sim:dracaena --frames 120 --json
   python -m bench.slam --sequences tum:../shared/datasets/livingroom1_clean_micro
   python -m bench.slam --cache /tmp/slam-frames          # keep rendered frames between runs
+  python -m bench.slam --sequences sim:dracaena sim:olea --frames 30 --methods fast pin kiss-icp small_gicp
+
+``--methods pin`` adds the PIN-SLAM-style backend (``services/slam/pin``, ~1 frame/s on a CPU,
+so use few ``--frames``; on a GPU machine ``bench/gpu_pin.sh`` times it at full resolution).
 """
 
 from __future__ import annotations
@@ -184,11 +188,16 @@ def bench(sequences: Iterable[str], n: int | None, threads: int, cache: Path | N
             row.update(extra)
             rows.append(row)
             print(json.dumps(row), file=sys.stderr, flush=True)
+        seq_rows = [r for r in rows if r["sequence"] == spec]
+        ref = next((r.get("ate_mm") for r in seq_rows if r["method"] == "fast"), None)
+        for r in seq_rows:  # the issue's targets are "no worse than the fast backend"
+            r["ate_vs_fast"] = round(r["ate_mm"] / ref, 2) if ref and r.get("ate_mm") is not None else None
     return rows
 
 
 def print_table(rows: list[dict]) -> None:
-    cols = ["sequence", "method", "frames", "fps", "cpu_fps", "ate_mm", "rpe_mm", "rpe_deg", "tracked", "loops"]
+    cols = ["sequence", "method", "frames", "fps", "cpu_fps", "ate_mm", "ate_vs_fast", "rpe_mm", "rpe_deg",
+            "tracked", "loops"]
     widths = [max(len(c), *(len(str(r.get(c, ""))) for r in rows)) for c in cols]
     print("  ".join(c.ljust(w) for c, w in zip(cols, widths)))
     for r in rows:

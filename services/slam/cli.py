@@ -17,6 +17,8 @@ examples:
   stembot slam run --source mcap:run.mcap --out est.txt --set registration.method=gicp
   stembot slam eval --est est.txt --gt gt.txt
   stembot slam eval --est est.txt --gt gt.txt --delta 5 --json
+  stembot slam run --source sim:dracaena --backend pin --limit 30 --out est.txt --gt-out gt.txt --mesh-out mesh.ply
+  stembot slam eval --est est.txt --gt gt.txt --mesh mesh.ply --surface-gt dracaena
 """
 
 
@@ -42,6 +44,9 @@ def add_arguments(subparsers: argparse._SubParsersAction) -> None:
     run.add_argument("--intrinsics", metavar="FX,FY,CX,CY", help="tum: camera intrinsics (default PrimeSense 525)")
     run.add_argument("--limit", type=int, help="process at most this many frames")
     run.add_argument("--quiet", action="store_true", help="no per-frame state changes on stderr")
+    run.add_argument("--mesh-out", metavar="FILE",
+                     help="pin backend: write the marching-cubes mesh of the map here (PLY), in the "
+                          "estimate's frame (for slam eval --mesh)")
     run.set_defaults(func=cmd_run)
 
     ev = sub.add_parser("eval", help="ATE (after SE(3) Umeyama alignment) and RPE of a TUM trajectory",
@@ -51,6 +56,15 @@ def add_arguments(subparsers: argparse._SubParsersAction) -> None:
     ev.add_argument("--delta", type=int, default=1, help="RPE frame offset (default 1)")
     ev.add_argument("--max-diff-ms", type=float, default=10.0, help="timestamp association window")
     ev.add_argument("--json", action="store_true", help="print one JSON object")
+    ev.add_argument("--mesh", metavar="FILE",
+                    help="also report the one-way Chamfer distance of this mesh (in the estimate's "
+                         "frame, e.g. from slam run --mesh-out) to --surface-gt, after the ATE alignment")
+    ev.add_argument("--surface-gt", metavar="PLANT[:SEED]|FILE.ply",
+                    help="ground-truth surface: a simulator plant (its labelled surface) or a PLY "
+                         "cloud with an integer 'label' property (1 stem, 2 leaf)")
+    ev.add_argument("--mesh-samples", type=int, default=20000, help="points sampled on the mesh")
+    ev.add_argument("--gt-samples", type=int, default=400000, help="points sampled on a plant's surface")
+    ev.add_argument("--coverage-mm", type=float, default=5.0, help="distance for the coverage share")
     ev.set_defaults(func=cmd_eval)
 
 
@@ -78,9 +92,26 @@ def cmd_run(args: argparse.Namespace) -> int:
             overrides["backend"] = args.backend
         cfg = resolve_config(args.preset or source.preset, file=args.config, overrides=overrides)
         backend = make_backend(cfg)
+        if args.mesh_out and getattr(backend, "map", None) is None:
+            from services.slam.backend import SlamError
+
+            raise SlamError(f"--mesh-out needs a backend with an implicit map (pin), not {backend.name!r}")
         runner = backend if args.quiet else _LogStates(backend)
-        result = run_backend(runner, source.frames(), args.limit)
+        from common.datasets import Progress
+
+        total = source.info.get("frames")
+        progress = Progress("SLAM", min(total, args.limit) if total and args.limit else total)
+
+        def counted():
+            for frame in source.frames():
+                yield frame
+                progress.step()
+
+        result = run_backend(runner, counted(), args.limit)
+        progress.done()
         n = write_tum(args.out, result.trajectory)
+        if args.mesh_out:
+            _write_mesh(backend, args.mesh_out)
         if args.gt_out and source.ground_truth:
             write_tum(args.gt_out, source.ground_truth)
     except StembotError as exc:
@@ -99,6 +130,18 @@ def cmd_run(args: argparse.Namespace) -> int:
         except EvaluationError as exc:
             print(f"no evaluation: {exc}", file=sys.stderr)
     return 0
+
+
+def _write_mesh(backend, path: str) -> None:
+    from services.slam.backend import SlamError
+
+    if getattr(backend, "map", None) is None:
+        raise SlamError(f"--mesh-out needs a backend with an implicit map (pin), not {backend.name!r}")
+    from services.slam.pin.surface import extract_mesh, write_mesh
+
+    mesh = extract_mesh(backend.map)
+    write_mesh(path, mesh)
+    print(f"mesh: {len(mesh.vertices)} vertices, {len(mesh.triangles)} triangles written to {path}")
 
 
 class _LogStates:
@@ -128,18 +171,69 @@ def cmd_eval(args: argparse.Namespace) -> int:
     from services.slam.evaluation import evaluate
     from services.slam.trajectory_io import read_tum
 
+    if bool(args.mesh) != bool(args.surface_gt):
+        print("error: --mesh and --surface-gt go together", file=sys.stderr)
+        return 2
     try:
-        e = evaluate(read_tum(args.est), read_tum(args.gt), rpe_delta=args.delta,
-                     max_diff_ns=int(args.max_diff_ms * 1e6))
+        est, gt = read_tum(args.est), read_tum(args.gt)
+        e = evaluate(est, gt, rpe_delta=args.delta, max_diff_ns=int(args.max_diff_ms * 1e6))
+        surface = _surface(args, est, gt) if args.mesh else None
     except StembotError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 1
     if args.json:
-        print(json.dumps(e.as_dict()))
+        out = e.as_dict()
+        if surface is not None:
+            out["surface"] = surface.as_dict()
+        print(json.dumps(out))
         return 0
     print(f"matched poses      {e.matched}")
     print(f"ATE RMSE           {e.ate_rmse_m * 1e3:.3f} mm  (mean {e.ate_mean_m * 1e3:.3f}, "
           f"median {e.ate_median_m * 1e3:.3f}, max {e.ate_max_m * 1e3:.3f})")
     print(f"RPE trans RMSE     {e.rpe_trans_rmse_m * 1e3:.3f} mm per {e.rpe_delta} frame(s)")
     print(f"RPE rot RMSE       {e.rpe_rot_rmse_deg:.4f} deg per {e.rpe_delta} frame(s)")
+    if surface is not None:
+        print(f"mesh -> surface    {surface.mean_m * 1e3:.3f} mm mean, {surface.std_m * 1e3:.3f} std, "
+              f"{surface.median_m * 1e3:.3f} median (one-way Chamfer, {surface.samples} mesh samples); "
+              f"{100 * surface.coverage:.1f} % of the plant within {surface.coverage_mm:g} mm")
     return 0
+
+
+def _surface(args: argparse.Namespace, est, gt):
+    """One-way Chamfer of ``--mesh`` (aligned by the trajectories' ATE alignment) to ``--surface-gt``."""
+    import os
+
+    import numpy as np
+
+    from services.slam.evaluation import EvaluationError, alignment, surface_errors
+    from services.slam.pin.surface import read_mesh
+
+    spec = args.surface_gt
+    if spec.lower().endswith(".ply") or os.path.isfile(spec):
+        from common.errors import StembotError
+        from services.semantics.mapper.files import read_ply
+
+        try:
+            v = read_ply(spec)
+        except (StembotError, ValueError) as exc:
+            raise EvaluationError(f"{spec}: {exc}") from None
+        if not all(k in v for k in "xyz"):
+            raise EvaluationError(f"{spec}: vertices need x, y, z")
+        gt_pts = np.column_stack([v["x"], v["y"], v["z"]]).astype(np.float64)
+        gt_lab = np.asarray(v["label"]).astype(np.int64) if "label" in v else None
+    else:
+        from sim.plants import list_plants, make_plant
+
+        name, _, seed = spec.partition(":")
+        if name not in list_plants():
+            raise EvaluationError(f"--surface-gt {spec!r} is neither a PLY file nor a plant "
+                                  f"({', '.join(list_plants())})")
+        try:
+            seed_i = int(seed) if seed else 0
+        except ValueError:
+            raise EvaluationError(f"plant seed {seed!r} is not an integer") from None
+        gt_pts, gt_lab = make_plant(name, seed_i).sample_surface(args.gt_samples, seed=1, labels=(1, 2))
+    mesh = read_mesh(args.mesh)
+    A = alignment(est, gt, max_diff_ns=int(args.max_diff_ms * 1e6))
+    pts = mesh.sample(args.mesh_samples) @ A[:3, :3].T + A[:3, 3]
+    return surface_errors(pts, gt_pts, gt_lab, args.coverage_mm)

@@ -10,6 +10,10 @@
   reported as translation RMSE (m) and rotation RMSE (deg). evo's
   ``evo_rpe tum gt est --delta 1 --delta_unit f`` computes the same numbers
   (``tests/slam/test_evaluation.py`` checks both against evo).
+- **Surface** (``surface_errors``): the one-way Chamfer distance of a reconstructed surface (points
+  sampled on a mesh, carried into the ground truth's frame by ``alignment``, the ATE's Umeyama
+  transform) to the ground-truth plant surface: mean, std, median and coverage, computed by the
+  mapper evaluation's ``one_way_chamfer``. ``stembot slam eval --mesh M --surface-gt G`` reports it.
 """
 
 from __future__ import annotations
@@ -106,3 +110,55 @@ def evaluate(est: list[tuple[int, np.ndarray]], gt: list[tuple[int, np.ndarray]]
         rpe_rot_rmse_deg=float(np.degrees(np.sqrt(np.mean(rr_a**2)))) if len(rr) else 0.0,
         rpe_delta=rpe_delta,
     )
+
+
+def alignment(est: list[tuple[int, np.ndarray]], gt: list[tuple[int, np.ndarray]],
+              max_diff_ns: int = 10_000_000) -> np.ndarray:
+    """The rigid transform (4x4) that maps the estimate's world frame onto the ground truth's:
+    the ATE's Umeyama alignment, for carrying a map built in the estimate's frame (a mesh) into
+    the ground truth's frame."""
+    pairs = associate(sorted(est, key=lambda p: p[0]), sorted(gt, key=lambda p: p[0]), max_diff_ns)
+    if len(pairs) < 3:
+        raise EvaluationError(f"only {len(pairs)} poses matched by timestamp; need at least 3")
+    A, _ = umeyama(np.array([p[:3, 3] for p, _ in pairs]), np.array([q[:3, 3] for _, q in pairs]))
+    return A
+
+
+@dataclass(frozen=True)
+class SurfaceErrors:
+    """One-way Chamfer distance of a reconstructed surface to the ground truth (paper Fig. 9's
+    measure): for points sampled on the mesh, the distance to the nearest ground-truth plant
+    surface point (stem and leaves). ``coverage``: the share of the plant's ground-truth points
+    within ``coverage_mm`` of a mesh sample (a climb sees only part of the plant, so this is
+    small; it is reported so that a tiny, accurate patch is not mistaken for a full map)."""
+
+    samples: int
+    mean_m: float
+    std_m: float
+    median_m: float
+    coverage: float
+    coverage_mm: float
+
+    def as_dict(self) -> dict:
+        return asdict(self)
+
+
+def surface_errors(points: np.ndarray, gt_points: np.ndarray, gt_labels: np.ndarray | None = None,
+                   coverage_mm: float = 5.0) -> SurfaceErrors:
+    """One-way Chamfer from ``points`` (samples of the mesh, in the ground truth's frame) to the
+    ground-truth surface; with ``gt_labels`` only plant points (labels 1 stem, 2 leaf) count.
+    The distances are the mapper evaluation's ``one_way_chamfer`` (its "all" row)."""
+    from services.semantics.mapper.evaluate import one_way_chamfer
+
+    pts = np.asarray(points, np.float64).reshape(-1, 3)
+    if len(pts) == 0:
+        raise EvaluationError("no surface points to compare")
+    try:
+        row = one_way_chamfer(pts, np.full(len(pts), "all", dtype=object), gt_points, gt_labels,
+                              coverage_mm)[0]
+    except ValueError as exc:  # empty ground truth
+        raise EvaluationError(str(exc)) from None
+    if not np.isfinite(row.mean_mm):
+        raise EvaluationError("the ground truth has no plant points (labels 1, 2)")
+    return SurfaceErrors(len(pts), row.mean_mm * 1e-3, row.std_mm * 1e-3, row.median_mm * 1e-3,
+                         row.coverage, coverage_mm)

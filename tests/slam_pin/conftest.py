@@ -24,6 +24,17 @@ def climb() -> SimSequence:
     return SimSequence("dracaena", stem_path(24))
 
 
+@pytest.fixture(scope="session")
+def climb_run(climb):
+    """The default PIN backend run over ``climb``: ``(backend, estimates)`` (shared by the
+    backend and surface-evaluation tests; do not feed it more frames)."""
+    from services.slam.backend import make_backend
+
+    backend = make_backend(d405_config())
+    estimates = [backend.process(f) for f in climb.frames]
+    return backend, estimates
+
+
 @pytest.fixture
 def pin_config():
     """Factory: ``pin_config(**pin_options) -> SlamConfig`` for the PIN backend at stride 2."""

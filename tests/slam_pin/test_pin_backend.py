@@ -19,15 +19,6 @@ from services.slam.backend import (  # noqa: E402
 from services.slam.evaluation import evaluate  # noqa: E402
 
 
-@pytest.fixture(scope="module")
-def climb_run(climb):
-    from services.slam.config import PreprocessConfig, SlamConfig
-
-    backend = make_backend(SlamConfig(backend="pin", preprocess=PreprocessConfig(pixel_stride=2)))
-    estimates = [backend.process(f) for f in climb.frames]
-    return backend, estimates
-
-
 def test_registered_in_the_backend_registry_and_satisfies_the_protocol(pin_config):
     assert "pin" in BACKENDS
     backend = make_backend(pin_config())
@@ -138,3 +129,22 @@ def test_loops_close_on_the_way_back_down_and_publish_a_trajectory_update(pin_co
     assert any(seq_of[i] < 14 < seq_of[j] for i, j in update.loop_edges)
     err = evaluate([(s, T) for _, s, T in backend.trajectory()], seq.truth)
     assert err.ate_rmse_m < 0.0015, err  # 0.7 mm measured
+
+
+def test_cuda_is_picked_when_present_and_asking_for_it_without_one_is_a_clear_error():
+    from services.slam.backend import BackendUnavailable
+    from services.slam.pin.device import pick_device
+
+    assert pick_device("auto").type == ("cuda" if torch.cuda.is_available() else "cpu")
+    assert pick_device("cpu").type == "cpu"
+    if torch.cuda.is_available():
+        assert pick_device("cuda").type == "cuda"
+    else:
+        with pytest.raises(BackendUnavailable):
+            pick_device("cuda")
+        # The GPU timing script refuses to report a CPU as a GPU (bench/gpu_pin.sh).
+        from services.slam.pin import gpu_check
+
+        assert gpu_check.main(["--frames", "1"]) == 2
+    with pytest.raises(BackendUnavailable):
+        pick_device("not-a-device")

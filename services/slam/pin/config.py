@@ -72,20 +72,31 @@ class PinConfig:
     iterations: int = 8
     """Adam steps per frame (PIN-SLAM: 15-20 on a GPU; fewer on a CPU, with a replay pool the
     map still sees every region many times)."""
-    first_iterations: int = 100
-    """Adam steps on the first frame: the map must be good before the second frame registers."""
+    first_iterations: int = 200
+    """Adam steps on the first frame: the map must be good before the second frame registers
+    (100 -> 300 steps took single-frame registration error from 1.75 to 1.19 mm on the
+    simulated Dracaena climb; 200 is the measured compromise, ~6 s of CPU once)."""
     batch_size: int = 3072
-    new_sample_fraction: float = 0.5
-    """Share of each batch drawn from the newest frame; the rest comes from the replay pool."""
-    samples_per_frame: int = 8192
-    """Samples kept per frame (pool and new-frame batches), drawn at random from all rays."""
+    new_sample_fraction: float = 0.2
+    """Share of each batch drawn from the newest frame; the rest comes from the replay pool
+    (PIN-SLAM Replica: 4000 of 16384, 0.24). Half the batch from the newest frame let the map
+    follow each frame's pose error (bench climb, Dracaena 30 frames: ATE 11 mm at 0.5, 5.1 mm
+    at 0.2 with the other settings as now)."""
+    samples_per_frame: int = 40000
+    """Samples kept per frame (pool and new-frame batches), drawn at random from all rays: about
+    all of them at 212x120 (~8000 mapped points x 5). At 4 mm voxels and 35-50 cm range each
+    neural point sees only one or two rays, so keeping 8192 left most points with a couple of
+    samples and the SDF reproduced single-pixel noise (single-frame registration error 1.19 ->
+    0.67 mm; bench Dracaena ATE 41 -> 11 mm)."""
     eikonal_samples: int = 512
     """Surface samples per step that also get the Eikonal term (a double backward pass)."""
     learning_rate: float = 0.03
     freeze_decoder_after: int = 10
     """The decoder trains on the first frames only, then only features do (PIN-SLAM freezes it
     so that old features stay meaningful and the map does not drift with the decoder)."""
-    pool_capacity: int = 200_000
+    pool_capacity: int = 1_000_000
+    """Replay samples kept (~29 bytes each): ~25 frames of ``samples_per_frame`` (PIN-SLAM: 2e7
+    on a GPU)."""
 
     # -- registration ----------------------------------------------------------------------
     source_voxel_m: float = 0.005
