@@ -2,6 +2,9 @@
 
 The mission (``cli/mission.py``) runs every service as its own process on the simulated
 ``dracaena``, climbs to the mission's point goal and writes a report (``cli/report.py``).
+``--plant`` picks another preset (its paper mission: point or visibility goal); ``--stem-mesh``
+and ``--leaf-mesh`` with ``--goal X Y Z`` (a point on the stem) or ``--visible X Y Z`` (a target
+to observe) run it on a lab's own scanned plant instead.
 It exits 0 when the goal is reached, 1 with the reason when not.
 
 ``--bus`` is the loopback demo of the message layer: it starts a router, a talker service that publishes poses along a helix at 10 Hz, and a listener
@@ -23,6 +26,7 @@ import time
 import numpy as np
 
 from common.bus import ZenohBus
+from common.errors import StembotError
 from common.log import setup_logging
 from common.messages import Pose, now_ns
 from common.runtime import Service
@@ -63,19 +67,44 @@ def _listener(settings: BusSettings) -> int:
 def cmd_demo(args: argparse.Namespace) -> int:
     if args.bus:
         return bus_demo(args)
-    from cli.mission import MissionConfig, run_mission
+    from cli.mission import MissionConfig, plant_options, run_mission
     from cli.report import write_report
-    from sim.plants import make_plant
 
     cfg = MissionConfig(plant=args.plant, seed=args.seed, climb_m=args.climb, timeout_s=args.timeout,
-                        out_dir=args.out, port=args.port)
+                        out_dir=args.out, port=args.port, **plant_options(args))
+    if args.write_env:
+        return _write_env(cfg, args.write_env)
+    if args.attach:
+        from common.session import bus_settings
+
+        cfg.attach = bus_settings(args)
+        if not cfg.attach.connect:
+            raise StembotError("--attach needs the stack's router: -e tcp/HOST:7447")
+        cfg.startup_timeout_s = args.startup_timeout
     result = run_mission(cfg)
-    report = write_report(result, make_plant(args.plant, seed=args.seed))
+    report = write_report(result)
     print(f"[demo] report: {report}")
     if not result.reached:
         print(f"[demo] FAILED: {result.reason}", file=sys.stderr)
         return 1
     print(f"[demo] goal reached in {result.duration_s:.1f} s after {result.steps} actions")
+    return 0
+
+
+def _write_env(cfg, path: str) -> int:
+    """The services' settings of this mission as an env file (``KEY='value'`` lines, sh-quoted),
+    for containers that the supervisor then joins with ``--attach``."""
+    import shlex
+
+    from cli.mission import mission_env
+
+    lines = [f"{k}={shlex.quote(v)}" for k, v in sorted(mission_env(cfg).items())]
+    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+    with open(path + ".tmp", "w") as f:
+        f.write(f"# stembot demo --write-env: plant {cfg.plant}, seed {cfg.seed}, climb {cfg.climb_m}\n")
+        f.write("\n".join(lines) + "\n")
+    os.replace(path + ".tmp", path)
+    print(f"[demo] {len(lines)} settings written to {path}")
     return 0
 
 
@@ -124,7 +153,11 @@ def add_arguments(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("demo", help="run a full mission in the simulator and write a report",
                        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter,
                        epilog="examples:\n  stembot demo\n  stembot demo --plant bench_junction90 --out out/junction\n"
-                              "  stembot demo --climb 0.15 --timeout 120\n  stembot demo --bus\n")
+                              "  stembot demo --climb 0.15 --timeout 120\n  stembot demo --bus\n"
+                              "  stembot demo --stem-mesh scan/stem.ply --leaf-mesh scan/leaves.ply --goal 0.01 0 0.25\n"
+                              "  stembot demo --plant olea --visible -0.04 0.13 0.60   # a target of one's own\n"
+                              "  stembot demo --write-env out/mission.env     # settings for a containerised stack\n"
+                              "  stembot demo --attach -e tcp/127.0.0.1:7447 --user laptop --password-file deploy/zenoh/secrets/laptop.password\n")
     p.add_argument("--plant", default="dracaena", help="simulated plant (default dracaena)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--climb", type=float, default=None, help="state goals: metres up the main stem (default: the mission's)")
@@ -133,6 +166,15 @@ def add_arguments(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--bus", action="store_true", help="only the loopback bus demo (router, talker, listener)")
     p.add_argument("--duration", type=float, default=4.0, help="--bus: seconds to run (default 4)")
     p.add_argument("--port", type=int, default=0, help="router port (default: a free one)")
+    from cli.mission import add_plant_arguments
+    add_plant_arguments(p)
+    p.add_argument("--write-env", metavar="FILE", help="write the services' settings of this mission as an env file and exit")
+    p.add_argument("--attach", action="store_true",
+                   help="start nothing: supervise the stack behind -e ENDPOINT (compose sim profile; docs/deployment.md)")
+    p.add_argument("--startup-timeout", type=float, default=300.0, metavar="S",
+                   help="--attach: wait this long for every service, a pose and a map (default 300)")
+    from common.session import add_bus_arguments
+    add_bus_arguments(p)
     p.set_defaults(func=cmd_demo)
 
 

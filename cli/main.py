@@ -25,6 +25,8 @@ examples:
   stembot pub estop                            # stop the motors now (release: --release)
   stembot record run.mcap                      # record every key of the robot
   stembot replay run.mcap --rate 0.5 --loop    # play it back at half speed
+  stembot bench paper                          # the paper's four plant experiments, its figures beside ours
+  stembot view --mcap run.mcap --save run.rrd  # a recording in Rerun (live: -e tcp/rig:7447)
 """
 
 # command name -> module with ``add_arguments(subparsers)``; order is the help order
@@ -39,10 +41,13 @@ COMMAND_MODULES: dict[str, str] = {
     "replay": "cli.bus_cmds",
     "up": "cli.up",
     "demo": "cli.demo",
+    "bench": "cli.bench_paper",
+    "view": "cli.view",
     "sim": "sim.cli",
     "nano": "services.bridge.cli",
     "slam": "services.slam.cli",
     "segmenter": "services.semantics.segmenter.cli",
+    "segment": "services.semantics.segmenter.cli",
     "map": "services.semantics.mapper.cli",
     "plan": "services.planner.cli",
 }

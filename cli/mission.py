@@ -8,8 +8,13 @@ at the end it fetches the map snapshot and returns a ``MissionResult`` with ever
 report and ``stembot bench paper`` need.
 
 Like an operator, the supervisor re-sends the goal when the planner stopped for a reason that
-goes away (a service restarted, tracking recovered); it gives up on "unreachable" or when the
+goes away (a service restarted, tracking recovered), and a few times when the planner found no
+goal state on the map yet (the live map grows); it gives up on "unreachable" otherwise or when the
 time limit passes.
+
+With ``MissionConfig.attach`` (``stembot demo --attach -e tcp/HOST:7447``) it starts nothing and
+supervises a stack that already runs, e.g. the compose ``sim`` profile, whose services took this
+mission's settings from ``mission_env`` (``stembot demo --write-env``; docs/deployment.md).
 """
 
 from __future__ import annotations
@@ -32,6 +37,11 @@ from common.messages import (Action, ActionStatus, Goal, MapDelta, MapSnapshot, 
 from common.session import BusSettings, free_port, open_session
 
 RECOVERABLE = ("map stale", "tracking lost", "action failed", "start not on the map")
+NOT_YET_MAPPED = ("no traversable state within d_goal", "no goal state", "none is a goal")
+"""Reasons for "unreachable" that a growing live map can take back: the goal's stem (or a stem point
+that sees the target) is not on the map yet, or not yet joined to the robot's stem by mapped
+voxels (a visibility goal's states change with every map version). The goal is re-sent after a
+few fusions, a few times."""
 
 
 @dataclass
@@ -51,8 +61,16 @@ class MissionConfig:
     camera_rate_hz: float = 15.0
     restart: bool = True                  # restart a service process that dies
     max_resumes: int = 20
+    unmapped_retries: int = 5             # re-sends after "unreachable" because the goal is not mapped yet
+    unmapped_wait_s: float = 3.0          # ... each after this long (a few map fusions at ~1 Hz)
     quiet: bool = False
     extra_args: dict[str, list[str]] = field(default_factory=dict)  # service -> extra CLI args
+    attach: BusSettings | None = None     # join a stack already running there (containers) instead of launching one
+    stem_mesh: str | None = None          # an imported plant (sim.importer.load_plant) instead of the preset:
+    leaf_mesh: str | None = None          #   the bridge hosts the same meshes (sim.stem_mesh, sim.leaf_mesh)
+    goal: tuple[float, float, float] | None = None     # a point goal of one's own (m), instead of the mission's
+    visible: tuple[float, float, float] | None = None  # a visibility target of one's own (m)
+    d_tof_m: float | None = None          # d_ToF (pid.setpoint_m) override (default: the mission's, 20 mm off presets)
 
 
 @dataclass
@@ -85,6 +103,7 @@ class MissionResult:
     steps: int
     events: list[str]
     out_dir: str
+    plant: Any = None                     # the sim.plant.Plant the mission ran on (ground truth for the report)
 
     @property
     def duration_s(self) -> float:
@@ -123,24 +142,139 @@ def _subscribe(bus: ZenohBus, keys, log: MissionLog) -> list[object]:
     return subs
 
 
+def build_mission(cfg: MissionConfig):
+    """(plant, mission, T0): the preset plant or the imported meshes, the paper's mission or the
+    given goal, and the robot's true start camera pose. Raises a StembotError (MeshImportError,
+    MissionError, PlantError) with the reason on bad input, before anything is started."""
+    from sim.missions import PAPER, MissionError, custom_mission, mission_for
+    from sim.robot import RobotState as SimStart, SimRobot
+
+    if cfg.goal is not None and cfg.visible is not None:
+        raise MissionError("give either a point goal or a visibility target, not both")
+    if (cfg.stem_mesh is None) != (cfg.leaf_mesh is None):
+        raise MissionError("an imported plant needs both a stem mesh and a leaf mesh")
+    if cfg.stem_mesh is not None:
+        from sim.importer import load_plant
+
+        plant = load_plant(stem_mesh=cfg.stem_mesh, leaf_mesh=cfg.leaf_mesh, name=imported_name(cfg))
+        if cfg.goal is None and cfg.visible is None:
+            raise MissionError("an imported plant needs a goal: a point on its stem (--goal X Y Z) "
+                               "or a target to observe (--visible X Y Z)")
+    else:
+        from sim.plants import make_plant
+
+        plant = make_plant(cfg.plant, seed=cfg.seed)
+    if cfg.goal is not None or cfg.visible is not None:
+        kind, point = ("state", cfg.goal) if cfg.goal is not None else ("visibility", cfg.visible)
+        paper = PAPER.get(plant.name) if cfg.stem_mesh is None else None
+        d_tof = cfg.d_tof_m if cfg.d_tof_m is not None else (paper.d_tof_mm / 1000 if paper else 0.020)
+        mission = custom_mission(plant, kind, point, d_tof_m=d_tof)
+    else:
+        mission = mission_for(plant, climb_m=cfg.climb_m)
+        if cfg.d_tof_m is not None:
+            import dataclasses
+
+            mission = dataclasses.replace(mission, d_tof_m=cfg.d_tof_m)
+    try:
+        T0 = SimRobot(plant, start=SimStart(mission.start_segment, mission.start_s, mission.start_angle)).camera_pose()
+    except ValueError as exc:
+        raise MissionError(f"the robot cannot be put on {plant.name}: {exc}") from None
+    return plant, mission, T0
+
+
+def add_plant_arguments(p) -> None:
+    """``--stem-mesh``, ``--leaf-mesh``, ``--goal``, ``--visible``, ``--d-tof``: a lab's own plant
+    and goal (``stembot demo``, ``stembot bench paper``)."""
+    g = p.add_argument_group("own plant and goal (an imported scan, or a goal of one's own on a preset)")
+    g.add_argument("--stem-mesh", metavar="FILE", help="the plant's stem mesh (PLY, OBJ, GLB, STL, OFF; metres, z up)")
+    g.add_argument("--leaf-mesh", metavar="FILE", help="its leaf mesh (with --stem-mesh)")
+    x = g.add_mutually_exclusive_group()
+    x.add_argument("--goal", nargs=3, type=float, metavar=("X", "Y", "Z"),
+                   help="a point goal on the stem (m, the plant's frame: base at the origin)")
+    x.add_argument("--visible", nargs=3, type=float, metavar=("X", "Y", "Z"), help="a target to observe (m)")
+    g.add_argument("--d-tof", type=float, metavar="MM", help="ToF setpoint d_ToF in mm (default: the paper's, 20 off presets)")
+
+
+def plant_options(args) -> dict:
+    """The ``MissionConfig`` fields that ``add_plant_arguments`` set."""
+    return {"stem_mesh": args.stem_mesh, "leaf_mesh": args.leaf_mesh,
+            "goal": tuple(args.goal) if args.goal else None, "visible": tuple(args.visible) if args.visible else None,
+            "d_tof_m": args.d_tof / 1000.0 if args.d_tof is not None else None}
+
+
+def imported_name(cfg: MissionConfig) -> str:
+    """An imported plant's name: its stem mesh's file name without the suffix."""
+    return os.path.splitext(os.path.basename(cfg.stem_mesh or "imported"))[0] or "imported"
+
+
 def mission_services(cfg: MissionConfig, mission, T0: np.ndarray) -> list[ServiceSpec]:
+    from sim.missions import planner_step_voxels
+
     specs = default_services(cfg.plant)
+    meshes = (["--set", f"sim.stem_mesh={os.path.abspath(cfg.stem_mesh)}",
+               "--set", f"sim.leaf_mesh={os.path.abspath(cfg.leaf_mesh)}"] if cfg.stem_mesh and cfg.leaf_mesh else [])
     extra = {
         "bridge": ["--set", f"sim.seed={cfg.seed}", "--set", f"sim.start_segment={mission.start_segment}",
                    "--set", f"sim.start_s={mission.start_s}", "--set", f"sim.start_angle={mission.start_angle}",
                    "--set", f"pid.setpoint_m={mission.d_tof_m}", "--set", f"actions.settle_s={cfg.settle_s}",
-                   "--set", f"camera.rate_hz={cfg.camera_rate_hz}"],
+                   "--set", f"camera.rate_hz={cfg.camera_rate_hz}", *meshes],
         "slam": ["--set", "initial_pose=" + json.dumps([float(v) for v in T0.ravel()]),
                  "--set", f"resume_file={os.path.abspath(os.path.join(cfg.out_dir, 'slam-resume.json'))}"],
         # A live map is sparser than the ground-truth maps the planner's defaults were tuned on:
         # a 2.5-voxel step (7.5 mm at 3 mm) leaves a voxel whose neighbour was never observed,
-        # and 0.5 s at the robot's 15 mm/s full speed covers it.
-        "planner": ["--set", f"horizon.action_duration_s={cfg.motion_s}",
-                    "--set", f"search.delta_l_voxels={cfg.step_voxels}", "--set", f"search.delta_a_voxels={cfg.step_voxels}"],
+        # and 0.5 s at the robot's 15 mm/s full speed covers it. UP/DOWN scale with the paper's
+        # delta_l per plant (Ficus: 0.2 mm, twice the others'; sim.missions.planner_step_voxels).
+        "planner": ["--set", f"resume_file={os.path.abspath(os.path.join(cfg.out_dir, 'planner-goal.bin'))}",
+                    "--set", f"horizon.action_duration_s={cfg.motion_s}",
+                    "--set", f"search.delta_l_voxels={planner_step_voxels(mission, cfg.step_voxels):g}", "--set", f"search.delta_a_voxels={cfg.step_voxels}"],
     }
     for s in specs:
         s.args = [*s.args, *extra.get(s.name, []), *cfg.extra_args.get(s.name, [])]
     return specs
+
+
+class AttachedStack:
+    """Stands in for the ``Launcher`` when the services already run elsewhere (``docker compose
+    --profile sim``, a rig): nothing to start, watch or stop; ``procs`` names the services whose
+    liveliness the mission waits for. Their settings come from ``mission_env``."""
+
+    SERVICES = ("slam", "segmenter", "mapper", "planner", "bridge")
+
+    def __init__(self, settings: BusSettings) -> None:
+        self.endpoint = ",".join(settings.connect) or "(configured endpoints)"
+        self.procs: dict[str, None] = dict.fromkeys(self.SERVICES)
+        self.events: list[str] = []
+
+    def start_all(self) -> None:
+        pass
+
+    def watch_once(self) -> None:
+        pass
+
+    def __enter__(self) -> "AttachedStack":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        pass
+
+
+def mission_env(cfg: MissionConfig, state_dir: str = "/var/lib/stembot") -> dict[str, str]:
+    """The services' settings for this mission as ``STEMBOT_<SERVICE>_<FIELD>`` variables (the same
+    ``--set`` values the launcher passes), for a stack the launcher does not start: the compose
+    ``sim`` profile writes them with ``stembot demo --write-env`` and every container's entrypoint
+    reads them. Resume files (SLAM's pose, the planner's goal) go to ``state_dir`` inside the
+    containers (a volume each)."""
+    plant, mission, T0 = build_mission(cfg)
+    env: dict[str, str] = {}
+    for spec in mission_services(cfg, mission, T0):
+        for flag, item in zip(spec.args, spec.args[1:]):
+            if flag != "--set":
+                continue
+            key, _, value = item.partition("=")
+            if key == "resume_file":
+                value = f"{state_dir}/{os.path.basename(value)}"
+            env[f"STEMBOT_{spec.name.upper()}_{key.upper().replace('.', '__')}"] = value
+    return env
 
 
 def _say(cfg: MissionConfig, text: str) -> None:
@@ -151,21 +285,15 @@ def _say(cfg: MissionConfig, text: str) -> None:
 def run_mission(cfg: MissionConfig, *, on_running: Callable[[Launcher, MissionLog], None] | None = None) -> MissionResult:
     """Run one mission; ``on_running`` is called once per second while the goal is active
     (fault-injection tests kill services from there)."""
-    from sim.missions import mission_for
-    from sim.plants import make_plant
-    from sim.robot import RobotState as SimStart, SimRobot
-
-    plant = make_plant(cfg.plant, seed=cfg.seed)
-    mission = mission_for(plant, climb_m=cfg.climb_m)
-    T0 = SimRobot(plant, start=SimStart(mission.start_segment, mission.start_s, mission.start_angle)).camera_pose()
+    plant, mission, T0 = build_mission(cfg)
     os.makedirs(cfg.out_dir, exist_ok=True)
     stale = os.path.join(cfg.out_dir, "slam-resume.json")
     if os.path.exists(stale):
         os.remove(stale)  # a new mission starts from the robot's true start, not an old run's end
     port = cfg.port or free_port()
-    launcher = Launcher(mission_services(cfg, mission, T0), listen=f"tcp/127.0.0.1:{port}", restart=cfg.restart,
-                        log_dir=os.path.join(cfg.out_dir, "logs"),
-                        env={"STEMBOT_LOG": os.environ.get("STEMBOT_LOG", "INFO")})
+    launcher = AttachedStack(cfg.attach) if cfg.attach is not None else Launcher(
+        mission_services(cfg, mission, T0), listen=f"tcp/127.0.0.1:{port}", restart=cfg.restart,
+        log_dir=os.path.join(cfg.out_dir, "logs"), env={"STEMBOT_LOG": os.environ.get("STEMBOT_LOG", "INFO")})
     _say(cfg, mission.describe())
     log = MissionLog()
     events: list[str] = []
@@ -174,8 +302,8 @@ def run_mission(cfg: MissionConfig, *, on_running: Callable[[Launcher, MissionLo
     t_goal = t_end = time.monotonic()
     with launcher:
         launcher.start_all()
-        _say(cfg, f"router on tcp/127.0.0.1:{port}; services: {', '.join(launcher.procs)}; logs in {cfg.out_dir}/logs")
-        settings = BusSettings(mode="client", connect=[launcher.endpoint], multicast=False)
+        _say(cfg, f"router on {launcher.endpoint}; services: {', '.join(launcher.procs)}; logs in {cfg.out_dir}/logs")
+        settings = cfg.attach or BusSettings(mode="client", connect=[launcher.endpoint], multicast=False)
         with open_session(settings) as session:
             bus = ZenohBus(session)
             keys = settings.keys
@@ -209,7 +337,7 @@ def run_mission(cfg: MissionConfig, *, on_running: Callable[[Launcher, MissionLo
 
             send_goal()
             t_goal = time.monotonic()
-            resumes, last_print, seen = 0, 0.0, 0
+            resumes, retries, last_print, seen = 0, 0, 0.0, 0
             while True:
                 launcher.watch_once()
                 now = time.monotonic()
@@ -221,7 +349,16 @@ def run_mission(cfg: MissionConfig, *, on_running: Callable[[Launcher, MissionLo
                     if st.state == "reached":
                         reached, reason = True, st.reason or "goal reached"
                     elif st.state == "unreachable":
-                        reason = f"unreachable: {st.reason}"
+                        if any(r in st.reason for r in NOT_YET_MAPPED) and retries < cfg.unmapped_retries:
+                            retries += 1
+                            events.append(f"{now - t_goal:6.1f} s planner: {st.reason}; goal re-sent in "
+                                          f"{cfg.unmapped_wait_s:g} s, when the map has grown ({retries}/{cfg.unmapped_retries})")
+                            _say(cfg, events[-1].strip())
+                            time.sleep(cfg.unmapped_wait_s)
+                            goal.stamp_ns = now_ns()
+                            send_goal()
+                        else:
+                            reason = f"unreachable: {st.reason}" + (f" (after {retries} re-sends)" if retries else "")
                     elif st.state == "stopped":
                         if any(r in st.reason for r in RECOVERABLE) and resumes < cfg.max_resumes:
                             resumes += 1
@@ -246,15 +383,17 @@ def run_mission(cfg: MissionConfig, *, on_running: Callable[[Launcher, MissionLo
             t_end = time.monotonic()
             events.extend(launcher.events)
             _say(cfg, ("REACHED: " if reached else "NOT REACHED: ") + (reason or ""))
-            replies = bus.get(keys.topic("map/snapshot"), timeout=10.0)
+            replies = bus.get(keys.topic("map/snapshot"), timeout=30.0)  # a loaded machine answers late
             for _, payload in replies:
                 try:
                     snapshot = MapSnapshot.decode(payload)
                 except DecodeError as exc:
                     events.append(f"bad snapshot: {exc}")
+            if snapshot is None:
+                events.append("no map snapshot from the mapper within 30 s: no Chamfer figures")
             for s in subs:
                 s.undeclare()  # type: ignore[attr-defined]
-    return MissionResult(reached, reason, mission, log, snapshot, t_goal, t_end, steps, events, cfg.out_dir)
+    return MissionResult(reached, reason, mission, log, snapshot, t_goal, t_end, steps, events, cfg.out_dir, plant)
 
 
 def progress_line(log: MissionLog, mission, elapsed: float) -> str:
@@ -268,6 +407,8 @@ def progress_line(log: MissionLog, mission, elapsed: float) -> str:
         from sim.robot import default_T_body_camera
         body = last_truth @ np.linalg.inv(default_T_body_camera())
         dist = f", {np.linalg.norm(body[:3, 3] - mission.goal) * 1000:.0f} mm to the goal"
+    elif last_truth is not None:
+        dist = f", target {np.linalg.norm(last_truth[:3, 3] - mission.goal) * 1000:.0f} mm from the camera"
     slam = f", slam {pose[3]}" if pose else ""
     return f"{elapsed:5.0f} s: {steps} actions, planner {state}{slam}{dist}, moving {moving_fraction(log):.0%}"
 

@@ -51,6 +51,18 @@ def _pairs(result: MissionResult) -> tuple[np.ndarray, np.ndarray]:
     return P, Q
 
 
+def _contact_path(result: MissionResult) -> np.ndarray:
+    """The robot body's true origin (its contact point on the stem) per frame, from sim/truth."""
+    from sim.robot import default_T_body_camera
+
+    with result.log.lock:
+        truth = [result.log.truth[k][1] for k in sorted(result.log.truth)]
+    if not truth:
+        return np.zeros((0, 3))
+    inv = np.linalg.inv(default_T_body_camera())
+    return np.array([(T @ inv)[:3, 3] for T in truth])
+
+
 def ate_mm(result: MissionResult) -> float:
     """ATE RMSE of the SLAM poses against the simulator's truth, matched by frame seq. SLAM
     starts from the true initial pose, so no alignment is applied: this is the error the
@@ -82,7 +94,8 @@ def chamfer(result: MissionResult, plant) -> tuple[dict[str, tuple[float, float,
     if len(pts):
         for row in one_way_chamfer(pts, names, gt_pts, gt_labels):
             out[row.category] = (row.mean_mm, row.std_mm, row.median_mm)
-        d, _ = cKDTree(gt_pts).query(pts, k=1)
+        plant_pts = gt_pts[np.isin(gt_labels, (1, 2))]  # as the "all" row: stem and leaves, not the pot
+        d, _ = cKDTree(plant_pts if len(plant_pts) else gt_pts).query(pts, k=1)
         return out, pts, d * 1000
     return out, pts, np.zeros(0)
 
@@ -105,18 +118,93 @@ def _views(ax_top, ax_side) -> None:
     ax_side.set_aspect("equal")
 
 
-def write_report(result: MissionResult, plant, path: str | None = None) -> str:
-    """Write ``report.md`` and its PNGs into the mission's folder; returns the report's path."""
+STRAY_MM = 50.0
+"""A map voxel farther than this from the ground truth is a stray (noise, not misregistered plant):
+the heatmaps are framed without them."""
+
+
+def _heatmap_view(ax, pts: np.ndarray, dist_mm: np.ndarray, i: int, j: int, depth: int, reverse: bool,
+                  vmax: float):
+    """One panel of the paper's point-wise error heatmap: map voxels only, coloured by their
+    one-way Chamfer distance, seen along axis ``depth`` (nearest to the viewer drawn last), axes
+    in cm, framed on the voxels near the plant (within ``STRAY_MM`` of the ground truth), so a
+    few stray voxels far off do not shrink the plant; those outside are counted in the corner."""
+    order = np.argsort(pts[:, depth] * (-1 if reverse else 1), kind="stable")
+    p, d = pts[order] * 100.0, dist_mm[order]
+    sc = ax.scatter(p[:, i], p[:, j], s=2.0, marker="s", linewidths=0, c=np.clip(d, 0, vmax), cmap="jet",
+                    vmin=0, vmax=vmax, rasterized=True)
+    near = d <= STRAY_MM
+    on = p[near] if near.sum() >= 10 else p
+    lo, hi = on[:, [i, j]].min(0), on[:, [i, j]].max(0)
+    pad = 0.05 * (hi - lo).max() + 0.5
+    lo, hi = lo - pad, hi + pad
+    ax.set_xlim(lo[0], hi[0])
+    ax.set_ylim(lo[1], hi[1])
+    ax.set_aspect("equal")
+    outside = int(((p[:, i] < lo[0]) | (p[:, i] > hi[0]) | (p[:, j] < lo[1]) | (p[:, j] > hi[1])).sum())
+    return sc, outside
+
+
+def _voxel_sized(fig, panels, voxel: float) -> None:
+    """Make each square marker one voxel wide (and a little) at the panel's final scale, so the map
+    reads as a surface: no white grid between voxels, and no overlap that hides the error pattern."""
+    fig.canvas.draw()
+    for ax, sc in panels:
+        bbox = ax.get_window_extent()
+        x0, x1 = ax.get_xlim()
+        pt_per_unit = bbox.width / fig.dpi * 72.0 / (x1 - x0)
+        px = voxel * bbox.width / (x1 - x0)  # a voxel's width in pixels
+        grow = 1.15 + 0.35 * float(np.clip((6.0 - px) / 4.0, 0.0, 1.0))  # more overlap where pixels snap
+        sc.set_sizes([max((grow * voxel * pt_per_unit) ** 2, 0.25)])
+
+
+def chamfer_heatmaps(path: str, pts: np.ndarray, dist_mm: np.ndarray, title: str, vmax: float = 20.0,
+                     resolution_m: float = 0.003) -> None:
+    """The paper's Fig. mapping-experiments heatmaps: top-down X-Y and side X-Z, map voxels
+    coloured by their one-way Chamfer distance on a 0-20 mm jet scale."""
+    import matplotlib.pyplot as plt
+
+    fig, (a, b) = plt.subplots(1, 2, figsize=(11, 5.6), layout="constrained")
+    if len(pts):
+        sa, out_a = _heatmap_view(a, pts, dist_mm, 0, 1, 2, False, vmax)   # from above: highest on top
+        sb, out_b = _heatmap_view(b, pts, dist_mm, 0, 2, 1, True, vmax)    # from -y: nearest (lowest y) on top
+        fig.colorbar(sa, ax=[a, b], label="one-way Chamfer distance (mm)", shrink=0.85)
+        for ax, n in ((a, out_a), (b, out_b)):
+            if n:
+                ax.text(0.01, 0.01, f"{n} stray voxels outside the frame", transform=ax.transAxes, fontsize=7, color="0.4")
+    else:
+        for ax in (a, b):
+            ax.text(0.5, 0.5, "empty map", ha="center", va="center", transform=ax.transAxes)
+    a.set_title("Top-down X-Y")
+    b.set_title("Side X-Z")
+    a.set_xlabel("X (cm)")
+    a.set_ylabel("Y (cm)")
+    b.set_xlabel("X (cm)")
+    b.set_ylabel("Z (cm)")
+    fig.suptitle(title)
+    if len(pts):
+        _voxel_sized(fig, [(a, sa), (b, sb)], resolution_m * 100.0)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def write_report(result: MissionResult, plant=None, path: str | None = None) -> str:
+    """Write ``report.md`` and its PNGs into the mission's folder; returns the report's path.
+    ``plant``: the ground truth (default: the plant the mission ran on, ``result.plant``)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    plant = plant if plant is not None else result.plant
+    if plant is None:
+        raise ValueError("write_report needs the mission's plant (result.plant is None)")
     out = result.out_dir
     os.makedirs(out, exist_ok=True)
     fig_ = figures(result, plant)
     P, Q = _pairs(result)
     gt_pts, gt_labels = plant.sample_surface(60_000, seed=2)
+    C = _contact_path(result)
 
     # trajectories
     fig, (a, b) = plt.subplots(1, 2, figsize=(10, 5))
@@ -124,8 +212,11 @@ def write_report(result: MissionResult, plant, path: str | None = None) -> str:
         ax.scatter(gt_pts[::10, i], gt_pts[::10, j], s=0.2, c="0.8")
         if len(Q):
             ax.plot(Q[:, i], Q[:, j], "k-", lw=2, label="true camera")
-            ax.plot(P[:, i], P[:, j], "r--", lw=1.5, label="SLAM")
-        ax.plot([result.mission.goal[i]], [result.mission.goal[j]], "*", c="orange", ms=14, label="goal")
+            ax.plot(P[:, i], P[:, j], "r--", lw=1.5, label="SLAM camera")
+        if len(C):
+            ax.plot(C[:, i], C[:, j], "-", c="tab:blue", lw=1.5, label="true contact point (body)")
+        label = "goal" if result.mission.goal_kind == "state" else "target to observe"
+        ax.plot([result.mission.goal[i]], [result.mission.goal[j]], "*", c="orange", ms=14, label=label)
     _views(a, b)
     a.legend(loc="best", fontsize=8)
     fig.suptitle(f"camera trajectory: ATE {fig_.ate_rmse_mm:.1f} mm")
@@ -135,37 +226,31 @@ def write_report(result: MissionResult, plant, path: str | None = None) -> str:
 
     # map by class
     pts, names = map_points(result)
-    colours = {"traversable": "tab:brown", "obstacle": "tab:green"}
-    fig, (a, b) = plt.subplots(1, 2, figsize=(10, 5))
+    colours = {"obstacle": "tab:red", "traversable": "tab:green"}  # the paper's overlay; stem on top
+    fig, (a, b) = plt.subplots(1, 2, figsize=(10, 5), layout="constrained")
+    panels = []
     for ax, (i, j) in ((a, (0, 1)), (b, (0, 2))):
         for cls, c in colours.items():
             m = names == cls
-            ax.scatter(pts[m, i], pts[m, j], s=1, c=c, label=f"{cls} ({m.sum()})")
+            panels.append((ax, ax.scatter(pts[m, i], pts[m, j], s=1, marker="s", c=c, linewidths=0,
+                                          label=f"{cls} ({m.sum()})", rasterized=True)))
     _views(a, b)
-    a.legend(loc="best", fontsize=8, markerscale=6)
+    if len(pts):
+        _voxel_sized(fig, panels, result.snapshot.resolution if result.snapshot is not None else 0.003)
+    a.legend(loc="best", fontsize=8, markerscale=2)
     fig.suptitle("semantic map (occupied voxels by most likely class)")
-    fig.tight_layout()
     fig.savefig(os.path.join(out, "map.png"), dpi=110)
     plt.close(fig)
 
-    # chamfer heatmaps
+    # chamfer heatmaps (the paper's Fig. mapping experiments, last two columns)
     _, cpts, dist = chamfer(result, plant)
-    fig, (a, b) = plt.subplots(1, 2, figsize=(10, 5))
-    sc = None
-    for ax, (i, j) in ((a, (0, 1)), (b, (0, 2))):
-        ax.scatter(gt_pts[::10, i], gt_pts[::10, j], s=0.2, c="0.85")
-        if len(cpts):
-            sc = ax.scatter(cpts[:, i], cpts[:, j], s=1.5, c=np.clip(dist, 0, 10), cmap="turbo", vmin=0, vmax=10)
-    _views(a, b)
-    if sc is not None:
-        fig.colorbar(sc, ax=[a, b], label="one-way Chamfer distance (mm)")
-    fig.suptitle("map to ground truth: one-way Chamfer (top, side)")
-    fig.savefig(os.path.join(out, "chamfer.png"), dpi=110)
-    plt.close(fig)
+    chamfer_heatmaps(os.path.join(out, "chamfer.png"), cpts, dist,
+                     f"{result.mission.plant}: point-wise one-way Chamfer error, map voxels to ground truth",
+                     resolution_m=result.snapshot.resolution if result.snapshot is not None else 0.003)
 
     lines = [f"# Mission report: {result.mission.plant}", "",
              f"**{'Goal reached' if result.reached else 'Goal NOT reached'}**: {result.reason}", "",
-             f"- mission: {result.mission.describe()}",
+             f"- mission: {result.mission.describe()}" + (f" ({result.mission.notes})" if result.mission.notes else ""),
              f"- actions sent: {fig_.steps}; time from goal to end: {fig_.time_to_goal_s:.1f} s",
              f"- robot moving {fig_.moving_fraction:.0%} of that time (paper: 300 ms per 1.3 s = 23 %)",
              f"- SLAM ATE (RMSE against the simulator's truth): {fig_.ate_rmse_mm:.2f} mm", "",

@@ -4,10 +4,21 @@ The paper's goal coordinates (Table "Parameter configurations") are in its own f
 which the text does not define; they cannot be placed on our plants literally. What they say is
 kept: Dracaena and Ficus get a *point* goal on the main stem well above the start and part way
 round it (the paper's goals have a lateral offset, so the robot must yaw as well as climb), Olea
-and Monstera a *visibility* goal: a point in the canopy to be observed. Each goal is computed
-from the plant's own skeleton, so it lies on (or, for visibility, near) the simulated plant.
-Per-plant parameters are the paper's: d_ToF and the linear step (as given, in mm; our planner's
-steps are set in voxels, see docs/planner.md).
+and Monstera a *visibility* goal: a point in the canopy to be observed that the robot cannot
+observe from where it starts. Each goal is computed from the plant's own skeleton, so it lies on
+(or, for visibility, near) the simulated plant. Per-plant parameters are the paper's: d_ToF and
+the linear step (as given, in mm; our planner's steps are set in voxels, see docs/planner.md and
+``planner_step_voxels``).
+
+``PAPER`` holds every figure the paper reports per specimen, for ``stembot bench paper``: the
+table's parameters, and the one-way Chamfer distances (mean, std, median per category) of Fig.
+"chamfer metrics", read off the bar chart (``seeds/figures/chamfer-metrics.png``, +-0.1 mm; the
+text's averages, 3.85 mm artificial, 13.36 mm live, 37.56 mm live traversable, agree with them
+to 0.06 mm). The paper reports no steps, times or SLAM error per trial.
+
+``custom_mission`` places a lab's own goal on any plant (an imported scan): a point goal must lie
+on the stem (it is moved onto the nearest stem surface point), a visibility target within the
+camera's range of the plant; anything else is a ``MissionError`` saying how far off it is.
 """
 
 from __future__ import annotations
@@ -17,26 +28,63 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from sim.errors import SimError
-from sim.plant import Plant
+from sim.plant import LABEL_LEAF, LABEL_STEM, Plant
+
+
+class MissionError(SimError):
+    """A mission that cannot be placed on this plant (no skeleton, a goal off the plant)."""
 
 
 @dataclass(frozen=True)
 class PaperRow:
     """What the paper reports for one specimen (for the side-by-side table)."""
 
-    goal_spec: str
-    goal_location: tuple[float, float, float]
-    d_tof_mm: float
-    delta_l_mm: float
-    chamfer_mm: str  # the paper's Chamfer figure for this kind of plant
+    goal_spec: str                               # "point" | "visibility" (Table: Goal Spec.)
+    goal_location: tuple[float, float, float]    # Table: Goal Loc., in the paper's own frame
+    d_tof_mm: float                              # Table: ToF Dist. d_ToF
+    delta_l_mm: float                            # Table: Lin. Step delta_l
+    specimen: str                                # "artificial" | "live"
+    height_m: float                              # Fig. mapping experiments: the specimen's height
+    # Fig. chamfer metrics: category -> (mean, std, median) in mm, read off the bar chart
+    chamfer_mm: dict[str, tuple[float, float, float]] = field(default_factory=dict)
+    goal_reached: bool = True                    # "executed both state and visibility specifications"
 
 
 PAPER = {
-    "dracaena": PaperRow("point", (-0.1, 0.3, 1.5), 21.0, 0.1, "3.85 (artificial, mean)"),
-    "olea": PaperRow("visibility", (0.0, 1.0, 3.0), 20.0, 0.1, "3.85 (artificial, mean)"),
-    "monstera": PaperRow("visibility", (0.0, 0.0, 2.5), 16.0, 0.1, "13.36 (live, mean)"),
-    "ficus": PaperRow("point", (1.0, 1.0, 2.3), 21.0, 0.2, "13.36 (live, mean)"),
+    "dracaena": PaperRow("point", (-0.1, 0.3, 1.5), 21.0, 0.1, "artificial", 0.889,
+                         {"all": (3.43, 3.12, 2.65), "traversable": (9.13, 19.22, 2.34),
+                          "obstacle": (3.57, 3.59, 2.78)}),
+    "olea": PaperRow("visibility", (0.0, 1.0, 3.0), 20.0, 0.1, "artificial", 1.219,
+                     {"all": (4.38, 4.62, 2.78), "traversable": (4.52, 7.26, 2.14),
+                      "obstacle": (6.35, 7.27, 4.48)}),
+    "monstera": PaperRow("visibility", (0.0, 0.0, 2.5), 16.0, 0.1, "live", 1.041,
+                         {"all": (6.08, 6.65, 3.87), "traversable": (23.80, 27.10, 13.01),
+                          "obstacle": (6.69, 7.88, 4.18)}),
+    "ficus": PaperRow("point", (1.0, 1.0, 2.3), 21.0, 0.2, "live", 1.524,
+                      {"all": (20.75, 18.27, 15.45), "traversable": (51.31, 18.47, 51.04),
+                       "obstacle": (21.83, 18.41, 16.84)}),
 }
+
+PAPER_TEXT = {
+    "chamfer_artificial_mean_mm": 3.85,          # Dracaena and Olea
+    "chamfer_live_mean_mm": 13.36,               # Monstera and Ficus
+    "chamfer_live_traversable_mean_mm": 37.56,
+    "moving_fraction": 0.3 / 1.3,                # 300 ms of motion, then 1 s stationary
+}
+"""Figures the paper's text states (Section "Mapping Accuracy", "SLAM")."""
+
+PAPER_DELTA_L_MM = 0.1
+"""The paper's usual linear step; a plant's step in voxels scales with its delta_l over this."""
+
+POINT_GOAL_MAX_OFF_M = 0.02
+"""A point goal farther than this from the stem surface is not on the stem: refused."""
+VISIBILITY_MAX_OFF_M = 0.5
+"""A visibility target farther than this from every plant surface (the D405's useful range) can be
+seen from nowhere on the plant: refused."""
+HIDDEN_RANGE_M = 0.56
+"""Default visibility targets are placed at least this far from the start camera: beyond the
+D405's 0.5 m useful range (the planner's ``camera.far``), so the robot cannot observe the target
+from where it starts and must climb to see it (the paper's "initially occluded" regions)."""
 
 
 @dataclass(frozen=True)
@@ -59,6 +107,21 @@ class Mission:
         g = ", ".join(f"{v:+.3f}" for v in self.goal)
         return f"{self.plant}: {self.goal_kind} goal ({g}) m, start s={self.start_s:.3f} m on segment {self.start_segment}"
 
+    @property
+    def delta_l_mm(self) -> float:
+        """The paper's linear step for this plant (its usual 0.1 mm elsewhere)."""
+        return self.paper.delta_l_mm if self.paper is not None else PAPER_DELTA_L_MM
+
+
+def planner_step_voxels(mission: Mission, base_voxels: float) -> float:
+    """The planner's UP/DOWN step for this mission, in voxels.
+
+    The paper's delta_l (0.1 mm; 0.2 mm on Ficus) is far below one voxel, where a step cannot
+    leave the nearest centroid (docs/planner.md, "Step sizes"), so the mission's step is set in
+    voxels (``base_voxels``) and the paper's ratio between plants is kept: Ficus steps twice as
+    far as the others."""
+    return base_voxels * mission.delta_l_mm / PAPER_DELTA_L_MM
+
 
 def _surface_point(plant: Plant, segment: int, s: float, angle: float) -> np.ndarray:
     e, p, _, r = plant.skeleton[segment].radial(s, angle)
@@ -74,10 +137,50 @@ def _below_first_leaf_or_branch(plant: Plant, segment: int, margin: float) -> fl
     return max(limit, 0.05)
 
 
+def _upward_path(plant: Plant) -> list[tuple[int, float, float]]:
+    """(segment, s from, s to) from the main stem's base upwards: at each fork the child whose tip
+    is highest (Olea's taller leader, Ficus's trunk before its side shoots)."""
+    skel = plant.skeleton
+    path, seg, s0 = [], 0, 0.0
+    while True:
+        kids = [c for c in skel.children(seg)]
+        if not kids:
+            path.append((seg, s0, skel[seg].length))
+            return path
+        top = max(kids, key=lambda c: skel[c].points[-1][2])
+        if skel[seg].points[-1][2] >= skel[top].points[-1][2]:
+            path.append((seg, s0, skel[seg].length))  # the parent goes on higher: stay on it
+            return path
+        path.append((seg, s0, skel[top].parent_s))
+        seg, s0 = top, 0.0
+
+
+def _start_camera(plant: Plant, segment: int, s: float, angle: float) -> np.ndarray:
+    from sim.robot import RobotState, SimRobot
+
+    return SimRobot(plant, start=RobotState(segment, s, angle)).camera_pose()[:3, 3]
+
+
+def _visibility_target(plant: Plant, start_s: float, yaw_rad: float) -> tuple[np.ndarray, int, float]:
+    """A point 3 cm out from the stem surface, a quarter turn round from the start, on the upward
+    path where it first lies ``HIDDEN_RANGE_M`` from the start camera (else at the path's top)."""
+    cam = _start_camera(plant, 0, start_s, 0.0)
+    best = None
+    for seg, a, b in _upward_path(plant):
+        for s in np.arange(a if seg else start_s, b, 0.005):
+            e, p, _, r = plant.skeleton[seg].radial(float(s), yaw_rad)
+            q = p + (r + 0.03) * e
+            best = (q, seg, float(s))
+            if np.linalg.norm(q - cam) >= HIDDEN_RANGE_M:
+                return best
+    assert best is not None
+    return best
+
+
 def mission_for(plant: Plant, *, climb_m: float | None = None, yaw_rad: float = np.pi / 2) -> Mission:
     """The paper's mission for a preset (or a plain climb on any other plant)."""
     if plant.skeleton is None:
-        raise SimError(f"plant {plant.name!r} has no skeleton: a mission needs stem axes")
+        raise MissionError(f"plant {plant.name!r} has no skeleton: a mission needs stem axes")
     name = plant.name
     paper = PAPER.get(name)
     d_tof = (paper.d_tof_mm / 1000.0) if paper else 0.020
@@ -90,9 +193,54 @@ def mission_for(plant: Plant, *, climb_m: float | None = None, yaw_rad: float = 
         goal = _surface_point(plant, 0, s_goal, yaw_rad)
         return Mission(name, "state", goal, 0, start_s, 0.0, d_tof, s_goal - start_s, paper,
                        "point on the main stem, a quarter turn round from the start")
-    # visibility: a point just off the main stem, beyond where the robot can stand, to be seen
-    s_t = min(top + 0.03, plant.skeleton[0].length - 0.01)
-    e, p, _, r = plant.skeleton[0].radial(s_t, yaw_rad)
-    target = p + (r + 0.03) * e
+    # visibility: a point beside the stem, out of the camera's range from the start
+    target, seg, s = _visibility_target(plant, start_s, yaw_rad)
+    d = float(np.linalg.norm(target - _start_camera(plant, 0, start_s, 0.0)))
+    where = ("out of the camera's range from the start" if d >= HIDDEN_RANGE_M else
+             "at the top of the stem (the plant is too short to put it out of range)")
     return Mission(name, "visibility", target, 0, start_s, 0.0, d_tof, 0.0, paper,
-                   "a point in the canopy beside the main stem, to be observed")
+                   f"a point 3 cm beside the stem (segment {seg}, s={s:.2f} m), a quarter turn round, {d:.2f} m "
+                   f"from the start camera: {where}", {"target_segment": seg, "target_s": s, "start_range_m": d})
+
+
+def custom_mission(plant: Plant, kind: str, point, *, d_tof_m: float = 0.020, start_s: float = 0.04) -> Mission:
+    """A lab's own goal on ``plant``: ``kind`` "state" (a point on the stem) or "visibility"
+    (a target to observe). Raises ``MissionError`` when the goal is not usable on this plant."""
+    if plant.skeleton is None:
+        raise MissionError(f"plant {plant.name!r} has no skeleton: a mission needs stem axes "
+                           "(an imported stem mesh must be one roughly vertical trunk, or pass a skeleton)")
+    if kind not in ("state", "visibility"):
+        raise MissionError(f"goal kind must be 'state' or 'visibility', got {kind!r}")
+    q = np.asarray(point, float).reshape(-1)
+    if q.shape != (3,) or not np.isfinite(q).all():
+        raise MissionError(f"the goal must be 3 finite numbers (x y z in metres), got {point!r}")
+    seg0 = plant.skeleton[0]
+    if seg0.length < start_s + 0.05:
+        raise MissionError(f"the stem is {seg0.length:.3f} m long: too short to put the robot on it")
+    pts, labels = plant.sample_surface(100_000, seed=3)
+    from scipy.spatial import cKDTree
+
+    if kind == "state":
+        stem = pts[labels == LABEL_STEM]
+        if not len(stem):
+            raise MissionError("the plant has no stem surface: a point goal must be on the stem")
+        d, i = cKDTree(stem).query(q)
+        if d > POINT_GOAL_MAX_OFF_M:
+            raise MissionError(f"goal ({q[0]:.3f}, {q[1]:.3f}, {q[2]:.3f}) m is {d * 1000:.0f} mm from the stem "
+                               f"surface (at most {POINT_GOAL_MAX_OFF_M * 1000:.0f} mm): a point goal must lie on the "
+                               f"stem; the plant spans {_extent(pts)}")
+        goal = stem[i]
+        s_goal = seg0.closest(goal)[0]
+        return Mission(plant.name, "state", goal, 0, start_s, 0.0, d_tof_m, max(s_goal - start_s, 0.0), None,
+                       f"the given point, moved {d * 1000:.1f} mm onto the stem surface", {"given": q.tolist()})
+    d, _ = cKDTree(pts[np.isin(labels, (LABEL_STEM, LABEL_LEAF))]).query(q)
+    if d > VISIBILITY_MAX_OFF_M:
+        raise MissionError(f"visibility target ({q[0]:.3f}, {q[1]:.3f}, {q[2]:.3f}) m is {d:.2f} m from the plant "
+                           f"(at most {VISIBILITY_MAX_OFF_M:.1f} m, the camera's range); the plant spans {_extent(pts)}")
+    return Mission(plant.name, "visibility", q, 0, start_s, 0.0, d_tof_m, 0.0, None,
+                   f"the given target, {d * 1000:.0f} mm from the nearest plant surface")
+
+
+def _extent(pts: np.ndarray) -> str:
+    lo, hi = pts.min(0), pts.max(0)
+    return "x {:.2f}..{:.2f}, y {:.2f}..{:.2f}, z {:.2f}..{:.2f} m".format(lo[0], hi[0], lo[1], hi[1], lo[2], hi[2])

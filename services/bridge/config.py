@@ -82,6 +82,8 @@ class SimConfig:
     start_segment: int = 0         # where the robot is put on the plant: stem segment,
     start_s: float = 0.04          # arc length along it (m),
     start_angle: float = 0.0       # and angle around it (rad, from the segment's first normal)
+    stem_mesh: str = ""            # a lab's own scanned plant (sim.importer.load_plant): stem and leaf
+    leaf_mesh: str = ""            # mesh files (PLY/OBJ/GLB/STL/OFF); when set they replace ``plant``
 
 
 @dataclass
@@ -107,6 +109,8 @@ class BridgeConfig:
             raise ConfigError("camera.rate_hz must be within (0, 120]")
         if self.sim.firmware not in ("python", "native"):
             raise ConfigError("sim.firmware must be python or native")
+        if bool(self.sim.stem_mesh) != bool(self.sim.leaf_mesh):
+            raise ConfigError("an imported plant needs both sim.stem_mesh and sim.leaf_mesh")
         a = self.actions
         if not (0 < a.motion_s <= a.max_motion_s <= 5.0):
             raise ConfigError("actions: need 0 < motion_s <= max_motion_s <= 5 s (the Nano's limit)")

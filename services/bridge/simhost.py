@@ -22,8 +22,9 @@ class SimWorld:
             raise ConfigError(f"mode=sim needs the simulator package: {exc}") from None
         self.cfg = cfg
         try:
-            self.robot: Any = make_default_robot(cfg.plant, cfg.seed,
-                                                 start=(cfg.start_segment, cfg.start_s, cfg.start_angle))
+            self.robot: Any = (_imported_robot(cfg) if cfg.stem_mesh else
+                               make_default_robot(cfg.plant, cfg.seed,
+                                                  start=(cfg.start_segment, cfg.start_s, cfg.start_angle)))
         except (KeyError, ValueError) as exc:
             raise ConfigError(f"sim.plant={cfg.plant!r}: {exc}") from None
         plant = getattr(self.robot, "plant", None)
@@ -46,3 +47,22 @@ class SimWorld:
 
     def stop(self) -> None:
         self.emulator.stop()
+
+
+def _imported_robot(cfg: SimConfig) -> Any:
+    """A robot on the plant of ``sim.stem_mesh`` + ``sim.leaf_mesh`` (``sim.importer.load_plant``,
+    the same call ``stembot demo --stem-mesh`` makes, so bridge and supervisor share one plant)."""
+    import os
+
+    from sim.errors import SimError
+    from sim.importer import load_plant
+    from sim.robot import SimRobot
+    from sim.scene import make_scene
+
+    name = os.path.splitext(os.path.basename(cfg.stem_mesh))[0] or "imported"
+    try:
+        plant = load_plant(stem_mesh=cfg.stem_mesh, leaf_mesh=cfg.leaf_mesh, name=name)
+        return SimRobot(plant, start=(cfg.start_segment, cfg.start_s, cfg.start_angle), seed=cfg.seed,
+                        scene=make_scene(plant, background=None))
+    except SimError as exc:
+        raise ConfigError(f"sim.stem_mesh={cfg.stem_mesh!r}, sim.leaf_mesh={cfg.leaf_mesh!r}: {exc}") from None
