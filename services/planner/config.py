@@ -208,10 +208,23 @@ class HorizonConfig:
     approach_radius_m: float = 0.04
     """Mapped stem counts as "straight ahead" within this distance of the body's axis line (the body
     is pitched back by the ToF setpoint, ~10 deg, which moves the line off the stem as it goes)."""
+    ahead_s: float = 0.3
+    """Send the next action ahead (docs/planner.md, "Continuous motion"): when the running action's
+    expected end is at most this far away, the newest pose captured during it is moved to the
+    predicted end of the action and the next action is planned from there and queued in the
+    bridge, so the robot keeps moving between steps instead of the paper's stop, perceive, plan
+    (23 % of the time moving). Long enough for a pose (15 Hz, plus SLAM latency) and a plan to
+    arrive before the motion ends; 0 switches it off (the paper's stop-and-go)."""
+    ahead_deadline_s: float = 0.5
+    """An action sent ahead must start within this long after the running action's expected end,
+    else the bridge drops it (its plan assumed the robot at that end, and the robot has stood
+    since): the deadline_ns of the Action. Covers the bridge's done margin and link latency."""
 
     def validate(self) -> None:
         if self.approach_max_m < 0 or self.approach_radius_m <= 0:
             raise ConfigError("horizon.approach_max_m must be >= 0 and horizon.approach_radius_m > 0")
+        if self.ahead_s < 0 or self.ahead_deadline_s <= 0:
+            raise ConfigError("horizon.ahead_s must be >= 0 and horizon.ahead_deadline_s > 0")
         for name in ("action_duration_s", "action_timeout_s", "map_stale_s", "pose_stale_s"):
             _positive(f"horizon.{name}", getattr(self, name))
         if self.max_steps < 1:
@@ -227,6 +240,11 @@ class PlannerConfig:
     camera: CameraConfig = field(default_factory=CameraConfig)
     visibility: VisibilityConfig = field(default_factory=VisibilityConfig)
     horizon: HorizonConfig = field(default_factory=HorizonConfig)
+    resume_file: str = ""
+    """Crash recovery (empty: off). The active goal is written here when it arrives and removed
+    when it ends (reached, unreachable, cancelled); a planner that starts and finds the file
+    takes the goal up again, waiting for a fresh pose and map like after any goal. So a planner
+    killed mid-mission and restarted by the launcher carries on without the operator."""
 
     def validate(self) -> None:
         for part in (self.manifold, self.search, self.camera, self.visibility, self.horizon):

@@ -14,6 +14,24 @@ the new pose, so drift and slip are corrected at every step. It stops, and says 
   ``stopped`` / "action failed";
 * the goal is cancelled, or ``max_steps`` actions were sent: ``stopped``.
 
+A goal (new or re-sent) waits (``waiting``, nothing sent) while the newest pose is older than
+``pose_stale_s``, no map with traversable stem has arrived, or the map is older than
+``map_stale_s``: a service that is down or restarting never makes the planner act on old data.
+
+Sending ahead (``horizon.ahead_s`` > 0, beyond the paper's stop-and-go): once the bridge reports
+the action ``running``, the first pose captured during that motion, when the motion's expected end
+is at most ``ahead_s`` away, is moved forward by the part of the action still to run (the relative
+motion between the plan's first two states, scaled by the fraction left) and the planner plans from
+that predicted end state. Its first action is sent at once with a deadline (the expected end plus
+``ahead_deadline_s``); the bridge queues it and starts it when the running one ends, so the robot
+does not stop between steps. At most one action waits behind the running one, and an action is
+only ever sent from a pose captured during the motion before it: when poses or the map go stale
+nothing more is sent and the motors stop at the end of the queued motion. A stop for any reason
+with an action queued sends STOP (which also clears the bridge's queue). When the prediction lands
+at the goal, off the map or nowhere, nothing is sent ahead and the step ends like the paper's
+(done, newer pose, replan); an action sent ahead that misses its deadline is dropped by the bridge
+and treated the same way.
+
 Every input is a method taking the current time (ns); every method returns the ``Output`` to
 publish, so the node only translates messages and a test drives it with plain calls.
 No I/O, no Zenoh, no clock of its own.
@@ -25,10 +43,11 @@ import itertools
 from dataclasses import dataclass, field
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 from services.planner.config import PlannerConfig
 from services.planner.errors import PlannerInputError
-from services.planner.frames import state_from_camera_pose
+from services.planner.frames import state_camera, state_from_camera_pose, state_transform
 from services.planner.goals import StateGoal, VisibilityGoal
 from services.planner.planner import Planner, PlanResult
 
@@ -43,6 +62,8 @@ class ActionCommand:
     primitive: str
     magnitude: float
     duration_s: float
+    deadline_ns: int = 0
+    ahead: bool = False  # sent ahead, to start when the running action ends
 
 
 @dataclass
@@ -83,6 +104,13 @@ class RecedingHorizon:
         self._action: ActionCommand | None = None
         self._sent_ns = 0
         self._done_ns: int | None = None  # set when the action is done, cleared by the replan
+        self._motion: np.ndarray | None = None  # the running action's planned T_state0_state1
+        self._run_ns: int | None = None  # bridge stamp of the running action's "running"
+        self._next: ActionCommand | None = None  # sent ahead, queued behind the running action
+        self._next_motion: np.ndarray | None = None
+        self._next_sent_ns = 0
+        self._no_ahead = False  # planning ahead was tried for the running action and declined
+        self.sent_ahead = 0
         self.last_plan: PlanResult | None = None
 
     # -- inputs -------------------------------------------------------------------------------
@@ -121,18 +149,39 @@ class RecedingHorizon:
             return self._try_plan(now_ns)
         if self._done_ns is not None and stamp_ns > self._done_ns:
             return self._try_plan(now_ns)
+        if self._may_plan_ahead(int(stamp_ns), now_ns):
+            return self._plan_ahead(int(stamp_ns), now_ns)
         return Output()
 
     def on_action_status(self, action_id: str, state: str, reason: str, stamp_ns: int, now_ns: int) -> Output:
         """``cmd/status`` for an action; statuses of other actions are ignored."""
+        if self._next is not None and action_id == self._next.id:
+            if state in ("failed", "rejected"):  # never started (queue full, deadline): the step
+                self._next, self._next_motion = None, None  # ends the paper's way instead
+                self._no_ahead = True
+            elif state in ("running", "done") and self._action is not None:
+                self._promote(stamp_ns)  # its predecessor's done was lost: it ended anyway
+            else:
+                return Output()
         if self._action is None or action_id != self._action.id:
             return Output()
+        if state == "running":
+            self._run_ns = int(stamp_ns) if stamp_ns else now_ns
+            return Output()
         if state in ("failed", "rejected"):
+            if self._action.ahead and "deadline" in reason and self._next is None:
+                # Sent ahead but the robot reached its start too late: it never moved. Replan
+                # from a pose newer than now, like after a done.
+                self._done_ns = max(int(stamp_ns), self._sent_ns) if stamp_ns else max(now_ns, self._sent_ns)
+                return self._set("executing", f"{action_id} missed its deadline; waiting for a newer pose")
             self._action = None
             if self.goal is None:
                 return Output()
             return self._stop("stopped", f"action failed: {action_id} {state}" + (f" ({reason})" if reason else ""),
                               send_stop=False)
+        if state == "done" and self._next is not None:
+            self._promote(stamp_ns)
+            return self._set("executing", f"{action_id} done; {self._action.id}, sent ahead, runs")
         if state == "done":
             self._done_ns = max(int(stamp_ns), self._sent_ns) if stamp_ns else max(now_ns, self._sent_ns)
             if self.goal is None:
@@ -151,6 +200,8 @@ class RecedingHorizon:
         since_map = now_ns - (self._map_ns if self._map_ns is not None else self._goal_ns)
         if since_map > h.map_stale_s * 1e9:
             what = "no map received" if self._map_ns is None else "no map update"
+            if self.state == "waiting" and self._action is None:  # nothing moves: wait for the mapper
+                return self._wait("waiting for a map" if self._map_ns is None else "waiting for a map update")
             return self._stop("stopped", f"map stale: {what} for {since_map / 1e9:.1f} s", send_stop=True)
         if self._action is not None and self._done_ns is None and now_ns - self._sent_ns > h.action_timeout_s * 1e9:
             return self._stop("stopped", f"action failed: no 'done' for {self._action.id} within "
@@ -163,14 +214,84 @@ class RecedingHorizon:
                               send_stop=False)
         return Output()
 
+    # -- sending ahead ------------------------------------------------------------------------
+    def _promote(self, stamp_ns: int) -> None:
+        """The action sent ahead becomes the running one."""
+        assert self._next is not None
+        self._action, self._motion, self._sent_ns = self._next, self._next_motion, self._next_sent_ns
+        self._next, self._next_motion = None, None
+        self._run_ns, self._done_ns, self._no_ahead = None, None, False
+
+    def _may_plan_ahead(self, stamp_ns: int, now_ns: int) -> bool:
+        h = self.config.horizon
+        if h.ahead_s <= 0 or self.goal is None or self.state != "executing" or self._no_ahead:
+            return False
+        if self._action is None or self._done_ns is not None or self._next is not None or self._run_ns is None:
+            return False
+        if self._action.primitive == "STOP" or stamp_ns < self._run_ns:
+            return False  # only a pose captured during the motion may start the next one
+        end = self._run_ns + int(self._action.duration_s * 1e9)
+        return end - now_ns <= h.ahead_s * 1e9
+
+    def _plan_ahead(self, stamp_ns: int, now_ns: int) -> Output:
+        """Plan from the running action's predicted end state; queue the first action of that plan."""
+        assert self._pose is not None and self._action is not None and self._run_ns is not None
+        h = self.config.horizon
+        self._no_ahead = True  # one try per running action
+        dur = max(self._action.duration_s, 1e-3)
+        end_ns = self._run_ns + int(dur * 1e9)
+        left = float(np.clip((end_ns - stamp_ns) / (dur * 1e9), 0.0, 1.0))
+        motion = self._motion if self._motion is not None else _straight_motion(self._action)
+        if motion is None:
+            return Output()
+        C = state_camera(self.config.camera)
+        T_pred = self._pose[1] @ np.linalg.inv(C) @ _fraction(motion, left) @ C
+        p, n, b = state_from_camera_pose(T_pred, self.config.camera)
+        if self.step >= h.max_steps:
+            return Output()
+        deadline = end_ns + int(h.ahead_deadline_s * 1e9)
+        try:
+            start = self.planner.locate(p, n, b)
+        except PlannerInputError:
+            ahead = self._mapped_stem_ahead(p, b)
+            if ahead is None:
+                return Output()  # the step after this one decides (and says why)
+            action = ActionCommand(f"{self._prefix}-{self.goal_id}-{next(self._ids)}", "UP",
+                                   self._approach_step(ahead), h.action_duration_s, deadline_ns=deadline, ahead=True)
+            return self._queue_ahead(action, None, now_ns, f"approach: mapped stem {ahead * 1000:.0f} mm ahead")
+        result = self.planner.plan(start, self.goal, near_to=p)
+        if result.status != "found":
+            return Output()  # at the goal (or no plan) once this action ends: decided after it
+        self.last_plan = result
+        action = ActionCommand(f"{self._prefix}-{self.goal_id}-{next(self._ids)}", result.primitives[0],
+                               float(result.magnitudes[0]), h.action_duration_s, deadline_ns=deadline, ahead=True)
+        out = self._queue_ahead(action, _plan_motion(result), now_ns,
+                                f"{len(result.primitives)} actions to go, {result.planning_ms:.1f} ms")
+        out.plan = result
+        return out
+
+    def _queue_ahead(self, action: ActionCommand, motion: np.ndarray | None, now_ns: int, why: str) -> Output:
+        self._next, self._next_motion, self._next_sent_ns = action, motion, now_ns
+        self.step += 1
+        self.sent_ahead += 1
+        out = self._set("executing", f"step {self.step}: {action.primitive} {action.magnitude:.4f} (sent ahead; {why})")
+        out.actions.append(action)
+        return out
+
     # -- internals ----------------------------------------------------------------------------
     def _try_plan(self, now_ns: int) -> Output:
         if self.goal is None:
             return Output()
+        h = self.config.horizon
         if self._pose is None:
-            return self._set("waiting", "waiting for a pose")
-        if self.planner.graph is None or self._map_ns is None:
-            return self._set("waiting", "waiting for a map")
+            return self._wait("waiting for a pose")
+        if now_ns - self._pose[0] > h.pose_stale_s * 1e9:
+            # Never act on an old pose (SLAM down or restarting): wait for a fresh one.
+            return self._wait("waiting for a fresh pose")
+        if self.planner.graph is None or self._map_ns is None or len(self.planner.graph) == 0:
+            return self._wait("waiting for a map")
+        if now_ns - self._map_ns > h.map_stale_s * 1e9:
+            return self._wait("waiting for a map update")
         if self.step >= self.config.horizon.max_steps:
             return self._stop("stopped", f"gave up after {self.step} actions", send_stop=False)
         p, n, b = state_from_camera_pose(self._pose[1], self.config.camera)
@@ -180,7 +301,7 @@ class RecedingHorizon:
             ahead = self._mapped_stem_ahead(p, b)
             if ahead is None:
                 return self._stop("stopped", f"start not on the map: {exc}", send_stop=False)
-            return self._send(now_ns, "UP", min(ahead, self._max_step()), f"approach: mapped stem {ahead * 1000:.0f} mm ahead")
+            return self._send(now_ns, "UP", self._approach_step(ahead), f"approach: mapped stem {ahead * 1000:.0f} mm ahead")
         result = self.planner.plan(start, self.goal, near_to=p)
         self.last_plan = result
         self._done_ns = None
@@ -194,6 +315,7 @@ class RecedingHorizon:
             return out
         out = self._send(now_ns, result.primitives[0], float(result.magnitudes[0]),
                          f"{len(result.primitives)} actions to go, {result.planning_ms:.1f} ms")
+        self._motion = _plan_motion(result)
         out.plan = result
         return out
 
@@ -201,10 +323,18 @@ class RecedingHorizon:
         action = ActionCommand(f"{self._prefix}-{self.goal_id}-{next(self._ids)}", primitive, magnitude,
                                self.config.horizon.action_duration_s)
         self._action, self._sent_ns, self._done_ns = action, now_ns, None
+        self._motion, self._run_ns, self._no_ahead = None, None, False
         self.step += 1
         out = self._set("executing", f"step {self.step}: {primitive} {magnitude:.4f} ({why})")
         out.actions.append(action)
         return out
+
+    def _approach_step(self, ahead: float) -> float:
+        """UP towards mapped stem ``ahead`` m away: one step, not less than half of one (a
+        mapped point 1 mm ahead that still leaves the start off the map must not make the robot
+        creep millimetre by millimetre)."""
+        step = self._max_step()
+        return max(min(ahead, step), 0.5 * step)
 
     def _max_step(self) -> float:
         """One UP action's length: the planner's linear step."""
@@ -223,12 +353,20 @@ class RecedingHorizon:
         ok = (t > 0) & (t <= h.approach_max_m) & (lateral <= h.approach_radius_m)
         return float(t[ok].min()) if ok.any() else None
 
+    def _wait(self, reason: str) -> Output:
+        """``waiting`` for ``reason``; reported once, not at every pose."""
+        if self.state == "waiting" and self.reason == reason:
+            return Output()
+        return self._set("waiting", reason)
+
     def _set(self, state: str, reason: str) -> Output:
         self.state, self.reason = state, reason
         return Output(status=StatusReport(state, reason, self.goal_id, self.step))
 
     def _stop(self, state: str, reason: str, send_stop: bool) -> Output:
         out = self._set(state, reason)
+        send_stop = send_stop or self._next is not None  # STOP also clears the bridge's queue
+        self._next, self._next_motion, self._run_ns = None, None, None
         if send_stop:
             out.actions.append(ActionCommand(f"{self._prefix}-stop-{next(self._ids)}", "STOP", 0.0, 0.0))
         self._action = None
@@ -236,3 +374,29 @@ class RecedingHorizon:
         if state != "executing":
             self.goal = None if state in ("reached", "unreachable", "stopped") else self.goal
         return out
+
+
+def _plan_motion(result: PlanResult) -> np.ndarray | None:
+    """T_state0_state1: the planned relative motion of the plan's first action."""
+    if len(result.points) < 2:
+        return None
+    S0 = state_transform(result.points[0], result.normals[0], result.headings[0])
+    S1 = state_transform(result.points[1], result.normals[1], result.headings[1])
+    return np.linalg.inv(S0) @ S1
+
+
+def _straight_motion(action: ActionCommand) -> np.ndarray | None:
+    """UP / DOWN without a plan (the approach): a straight move along the heading (state x)."""
+    if action.primitive not in ("UP", "DOWN"):
+        return None
+    T = np.eye(4)
+    T[0, 3] = action.magnitude if action.primitive == "UP" else -action.magnitude
+    return T
+
+
+def _fraction(T: np.ndarray, f: float) -> np.ndarray:
+    """A fraction ``f`` of the relative motion ``T`` (rotation vector and translation scaled)."""
+    out = np.eye(4)
+    out[:3, :3] = Rotation.from_rotvec(Rotation.from_matrix(T[:3, :3]).as_rotvec() * f).as_matrix()
+    out[:3, 3] = T[:3, 3] * f
+    return out

@@ -10,8 +10,10 @@ so a slow rebuild never delays a status or a pose. Everything else is ``Receding
 from __future__ import annotations
 
 import logging
+import os
 import threading
 import time
+import uuid
 
 import numpy as np
 
@@ -30,7 +32,7 @@ INPUTS = {
     "map/snapshot": "queried at start and after a gap in the deltas",
     "slam/pose": "newest camera pose: the start of every replan",
     "planner/goal": "state, visibility or cancel",
-    "cmd/status": "the sent action's lifecycle: done triggers the next replan",
+    "cmd/status": "the sent action's lifecycle: running starts planning ahead, done the next replan",
 }
 OUTPUTS = {
     "cmd/action": "one action primitive per replan (magnitude: metres UP/DOWN, radians LEFT/RIGHT)",
@@ -38,6 +40,8 @@ OUTPUTS = {
     "planner/status": "idle / waiting / executing / reached / unreachable / stopped, with the reason",
 }
 MAP_REBUILD_MIN_S = 0.2  # coalesce bursts of deltas into one rebuild
+RESUME_TOUCH_S = 2.0  # the goal file's mtime is refreshed this often while the goal is active ...
+RESUME_MAX_AGE_S = 30.0  # ... so a file older than this is a dead run's goal, not this mission's
 
 
 class PlannerNode:
@@ -47,7 +51,9 @@ class PlannerNode:
         self.svc, self.config = service, config
         self.log = logging.getLogger("planner")
         self.planner = planner or Planner(config)
-        self.horizon = RecedingHorizon(self.planner, config)
+        # Action ids must never repeat, also across a restart of this service (the bridge rejects
+        # an id it accepted before): a token per process.
+        self.horizon = RecedingHorizon(self.planner, config, id_prefix=f"plan-{uuid.uuid4().hex[:6]}")
         self.replica = MapReplica()
         self._lock = threading.Lock()
         self._map_dirty = threading.Event()
@@ -63,6 +69,7 @@ class PlannerNode:
         service.spawn(self._pose_loop, name="pose")
         service.spawn(self._map_loop, name="map")
         service.extra_stats = self._stats
+        self._resume_goal()
 
     # -- handlers (worker threads) -----------------------------------------------------------
     def _on_delta(self, delta: MapDelta) -> None:
@@ -86,7 +93,47 @@ class PlannerNode:
                     self.log.warning("dropped goal %s: %s", goal.id, exc)
                     return
                 out = self.horizon.set_goal(goal.id, spec, now)
+                self._save_goal(goal)
             self._publish(out)
+
+    # -- crash recovery: the active goal survives a restart ----------------------------------
+    def _save_goal(self, goal: Goal) -> None:
+        path = self.config.resume_file
+        if not path:
+            return
+        try:
+            tmp = f"{path}.tmp"
+            with open(tmp, "wb") as fh:
+                fh.write(goal.encode())
+            os.replace(tmp, path)
+        except OSError as exc:
+            self.log.warning("cannot write the resume file %s: %s", path, exc)
+
+    def _drop_goal(self) -> None:
+        path = self.config.resume_file
+        if path and os.path.exists(path):
+            try:
+                os.remove(path)
+            except OSError as exc:
+                self.log.warning("cannot remove the resume file %s: %s", path, exc)
+
+    def _resume_goal(self) -> None:
+        path = self.config.resume_file
+        if not path or not os.path.isfile(path):
+            return
+        try:
+            age = time.time() - os.path.getmtime(path)
+            if age > RESUME_MAX_AGE_S:
+                self.log.info("ignoring resume file %s: not refreshed for %.0f s (an old run's goal)", path, age)
+                self._drop_goal()
+                return
+            with open(path, "rb") as fh:
+                goal = Goal.decode(fh.read())
+        except Exception as exc:  # unreadable: say so and start idle
+            self.log.warning("ignoring resume file %s: %s", path, exc)
+            return
+        self.log.info("resuming goal %s from %s", goal.id, path)
+        self._on_goal(goal)
 
     def _on_status(self, status: ActionStatus) -> None:
         with self._lock:
@@ -94,12 +141,21 @@ class PlannerNode:
                                                         status.stamp_ns, now_ns()))
 
     def _pose_loop(self) -> None:
+        touched = 0.0
         while not self.svc.stopping:
             pose = self.pose_in.get(timeout=0.05)
             with self._lock:
                 if pose is not None:
                     self._publish(self.horizon.on_pose(pose.stamp_ns, pose.T_world_camera, pose.state, now_ns()))
                 self._publish(self.horizon.tick(now_ns()))
+                active = self.horizon.goal is not None
+            path = self.config.resume_file
+            if path and active and time.monotonic() - touched > RESUME_TOUCH_S:
+                touched = time.monotonic()
+                try:
+                    os.utime(path)
+                except OSError:
+                    pass
 
     def _map_loop(self) -> None:
         last = 0.0
@@ -150,7 +206,8 @@ class PlannerNode:
         stamp = now_ns()
         for a in out.actions:
             self.actions.put(Action(id=a.id, primitive=a.primitive, magnitude=float(a.magnitude),
-                                    duration_s=float(a.duration_s), stamp_ns=stamp, source="planner"))
+                                    duration_s=float(a.duration_s), deadline_ns=int(a.deadline_ns),
+                                    stamp_ns=stamp, source="planner"))
         if out.plan is not None:
             r = out.plan
             self.plans.put(Plan(goal_id=self.horizon.goal_id, stamp_ns=stamp,
@@ -162,6 +219,9 @@ class PlannerNode:
                                 map_seq=self._installed[1]))
         if out.status is not None:
             s = out.status
+            if s.state in ("reached", "unreachable") or (s.state == "stopped" and self.horizon.goal is None
+                                                          and s.reason.startswith(("cancelled", "gave up"))):
+                self._drop_goal()
             self.status.put(PlannerStatus(state=s.state, reason=s.reason, goal_id=s.goal_id, step=s.step,
                                           stamp_ns=stamp))
             self.log.info("%s: %s", s.state, s.reason)
@@ -169,6 +229,7 @@ class PlannerNode:
     def _stats(self) -> dict:
         g = self.planner.graph
         return {"state": self.horizon.state, "reason": self.horizon.reason, "map": list(self._installed),
+                "sent_ahead": self.horizon.sent_ahead,
                 "centroids": 0 if g is None else len(g.manifold), "build_ms": round(self.planner.last_build_ms, 1),
                 "last_plan_ms": round(self.horizon.last_plan.planning_ms, 2) if self.horizon.last_plan else None}
 

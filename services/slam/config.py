@@ -15,6 +15,7 @@ from typing import Any, Callable, Mapping
 
 from common.config import load_config
 from common.errors import ConfigError
+from services.slam.odometry import OdometryConfig
 
 ENV_PREFIX = "STEMBOT_SLAM_"
 
@@ -144,6 +145,9 @@ class RelocalisationConfig:
     """Coarse-to-fine gates: the pose may be centimetres off after a lost stretch."""
     min_inlier_ratio: float = 0.5
     max_residual_m: float = 0.003
+    resume_attempts: int = 15
+    """After a restart with a saved local map (``resume_file``): frames (1 s at 15 Hz) that may
+    fail to relocalise against it before it is dropped and a new map starts at the saved pose."""
 
 
 @dataclass(frozen=True)
@@ -159,17 +163,31 @@ class SlamConfig:
     keyframes: KeyframeConfig = field(default_factory=KeyframeConfig)
     loop: LoopConfig = field(default_factory=LoopConfig)
     relocalisation: RelocalisationConfig = field(default_factory=RelocalisationConfig)
+    odometry: OdometryConfig = field(default_factory=OdometryConfig)
+    """Command odometry from ``robot/state`` as the motion prior (``services/slam/odometry.py``):
+    it carries tracking across views whose geometry is degenerate (a bare stem)."""
     backend_options: dict[str, Any] = field(default_factory=dict)
     """Settings of a backend whose config lives in its own package (``pin``: ``services/slam/pin``)."""
     initial_pose: tuple[float, ...] = ()
     """World pose of the first tracked camera frame: 16 numbers, row-major 4x4 (empty: identity,
     so the world frame is the first camera frame). The simulator's start pose goes here when
     SLAM poses should share the simulator's world frame (plant base at the origin, z up)."""
+    anchor: str = "initial_pose"
+    """Where the world pose of the first tracked frame comes from. ``initial_pose`` (default):
+    the field above. ``sim_truth`` (simulated missions only): the simulator's ``sim/truth`` pose
+    of that very frame. The mission's ``initial_pose`` is the robot's nominal start, but by the
+    first frame the pitch controller has already tilted the body by 1.5-2.6 deg, so every SLAM
+    pose was rotated about the start by that much: 5-8 mm of the live ATE over a 30 cm climb
+    (offline, anchored at the first frame, the same climb is 0.6 mm). This fixes only the world
+    frame, as ``initial_pose`` does; tracking never sees the truth again."""
     resume_file: str = ""
-    """Crash recovery (empty: off). The service writes its latest trusted pose here (twice a
-    second) and, when it starts and the file exists, starts from that pose instead of
-    ``initial_pose``. While SLAM is down the planner sends nothing and the bridge holds the
-    motors, so the robot is still where the last pose says when the service comes back."""
+    """Crash recovery (empty: off). The service writes its latest trusted pose here (every
+    trusted frame, at most 10 times a second) and the tracking window's points next to it
+    (``<resume_file>.map.npz``, at every keyframe). When it starts and the files exist it starts
+    from that pose instead of ``initial_pose`` and relocalises its first frame against the saved
+    points, so the new trajectory stays in the old map's frame even though the robot finished
+    its queued motion (up to ~1 s) after the last saved pose; the planner sends nothing while
+    SLAM is down or lost and the bridge holds the motors stopped after the queued motion."""
 
     def validate(self) -> None:
         validate(self)
@@ -243,6 +261,8 @@ def validate(cfg: SlamConfig) -> None:
         raise ConfigError("keyframes.local_map_keyframes must be >= 1")
     if not cfg.relocalisation.max_correspondence_m:
         raise ConfigError("relocalisation.max_correspondence_m needs at least one gate")
+    if cfg.anchor not in ("initial_pose", "sim_truth"):
+        raise ConfigError(f"anchor must be 'initial_pose' or 'sim_truth', got {cfg.anchor!r}")
     if cfg.initial_pose and (len(cfg.initial_pose) != 16 or abs(cfg.initial_pose[15] - 1.0) > 1e-9):
         raise ConfigError("initial_pose must be 16 numbers of a 4x4 rigid transform (row-major)")
     if cfg.preset not in PRESETS:

@@ -16,6 +16,7 @@ Per frame (``FastBackend.process``):
 from __future__ import annotations
 
 from dataclasses import replace
+from typing import Callable
 
 import numpy as np
 
@@ -54,6 +55,9 @@ class FastBackend:
         # Relocalisation trusts geometry only: the prediction is stale after a lost stretch.
         self._reloc_registration = replace(c.registration, prior_sigma_translation_m=1e3,
                                            prior_sigma_rotation_rad=1e3)
+        o = c.odometry
+        self._odometry_registration = replace(c.registration, prior_sigma_translation_m=o.prior_sigma_translation_m,
+                                              prior_sigma_rotation_rad=o.prior_sigma_rotation_rad)
         self.reset()
 
     # -- SlamBackend -------------------------------------------------------------------------
@@ -73,6 +77,42 @@ class FastBackend:
         self._ref: int | None = None  # reference keyframe of the current frame
         self._frames: list[tuple[int, int, int, np.ndarray]] = []  # seq, stamp, kf id, T_kf_frame
         self._update: TrajectoryUpdate | None = None
+        self._resume_left = 0  # frames left to relocalise against a resumed map
+        self._blind_m = 0.0  # camera travel by dead reckoning alone since the last registered frame
+
+    def reanchor(self, T_world_camera: np.ndarray) -> None:
+        """Before the first frame: the world pose of the first tracked frame (``SlamConfig.anchor``)."""
+        if len(self.store):
+            raise RuntimeError("reanchor is only possible before the first frame")
+        self.initial_pose = orthonormalise(np.asarray(T_world_camera, float))
+        self._T = self.initial_pose.copy()
+
+    # -- crash recovery ------------------------------------------------------------------------
+
+    def local_map_points(self) -> np.ndarray:
+        """World-frame points of the tracking window (what a restarted service resumes against)."""
+        if len(self.store) == 0:
+            return np.zeros((0, 3))
+        return self.store.local_model().points.copy()
+
+    def resume(self, T_world_camera: np.ndarray, points_world: np.ndarray) -> None:
+        """Start again after a crash: the saved local map becomes keyframe 0 at the saved pose,
+        and the first frame relocalises against it (``relocalised``), so the new trajectory is
+        in the old map's frame even when the robot moved after the last saved pose. When
+        ``resume_attempts`` frames in a row fail to relocalise, the saved map is dropped and a
+        new one starts at the saved pose (the old behaviour)."""
+        c = self.config
+        self.initial_pose = orthonormalise(np.asarray(T_world_camera, float))
+        self.reset()
+        pts = np.asarray(points_world, float).reshape(-1, 3)
+        if len(pts) < c.tracking.min_inliers:
+            return
+        local = (inv(self.initial_pose)[:3, :3] @ pts.T).T + inv(self.initial_pose)[:3, 3]
+        source = voxel_downsample(local, c.preprocess.voxel_m, c.registration.num_threads)
+        kf = self.store.add(-1, 0, self.initial_pose, local, source)
+        self._ref = kf.id
+        self._lost = True
+        self._resume_left = c.relocalisation.resume_attempts
 
     def trajectory_updates(self) -> TrajectoryUpdate | None:
         update, self._update = self._update, None
@@ -84,7 +124,11 @@ class FastBackend:
     def trajectory(self) -> list[tuple[int, int, np.ndarray]]:
         return [(seq, stamp, self.store[kf].T_world @ T_rel) for seq, stamp, kf, T_rel in self._frames]
 
-    def process(self, frame: DepthFrameLike) -> PoseEstimate:
+    def process(self, frame: DepthFrameLike,
+                odometry: Callable[[int, int], np.ndarray | None] | None = None) -> PoseEstimate:
+        """``odometry(t0_ns, t1_ns)``: the commanded camera motion between two capture times
+        (``services/slam/odometry.py``), or None; with it the prediction is the commanded motion
+        instead of constant velocity, and a degenerate view (bare stem) keeps tracking."""
         stamp = check_next_frame(frame, self._last_stamp)
         c = self.config
         points = self.projector.points(frame)
@@ -98,18 +142,72 @@ class FastBackend:
 
         if len(self.store) == 0:
             return self._initialise(seq, stamp, points, source)
+        odo = None
+        if odometry is not None and self._last_tracked_stamp is not None:
+            odo = odometry(self._last_tracked_stamp, stamp)
+        if self._lost and odo is not None and self._resume_left == 0:
+            # Dead reckoning from the last trusted pose over the lost stretch: track from there
+            # (a degenerate view lost before the commands arrived comes back at once).
+            T_pred = self._T @ odo
+            result = register(source, self.store.local_model(), T_pred, self._odometry_prior(odo))
+            if self.monitor.check(result, T_pred, residual_floor=0.5 * c.registration.kernel_m,
+                                  allow_degenerate=True, min_inliers=self._min_inliers(odo, result)).ok:
+                self._lost = False
+                self._velocity = np.zeros(6)
+                return self._accept(seq, stamp, points, source, result, TrackingState.RELOCALISED)
         if self._lost:
-            return self._relocalise(seq, stamp, points, source)
+            est = self._relocalise(seq, stamp, points, source)
+            if self._resume_left > 0:
+                self._resume_left = 0 if est.state is not TrackingState.LOST else self._resume_left - 1
+                if self._resume_left == 0 and est.state is TrackingState.LOST:
+                    self.reset()  # the saved map does not fit what the camera sees: start a new one
+                    return self._initialise(seq, stamp, points, source)
+            return est
 
         dt = (stamp - (self._last_tracked_stamp or stamp)) * 1e-9
-        T_pred = self._T @ se3_exp(self._velocity * dt)
-        result = register(source, self.store.local_model(), T_pred, c.registration)
-        verdict = self.monitor.check(result, T_pred, residual_floor=0.5 * c.registration.kernel_m)
+        T_pred = self._T @ odo if odo is not None else self._T @ se3_exp(self._velocity * dt)
+        result = register(source, self.store.local_model(), T_pred,
+                          self._odometry_prior(odo) if odo is not None else c.registration)
+        verdict = self.monitor.check(result, T_pred, residual_floor=0.5 * c.registration.kernel_m,
+                                     allow_degenerate=odo is not None, min_inliers=self._min_inliers(odo, result))
+        if not verdict.ok and odo is not None and verdict.reason.startswith("too few inliers"):
+            travel = float(np.linalg.norm(odo[:3, 3]))
+            if self._blind_m + travel <= c.odometry.blind_max_m:
+                # Blind (nothing in range to register): the commanded motion alone, for a while.
+                self._blind_m += travel
+                self._T = orthonormalise(T_pred)
+                self._last_tracked_stamp = stamp
+                self._velocity = np.zeros(6)
+                assert self._ref is not None
+                ref = self.store[self._ref]
+                self._frames.append((seq, stamp, ref.id, inv(ref.T_world) @ self._T))
+                return self._estimate(seq, stamp, self._T, TrackingState.OK, result,
+                                      reason=f"dead reckoning ({verdict.reason}; "
+                                             f"{self._blind_m * 1e3:.0f} mm since the last registered frame)")
         if not verdict.ok:
             self._lost = True
             self._velocity = np.zeros(6)
             return self._estimate(seq, stamp, self._T, TrackingState.LOST, result, reason=verdict.reason)
         return self._accept(seq, stamp, points, source, result, TrackingState.OK)
+
+    # -- command odometry ----------------------------------------------------------------------
+
+    def _odometry_prior(self, odo: np.ndarray):
+        """Registration settings with the commanded motion's prior: its sigma grows with the
+        commanded motion (slip is a fraction of what the wheels were told to do)."""
+        o = self.config.odometry
+        dt_m = float(np.linalg.norm(odo[:3, 3]))
+        dr = float(np.linalg.norm(se3_log(odo)[3:]))
+        return replace(self._odometry_registration,
+                       prior_sigma_translation_m=o.prior_sigma_translation_m + o.prior_slip * dt_m,
+                       prior_sigma_rotation_rad=o.prior_sigma_rotation_rad + o.prior_slip * dr)
+
+    def _min_inliers(self, odo: np.ndarray | None, result: RegistrationResult) -> int | None:
+        """The relaxed inlier floor only for a degenerate view carried by the commanded motion
+        (a thin bare stem); a view with structure keeps the tracker's own floor."""
+        if odo is None or result.min_eigenvalue >= self.config.tracking.degeneracy_min_eigenvalue:
+            return None
+        return self.config.odometry.min_inliers
 
     # -- steps ---------------------------------------------------------------------------------
 
@@ -133,6 +231,7 @@ class FastBackend:
             if dt > 0:
                 self._velocity = se3_log(inv(self._T) @ T) / dt
         self.monitor.accept(result)
+        self._blind_m = 0.0
         self._T = T
         self._last_tracked_stamp = stamp
         assert self._ref is not None

@@ -24,12 +24,14 @@ from typing import Callable
 
 import numpy as np
 
-from common.messages import Frame, Pose, Trajectory
+from common.messages import Frame, Pose, RobotState, Trajectory
 from common.runtime import Service
 from services.slam.backend import FrameError, PoseEstimate, SlamBackend, TrajectoryUpdate, make_backend
 from services.slam.config import SlamConfig
+from services.slam.odometry import CommandOdometry
 
-INPUTS = {"camera/rgbd": "Frame: depth (uint16) + intrinsics + depth scale; newest only"}
+INPUTS = {"camera/rgbd": "Frame: depth (uint16) + intrinsics + depth scale; newest only",
+          "robot/state": "RobotState: commanded vertical / yaw, integrated into the motion prior (odometry)"}
 OUTPUTS = {
     "slam/pose": "Pose of every processed frame (state ok | lost | relocalised, inliers, residual, latency)",
     "slam/trajectory": "Trajectory: corrected keyframe poses after each loop closure (new epoch)",
@@ -63,11 +65,25 @@ class SlamNode:
         self.config = config
         self.backend = backend or make_backend(config)
         self.frames = service.latest("camera/rgbd", Frame)
+        # anchor = "sim_truth": the world frame is the simulator's, fixed at the first frame
+        self._truth: dict[int, np.ndarray] = {}
+        self._anchored = config.anchor != "sim_truth"
+        if not self._anchored:
+            truth = self._truth
+            service.ordered("sim/truth", Pose, lambda m: truth.__setitem__(int(m.seq), np.array(m.T_world_camera))
+                            if len(truth) < 1000 else None)
+        self.odometry: CommandOdometry | None = None
+        if config.odometry.enabled and getattr(self.backend, "name", "") == "fast":
+            self.odometry = CommandOdometry(config.odometry)
+            odo = self.odometry
+            service.ordered("robot/state", RobotState, lambda m: odo.add(m.stamp_ns, m.vertical, m.yaw))
         self.pose_out = service.output("slam/pose", "stream")
         self.trajectory_out = service.output("slam/trajectory", "state")
         self.epoch = 0
         self.stats = NodeStats()
         self._saved_t = 0.0
+        self._map_saved = False
+        self._last_state = "ok"
         service.extra_stats = lambda: {"slam": {**self.stats.as_dict(), "backend": self.backend.name,
                                                 "keyframes": len(self.backend.keyframes()),
                                                 "epoch": self.epoch}}
@@ -75,8 +91,28 @@ class SlamNode:
     def handle(self, frame: Frame) -> PoseEstimate | None:
         """Process one frame and publish its pose (and a trajectory after a loop closure)."""
         t0 = time.perf_counter()
+        if not self._anchored:
+            seq = int(getattr(frame, "seq", -1))
+            for _ in range(20):  # the bridge sends a frame's truth right after the frame
+                T = self._truth.get(seq)
+                if T is not None or self.service.stopping:
+                    break
+                time.sleep(0.01)
+            if T is None:
+                return None  # its sim/truth has not arrived: the next frame will be the first
+            reanchor = getattr(self.backend, "reanchor", None)
+            if reanchor is not None:
+                reanchor(T)
+            self._anchored = True
+            self._truth.clear()
+            self.service.log.info("world frame anchored at the simulator's pose of frame %s", frame.seq)
         try:
-            est = self.backend.process(frame)
+            T_bc = getattr(frame, "T_body_camera", None)
+            if self.odometry is not None and T_bc is not None:
+                odo = self.odometry
+                est = self.backend.process(frame, odometry=lambda t0, t1: odo.motion(t0, t1, T_bc))
+            else:
+                est = self.backend.process(frame)
         except FrameError as exc:
             self.stats.bad_frames += 1
             self.service._warn.warning("slam:bad-frame", "dropped a frame", seq=getattr(frame, "seq", None),
@@ -97,14 +133,23 @@ class SlamNode:
         self.stats.processed += 1
         self.stats.process_ms.append(latency_ms)
         del self.stats.process_ms[:-1000]
+        if est.state.value != self._last_state:
+            self.service.log.info("tracking %s at frame %s%s", est.state.value, est.seq,
+                                  f": {est.reason}" if est.reason else "")
+            self._last_state = est.state.value
         self.stats.lost += est.state.value == "lost"
         self.stats.relocalised += est.state.value == "relocalised"
         self.pose_out.put(Pose(seq=est.seq, stamp_ns=est.stamp_ns, T_world_camera=est.T_world_camera,
                                state=est.state.value, inliers=est.inliers, residual=est.residual,
                                latency_ms=latency_ms, epoch=self.epoch))
-        if self.config.resume_file and est.state.value != "lost" and time.monotonic() - self._saved_t > 0.5:
-            self._saved_t = time.monotonic()
-            save_resume_pose(self.config.resume_file, est.T_world_camera, est.stamp_ns)
+        if self.config.resume_file and est.state.value != "lost":
+            if time.monotonic() - self._saved_t > 0.1:
+                self._saved_t = time.monotonic()
+                save_resume_pose(self.config.resume_file, est.T_world_camera, est.stamp_ns)
+            local = getattr(self.backend, "local_map_points", None)
+            if local is not None and (est.keyframe or est.loop_closed or not self._map_saved):
+                self._map_saved = True
+                save_resume_map(self.config.resume_file, local())
         return est
 
     def _trajectory(self, update: TrajectoryUpdate) -> Trajectory:
@@ -129,6 +174,31 @@ def save_resume_pose(path: str, T: np.ndarray, stamp_ns: int) -> None:
     os.replace(tmp, path)  # atomic: a crash mid-write leaves the previous pose
 
 
+def save_resume_map(path: str, points: np.ndarray) -> None:
+    """The tracking window's world-frame points, next to the resume pose (atomic like it)."""
+    tmp = f"{path}.map.tmp.npz"
+    np.savez(tmp, points=np.asarray(points, np.float32).reshape(-1, 3))
+    os.replace(tmp, f"{path}.map.npz")
+
+
+def load_resume_map(path: str) -> np.ndarray | None:
+    """The points saved by ``save_resume_map``, or None (absent or unreadable: logged)."""
+    name = f"{path}.map.npz"
+    if not path or not os.path.isfile(name):
+        return None
+    try:
+        with np.load(name) as data:
+            pts = np.asarray(data["points"], float).reshape(-1, 3)
+        if not np.isfinite(pts).all():
+            raise ValueError("non-finite points")
+    except (OSError, ValueError, KeyError) as exc:
+        import logging
+
+        logging.getLogger("slam").warning("ignoring resume map %s: %s", name, exc)
+        return None
+    return pts
+
+
 def load_resume_pose(path: str) -> tuple[float, ...] | None:
     """The pose saved by a previous run of the service, or None (absent or unreadable: logged)."""
     if not path or not os.path.isfile(path):
@@ -149,7 +219,16 @@ def load_resume_pose(path: str) -> tuple[float, ...] | None:
 def build(service: Service, config: SlamConfig) -> Callable[[], None]:
     """``run_service`` hook: declare inputs and outputs, return the worker loop."""
     resumed = load_resume_pose(config.resume_file)
-    if resumed is not None:
-        service.log.info("resuming from the pose in %s", config.resume_file)
-        config = replace(config, initial_pose=resumed)
-    return SlamNode(service, config).run
+    if resumed is None:
+        return SlamNode(service, config).run
+    config = replace(config, initial_pose=resumed, anchor="initial_pose")  # the old run's frame
+    node = SlamNode(service, config)
+    points = load_resume_map(config.resume_file)
+    resume = getattr(node.backend, "resume", None)
+    if points is not None and resume is not None:
+        resume(np.array(resumed).reshape(4, 4), points)
+        service.log.info("resuming from the pose in %s; relocalising against %d saved map points",
+                         config.resume_file, len(points))
+    else:
+        service.log.info("resuming from the pose in %s (no saved map: a new one starts there)", config.resume_file)
+    return node.run

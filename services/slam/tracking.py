@@ -41,10 +41,15 @@ class TrackingMonitor:
         self.residual_avg = None
 
     def check(self, result: RegistrationResult, T_pred: np.ndarray | None = None,
-              residual_floor: float = 0.0) -> Verdict:
+              residual_floor: float = 0.0, allow_degenerate: bool = False,
+              min_inliers: int | None = None) -> Verdict:
+        """``allow_degenerate``: the prediction is the commanded motion (``odometry``), so the
+        unobserved directions have a real prior and a degenerate view is not a loss;
+        ``min_inliers`` then overrides the config's (a thin bare stem gives few points)."""
         c = self.config
-        if result.inliers < c.min_inliers:
-            return Verdict(False, f"too few inliers ({result.inliers} < {c.min_inliers})")
+        need = c.min_inliers if min_inliers is None else min_inliers
+        if result.inliers < need:
+            return Verdict(False, f"too few inliers ({result.inliers} < {need})")
         if result.inlier_ratio < c.min_inlier_ratio:
             return Verdict(False, f"inlier ratio {result.inlier_ratio:.2f} < {c.min_inlier_ratio}")
         if not np.isfinite(result.residual) or result.residual > c.residual_max_m:
@@ -54,7 +59,7 @@ class TrackingMonitor:
                 and result.residual > c.residual_jump * self.residual_avg):
             return Verdict(False, f"residual jumped to {result.residual * 1e3:.2f} mm "
                                   f"(average {self.residual_avg * 1e3:.2f} mm)")
-        if result.min_eigenvalue < c.degeneracy_min_eigenvalue:
+        if result.min_eigenvalue < c.degeneracy_min_eigenvalue and not allow_degenerate:
             return Verdict(False, f"degenerate geometry (min eigenvalue {result.min_eigenvalue:.4f} "
                                   f"< {c.degeneracy_min_eigenvalue})")
         if T_pred is not None:

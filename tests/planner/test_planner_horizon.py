@@ -49,6 +49,7 @@ def test_closed_loop_reaches_the_goal_one_action_at_a_time(setup):
         assert h.state == "executing"
         assert h.on_pose(t - 1, _pose_of(planner, node, cfg), "ok", t).actions == []  # older pose: ignored
         t += S // 10
+        h.on_map(t)  # a live map keeps updating; a stale one stops the robot (below)
         out = h.on_pose(t, _pose_of(planner, node, cfg), "ok", t)
         steps += 1
         assert steps < 200

@@ -1,0 +1,142 @@
+"""Command odometry: the motion the bridge commanded, as a prior for the registration.
+
+The robot's gearmotors have no encoders, but ``robot/state`` says what the motors were told to do:
+``vertical`` and ``yaw`` in [-1, 1] of full speed (the Nano's motor outputs, unmixed). Integrated
+over the time between two frames with the speeds the bridge plans with (``ActionConfig``:
+15 mm/s climbing, 1.25 rad/s yaw round a 16 mm stem), they give the body's motion: a slide along
+the stem (body z) and a turn about the stem axis (parallel to body z, ``stem_radius_m`` behind the
+contact point along -n = body -x). Expressed in the camera frame with the frame's
+``T_body_camera`` it replaces the constant-velocity prediction.
+
+Why: a bare stem seen from 3 cm is a cylinder, and a cylinder constrains neither the slide along
+its axis nor the turn about it. With only the constant-velocity model the registration's
+degenerate directions are a guess, so tracking reports ``lost`` there (``tracking``). With this
+prior the degenerate directions follow the commanded motion (dead reckoning, with the slip the
+motors really have) while every observed direction still comes from the geometry. No ground
+truth is involved: only the bridge's own motor commands.
+
+Pure code, no bus: ``CommandOdometry.add`` takes samples, ``motion`` answers for an interval.
+"""
+
+from __future__ import annotations
+
+import bisect
+import threading
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class OdometryConfig:
+    """Command odometry (``SlamConfig.odometry``)."""
+
+    enabled: bool = True
+    """Use ``robot/state`` as the motion prior when it arrives (nothing changes without it)."""
+    vertical_speed_m_s: float = 0.015
+    """Climbing speed at full command (the bridge's ``actions.vertical_speed_m_s``)."""
+    yaw_rate_rad_s: float = 1.25
+    """Turn rate round the stem at full command (the bridge's ``actions.yaw_rate_rad_s``)."""
+    stem_radius_m: float = 0.008
+    """Distance from the contact point to the stem axis: only the centre of the turn. The turn
+    angle is what the geometry cannot see; a wrong centre is a sideways shift it does see."""
+    prior_sigma_translation_m: float = 0.0005
+    """Prior sigma of the commanded motion per frame (replaces the registration's 1 cm). A bare
+    stem is only nearly degenerate: depth noise leaves thousands of points' worth of weak, biased
+    information along the axis, which a centimetre prior cannot outweigh, so the slide would
+    follow the noise. Half a millimetre is the slip of ~1 mm of motion per frame; every
+    well-observed direction still carries ~100x more information than this."""
+    prior_sigma_rotation_rad: float = 0.005
+    """Same for the rotation (the turn about the stem at 1.25 rad/s is ~0.08 rad per frame)."""
+    prior_slip: float = 0.25
+    """Plus this fraction of the commanded motion of the interval: wheels slip by a fraction of
+    what they are told (the simulator: 5 % sigma, and slip events at a fifth of the grip), and
+    a slow camera (frames far apart) must not pin a long interval to the command."""
+    min_inliers: int = 40
+    """Inliers a degenerate view needs while the commanded motion is the prior (the tracker's
+    own floor is 150, kept for views with structure): a 16 mm bare stem at 7-50 cm leaves
+    100-200 registration points, and with the prior holding the unobserved directions the few
+    it has still fix the observed ones."""
+    blind_max_m: float = 0.03
+    """A view with too few inliers to register (the D405 sees nothing beyond 7 cm, or only new
+    geometry the local map does not hold yet: a branch or
+    a leaf right in front of the lens) is carried by the commanded motion alone for up to this
+    much camera travel since the last registered frame, reported ``ok`` with the reason
+    "dead reckoning"; beyond it the frame is ``lost``. 3 cm is ~10 % of a climb's slip budget
+    (the robot's measured slide error is ~10 % of the commanded motion: ~3 mm)."""
+    max_gap_s: float = 0.5
+    """No ``robot/state`` sample within this long of an interval's start: no prior (the link or
+    the bridge is down), fall back to the constant-velocity model."""
+
+
+class CommandOdometry:
+    """Holds recent ``(stamp_ns, vertical, yaw)`` samples; integrates them sample-and-hold."""
+
+    def __init__(self, config: OdometryConfig | None = None, keep: int = 2000) -> None:
+        self.config = config or OdometryConfig()
+        self._t: list[int] = []
+        self._v: list[tuple[float, float]] = []
+        self._keep = keep
+        self._lock = threading.Lock()  # samples arrive in the bus's thread, frames in the worker
+
+    def add(self, stamp_ns: int, vertical: float, yaw: float) -> None:
+        with self._lock:
+            if self._t and stamp_ns <= self._t[-1]:
+                return  # out of order or repeated: the ordered input should not do this
+            self._t.append(int(stamp_ns))
+            self._v.append((float(np.clip(vertical, -1, 1)), float(np.clip(yaw, -1, 1))))
+            if len(self._t) > self._keep:
+                del self._t[: -self._keep]
+                del self._v[: -self._keep]
+
+    def integrate(self, t0_ns: int, t1_ns: int) -> tuple[float, float] | None:
+        """(slide in m along the stem, turn in rad about it) commanded in [t0, t1], or None when
+        there are no samples covering t0."""
+        with self._lock:
+            return self._integrate(t0_ns, t1_ns)
+
+    def _integrate(self, t0_ns: int, t1_ns: int) -> tuple[float, float] | None:
+        if t1_ns <= t0_ns:
+            return 0.0, 0.0
+        i = bisect.bisect_right(self._t, t0_ns) - 1
+        if i < 0 or (t0_ns - self._t[i]) * 1e-9 > self.config.max_gap_s:
+            return None
+        s = a = 0.0
+        t = t0_ns
+        while t < t1_ns:
+            nxt = self._t[i + 1] if i + 1 < len(self._t) else t1_ns
+            end = min(nxt, t1_ns)
+            dt = (end - t) * 1e-9
+            v, y = self._v[i]
+            s += v * self.config.vertical_speed_m_s * dt
+            a += y * self.config.yaw_rate_rad_s * dt
+            t = end
+            i += 1
+            if i >= len(self._t):
+                i = len(self._t) - 1
+                if t < t1_ns:  # hold the newest sample to the end of the interval
+                    v, y = self._v[i]
+                    dt = (t1_ns - t) * 1e-9
+                    s += v * self.config.vertical_speed_m_s * dt
+                    a += y * self.config.yaw_rate_rad_s * dt
+                break
+        return s, a
+
+    def motion(self, t0_ns: int, t1_ns: int, T_body_camera: np.ndarray) -> np.ndarray | None:
+        """The commanded camera motion T_cam(t0)_cam(t1), or None without samples."""
+        got = self.integrate(t0_ns, t1_ns)
+        if got is None:
+            return None
+        return body_motion_in_camera(got[0], got[1], self.config.stem_radius_m, T_body_camera)
+
+
+def body_motion_in_camera(slide: float, turn: float, radius: float, T_body_camera: np.ndarray) -> np.ndarray:
+    """A turn ``turn`` about the stem axis (body z through (-radius, 0, 0)) then a slide along
+    body z, as the relative motion of the camera."""
+    c, s = np.cos(turn), np.sin(turn)
+    D = np.eye(4)
+    D[:3, :3] = [[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]
+    centre = np.array([-radius, 0.0, 0.0])
+    D[:3, 3] = centre - D[:3, :3] @ centre + np.array([0.0, 0.0, slide])
+    T_bc = np.asarray(T_body_camera, float)
+    return np.linalg.inv(T_bc) @ D @ T_bc

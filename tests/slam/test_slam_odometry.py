@@ -1,0 +1,75 @@
+"""Command odometry as the motion prior: a bare stem (degenerate geometry) stays tracked.
+
+The commands are what the climb controller told the simulated motors (recorded the way the
+bridge's robot/state reports them), never the simulator's pose: SLAM sees depth frames and
+commands only. Without the prior the same view is ``lost`` (test_slam_sim_accuracy.py).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from services.slam.backend import DepthFrame, TrackingState
+from services.slam.config import SlamConfig
+from services.slam.evaluation import evaluate
+from services.slam.fast_backend import FastBackend
+from services.slam.odometry import CommandOdometry, body_motion_in_camera
+
+sequence = pytest.importorskip("sim.sequence")
+
+
+class Recording(sequence.ClimbController):
+    """The climb controller, recording each (time, vertical, yaw) command it gives."""
+
+    def __init__(self, *a, t0_ns: int, **k) -> None:
+        super().__init__(*a, **k)
+        self.t0_ns, self.log = t0_ns, []
+
+    def command(self, robot, dt):
+        v, y, p = super().command(robot, dt)
+        self.log.append((self.t0_ns + int(round(robot.time * 1e9)), v, y))
+        return v, y, p
+
+
+def test_integration_is_sample_and_hold_and_says_none_without_samples():
+    o = CommandOdometry()
+    assert o.integrate(0, 10) is None
+    o.add(0, 1.0, 0.0)
+    o.add(500_000_000, 0.0, 1.0)
+    s, a = o.integrate(0, 1_000_000_000)
+    assert s == pytest.approx(0.5 * 0.015) and a == pytest.approx(0.5 * 1.25)
+    assert o.integrate(-1, 10) is None  # before the first sample: no prior
+    # a turn about the stem axis 8 mm behind the contact moves the contact sideways by r sin(a)
+    D = body_motion_in_camera(0.0, 0.3, 0.008, np.eye(4))
+    assert D[1, 3] == pytest.approx(0.008 * np.sin(0.3))
+
+
+@pytest.mark.parametrize("plant", ["bench_20mm", "bench_16mm"])
+def test_bare_stem_is_tracked_with_the_commanded_motion(plant):
+    t0 = sequence.T0_NS
+    ctl = Recording(setpoint_m=0.020, t0_ns=t0)
+    frames = list(sequence.climb_sequence(plant, n_frames=30, fps=15.0, controller=ctl, t0_ns=t0))
+    odo = CommandOdometry()
+    backend = FastBackend(SlamConfig(initial_pose=tuple(frames[0].T_world_camera.ravel())))
+    states, est = [], []
+    fed = 0
+    for f in frames:
+        while fed < len(ctl.log) and ctl.log[fed][0] <= f.stamp_ns:
+            odo.add(*ctl.log[fed])
+            fed += 1
+        frame = DepthFrame(seq=f.seq, stamp_ns=f.stamp_ns, depth=f.depth, intrinsics=f.intrinsics,
+                           depth_scale=f.depth_scale)
+        e = backend.process(frame, odometry=lambda a, b, T=f.T_body_camera: odo.motion(a, b, T))
+        states.append((e.state.value, e.reason))
+        est.append((f.stamp_ns, e.T_world_camera))
+    assert all(s == "ok" for s, _ in states), states
+    gt = [(f.stamp_ns, f.T_world_camera) for f in frames]
+    err = evaluate(est, gt)
+    climbed = np.linalg.norm(frames[-1].T_world_camera[:3, 3] - frames[0].T_world_camera[:3, 3])
+    assert climbed > 0.02
+    # dead reckoning along the axis: within 15 % of the climb, not the whole climb
+    drift = np.linalg.norm(est[-1][1][:3, 3] - gt[-1][1][:3, 3])
+    print(f"{plant}: climbed {climbed * 1e3:.1f} mm, end error {drift * 1e3:.2f} mm, ATE {err.ate_rmse_m * 1e3:.2f} mm")
+    assert drift < 0.15 * climbed, (drift, climbed)
+    assert err.ate_rmse_m < 0.004
