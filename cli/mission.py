@@ -58,7 +58,8 @@ class MissionConfig:
     settle_s: float = 0.0                 # bridge settle interval after each motion (paper: 1 s)
     motion_s: float = 0.5                 # duration of each action (paper: ~300 ms)
     step_voxels: float = 2.5              # planner step (UP/DOWN and LEFT/RIGHT) in map voxels
-    camera_rate_hz: float = 15.0
+    camera_rate_hz: float = 10.0          # the D405 gives 30; 10 keeps the whole stack (rendering
+                                          # included) inside two cores with room to spare
     restart: bool = True                  # restart a service process that dies
     max_resumes: int = 20
     unmapped_retries: int = 5             # re-sends after "unreachable" because the goal is not mapped yet

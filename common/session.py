@@ -60,6 +60,7 @@ class BusSettings:
     user: str | None = None
     password: str | None = None
     connect_timeout_s: float | None = None  # None: wait for the endpoints forever (services)
+    lease_ms: int | None = None  # link lease: a silent link is declared dead after this long
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:
@@ -74,6 +75,8 @@ class BusSettings:
             raise ConfigError(f"zenoh config file {self.config_file!r} does not exist")
         if self.connect_timeout_s is not None and not self.connect_timeout_s > 0:
             raise ConfigError(f"connect timeout must be > 0 s, got {self.connect_timeout_s}")
+        if self.lease_ms is not None and not 100 <= self.lease_ms <= 600_000:
+            raise ConfigError(f"zenoh lease must be 100-600000 ms, got {self.lease_ms}")
 
     @property
     def keys(self) -> Keys:
@@ -89,6 +92,11 @@ class BusSettings:
         if self.listen:
             conf.insert_json5("listen/endpoints", json.dumps(self.listen))
         conf.insert_json5("scouting/multicast/enabled", json.dumps(bool(self.multicast)))
+        if self.lease_ms:
+            # Zenoh's default lease is 10 s: that long a robot cut off from its router would not
+            # know. The robot host runs with a short one (deploy: 400 ms), keep-alives 4 per lease.
+            conf.insert_json5("transport/link/tx/lease", json.dumps(int(self.lease_ms)))
+            conf.insert_json5("transport/link/tx/keep_alive", json.dumps(4))
         if self.user:
             # the router's access control tells the planner from a laptop by this identity
             # key by key, so that a config file's ``dictionary_file`` (a router's) survives
@@ -132,6 +140,7 @@ def add_bus_arguments(parser: argparse.ArgumentParser) -> None:
     g.add_argument("--zenoh-config", metavar="FILE", help="a zenoh JSON5 config file")
     g.add_argument("--user", help="zenoh user name for the router's access control (env ZENOH_USER)")
     g.add_argument("--password-file", metavar="FILE", help="file holding the zenoh password (env ZENOH_PASSWORD)")
+    g.add_argument("--lease-ms", type=int, metavar="MS", help="link lease: how fast a lost link is noticed (env ZENOH_LEASE_MS; zenoh default 10000)")
 
 
 def bus_settings(args: argparse.Namespace | None = None, env: Mapping[str, str] | None = None) -> BusSettings:
@@ -165,7 +174,18 @@ def bus_settings(args: argparse.Namespace | None = None, env: Mapping[str, str] 
         user=a.get("user") or env.get("ZENOH_USER") or None,
         password=_password(a.get("password_file"), env),
         connect_timeout_s=a.get("connect_timeout"),
+        lease_ms=a.get("lease_ms") or _int_env(env, "ZENOH_LEASE_MS"),
     )
+
+
+def _int_env(env: Mapping[str, str], name: str) -> int | None:
+    raw = env.get(name, "").strip()
+    if not raw:
+        return None
+    try:
+        return int(raw)
+    except ValueError:
+        raise ConfigError(f"{name}={raw!r} is not a whole number") from None
 
 
 def _load_file(path: str) -> zenoh.Config:

@@ -39,6 +39,11 @@ class ActionConfig:
     min_effort: float = 0.15       # below this the gearmotors stall on static friction
     queue_size: int = 8            # queued actions beyond the running one; more are rejected
     done_margin_s: float = 0.5     # wait this long past the duration for the Nano's DONE
+    #: services whose liveliness the motion depends on: when one of their tokens goes away (the
+    #: process died, or this host lost its link to the router: Zenoh's lease runs out) the
+    #: running action is stopped and the queue emptied, so a robot cut off from its planner
+    #: never finishes motions planned on a world it can no longer report. Empty: never.
+    commanders: tuple[str, ...] = ("planner",)
 
 
 @dataclass

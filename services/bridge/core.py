@@ -234,6 +234,22 @@ class BridgeCore:
             self.stats.failed += 1
             self._status(item.action.id, "failed", "e-stop")
 
+    def halt(self, reason: str) -> int:
+        """Stop the motors now and fail the queued actions, from the bridge's own side (its
+        commander went away). Unlike an e-stop nothing latches: the next action runs. Returns
+        how many actions were cut short (queued, plus the running one)."""
+        with self._cv:
+            left = list(self._queue)
+            self._queue.clear()
+            running = self._current is not None
+        for item in left:
+            self.stats.failed += 1
+            self._status(item.action.id, "failed", reason)
+        if running or left:
+            log.warning("halt: %s (%d queued action(s) dropped)", reason, len(left))
+        self._command(P.Stop())  # the running action fails with "stopped" via its event
+        return len(left) + int(running)
+
     def _do_stop(self, action: Action) -> None:
         with self._cv:
             dup = action.id in self._accepted_ids

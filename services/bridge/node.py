@@ -54,6 +54,18 @@ class BridgeNode:
         svc.ordered("cmd/action", Action, self._on_action)
         svc.ordered("cmd/estop", EStop, self._on_estop)
         svc.extra_stats = self.stats
+        self.halts = 0
+        self._watches = [svc.bus.watch_alive(svc.keys.alive(name), self._on_alive) for name in cfg.actions.commanders]
+
+    def _on_alive(self, key: str, alive: bool) -> None:
+        # a Zenoh callback: the stop (a serial command that waits for its ack) runs in a thread
+        if alive or self.core is None:
+            return
+        name = key.rsplit("/", 1)[-1]
+        self.halts += 1
+        core = self.core
+        threading.Thread(target=core.halt, args=(f"{name} gone (process stopped or link to the router lost)",),
+                         daemon=True, name="halt").start()
 
     def _on_action(self, a: Action) -> None:
         if self.core is not None:
@@ -93,6 +105,7 @@ class BridgeNode:
             out["parser"] = dataclasses.asdict(self.core.link.parser.stats)
             out["ready"] = self.core.ready
             out["estop"] = self.core.estopped
+            out["halts"] = self.halts
         if self.pump is not None:
             out["camera"] = {"source": self.camera.name if self.camera else "", **dataclasses.asdict(self.pump.stats)}
         return out

@@ -123,3 +123,40 @@ def test_service_process_over_zenoh():
     assert states[:3] == ["accepted", "running", "done"], (states, text)
     assert set(states[3:]) <= {"rejected"}
     assert proc.returncode == 0, text
+
+
+def test_motion_stops_when_the_planner_goes_away():
+    """The bridge's link-loss safety: the running action and the queue end as soon as the
+    planner's liveliness token goes away (its process died, or this host lost the router and
+    Zenoh's lease ran out), and the next action after it is back runs normally."""
+    bus, keys = MemoryBus(), Keys("halttest")
+    cfg = BridgeConfig(mode="sim", sim=SimConfig(plant="bench_16mm"), camera=CameraConfig(source="none"))
+    cfg.actions.settle_s = 0.05
+    svc = Service("bridge", bus, keys, settings=cfg)
+    node = BridgeNode(svc, cfg)
+    planner = bus.token(keys.alive("planner"))
+    svc.start()
+    node.start()
+    try:
+        assert node.core.wait_ready(5.0)
+        status = lambda: _decoded(bus, keys, "cmd/status", ActionStatus)  # noqa: E731
+        moving = lambda: [s.moving for s in _decoded(bus, keys, "robot/state", RobotState)]  # noqa: E731
+        bus.put(keys.topic("cmd/action"), Action(id="h1", primitive="LEFT", duration_s=2.0).encode())
+        bus.put(keys.topic("cmd/action"), Action(id="h2", primitive="UP", magnitude=0.002).encode())
+        assert _wait(lambda: any(s.id == "h1" and s.state == "running" for s in status()))
+        t0 = time.monotonic()
+        planner.undeclare()
+        assert _wait(lambda: any(s.id == "h1" and s.state == "failed" for s in status()), timeout=5.0)
+        stopped_after = time.monotonic() - t0
+        assert stopped_after < 1.9  # the 2 s motion was cut short, not run out
+        assert [s.reason for s in status() if s.id == "h2"] == ["", "planner gone (process stopped or link to the router lost)"]
+        assert node.halts == 1
+        assert _wait(lambda: moving()[-1:] == [False], timeout=5.0)
+        planner = bus.token(keys.alive("planner"))  # back: actions run again, nothing latched
+        bus.put(keys.topic("cmd/action"), Action(id="h3", primitive="UP", magnitude=0.002).encode())
+        assert _wait(lambda: [s.state for s in status() if s.id == "h3"][-1:] == ["done"])
+    finally:
+        planner.undeclare()
+        svc.stop()
+        node.close()
+        svc.close()

@@ -187,3 +187,61 @@ def test_a_stop_event_ends_the_wait_for_a_router():
     port = free_port()
     with open_session(loopback(port, listen=True), threading.Event()) as session:  # a stop never set: opens
         assert session.info.zid()
+
+
+def test_lease_setting_and_its_errors():
+    s = bus_settings(None, {"ZENOH_LEASE_MS": "400"})
+    assert s.lease_ms == 400 and s.to_zenoh_config().get_json("transport/link/tx/lease") == "400"
+    assert bus_settings(None, {}).lease_ms is None
+    with pytest.raises(ConfigError, match="whole number"):
+        bus_settings(None, {"ZENOH_LEASE_MS": "fast"})
+    with pytest.raises(ConfigError, match="lease"):
+        BusSettings(lease_ms=5)
+
+
+def test_a_short_router_lease_makes_clients_notice_a_silent_router(tmp_path):
+    """The robot host's link-loss path, with real processes: the rig's router runs with a short
+    lease (deploy/zenoh/router.json5); when it goes silent (frozen here, as a cut cable looks)
+    a client sees the planner's liveliness token go long before Zenoh's default 10 s lease."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    from common.bus import ZenohBus
+
+    port = free_port()
+    env = dict(os.environ, ZENOH_LEASE_MS="400")
+    router = subprocess.Popen([sys.executable, "-m", "cli.main", "router", "-l", f"tcp/127.0.0.1:{port}"],
+                              env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    buses = []
+    try:
+        ep = [f"tcp/127.0.0.1:{port}"]
+        planner = ZenohBus(open_session(BusSettings(mode="client", connect=ep, multicast=False, connect_timeout_s=30)))
+        watcher = ZenohBus(open_session(BusSettings(mode="client", connect=ep, multicast=False, connect_timeout_s=30)))
+        buses += [planner, watcher]
+        token = planner.token("stembot/leasetest/alive/planner")
+        events: list[tuple[float, bool]] = []
+        watcher.watch_alive("stembot/leasetest/alive/planner", lambda k, alive: events.append((time.monotonic(), alive)))
+        deadline = time.monotonic() + 20
+        while not events and time.monotonic() < deadline:
+            time.sleep(0.02)
+        assert events and events[0][1] is True
+        t0 = time.monotonic()
+        router.send_signal(signal.SIGSTOP)
+        while not any(not alive for _, alive in events) and time.monotonic() < t0 + 9:
+            time.sleep(0.01)
+        lost = [t - t0 for t, alive in events if not alive]
+        assert lost, "the token never went away: the router's lease was not applied"
+        assert lost[0] < 8.0  # noticed by the 400 ms lease (generous under load), not the 10 s default
+        del token
+    finally:
+        router.send_signal(signal.SIGCONT)
+        router.terminate()
+        router.wait(timeout=20)
+        for b in buses:
+            try:
+                b.close()
+            except Exception:
+                pass
