@@ -110,6 +110,7 @@ class SlamNode:
             T_bc = getattr(frame, "T_body_camera", None)
             if self.odometry is not None and T_bc is not None:
                 odo = self.odometry
+                odo.wait_cover(int(frame.stamp_ns))  # the motor state up to this frame, or a short wait
                 est = self.backend.process(frame, odometry=lambda t0, t1: odo.motion(t0, t1, T_bc))
             else:
                 est = self.backend.process(frame)

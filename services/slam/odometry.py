@@ -64,6 +64,11 @@ class OdometryConfig:
     much camera travel since the last registered frame, reported ``ok`` with the reason
     "dead reckoning"; beyond it the frame is ``lost``. 3 cm is ~10 % of a climb's slip budget
     (the robot's measured slide error is ~10 % of the commanded motion: ~3 mm)."""
+    sync_wait_s: float = 0.3
+    """A frame waits this long at most for the ``robot/state`` samples that cover its stamp. The
+    frame and the motor state travel on separate keys; under load the frame can be processed
+    before the state that says the motors started, and the prior would then pin the turn the
+    geometry cannot see to zero (the robot yaws, SLAM says it did not, the planner yaws again)."""
     max_gap_s: float = 0.5
     """No ``robot/state`` sample within this long of an interval's start: no prior (the link or
     the bridge is down), fall back to the constant-velocity model."""
@@ -77,7 +82,7 @@ class CommandOdometry:
         self._t: list[int] = []
         self._v: list[tuple[float, float]] = []
         self._keep = keep
-        self._lock = threading.Lock()  # samples arrive in the bus's thread, frames in the worker
+        self._lock = threading.Condition()  # samples arrive in the bus's thread, frames in the worker
 
     def add(self, stamp_ns: int, vertical: float, yaw: float) -> None:
         with self._lock:
@@ -88,6 +93,17 @@ class CommandOdometry:
             if len(self._t) > self._keep:
                 del self._t[: -self._keep]
                 del self._v[: -self._keep]
+            self._lock.notify_all()
+
+    def wait_cover(self, stamp_ns: int, timeout_s: float | None = None) -> bool:
+        """Wait until a sample at or after ``stamp_ns`` has arrived (True), at most ``timeout_s``
+        (``sync_wait_s``). Returns at once when no sample ever came (no bridge state to wait for)
+        or the newest one is older than ``max_gap_s`` (the stream has stopped)."""
+        timeout_s = self.config.sync_wait_s if timeout_s is None else timeout_s
+        with self._lock:
+            if not self._t or (stamp_ns - self._t[-1]) * 1e-9 > self.config.max_gap_s:
+                return False
+            return self._lock.wait_for(lambda: self._t[-1] >= stamp_ns, timeout=timeout_s)
 
     def integrate(self, t0_ns: int, t1_ns: int) -> tuple[float, float] | None:
         """(slide in m along the stem, turn in rad about it) commanded in [t0, t1], or None when

@@ -73,3 +73,25 @@ def test_bare_stem_is_tracked_with_the_commanded_motion(plant):
     print(f"{plant}: climbed {climbed * 1e3:.1f} mm, end error {drift * 1e3:.2f} mm, ATE {err.ate_rmse_m * 1e3:.2f} mm")
     assert drift < 0.15 * climbed, (drift, climbed)
     assert err.ate_rmse_m < 0.004
+
+
+def test_a_frame_waits_for_the_motor_state_that_covers_it():
+    import threading
+    import time
+
+    from services.slam.odometry import CommandOdometry, OdometryConfig
+
+    odo = CommandOdometry(OdometryConfig(sync_wait_s=5.0))
+    assert odo.wait_cover(10, 0.01) is False  # no state ever: nothing to wait for
+    odo.add(1_000_000_000, 0.0, 0.0)
+    late = threading.Timer(0.2, lambda: odo.add(1_100_000_000, 0.0, 1.0))
+    late.start()
+    t0 = time.monotonic()
+    assert odo.wait_cover(1_050_000_000) is True  # returned when the covering sample came
+    assert time.monotonic() - t0 < 4.0
+    late.join()
+    # the turn commanded from 1.1 s on is in the interval's motion, not lost to a zero hold
+    slide, turn = odo.integrate(1_000_000_000, 1_200_000_000)
+    assert turn > 0.1
+    # a stream that stopped long ago is not waited for
+    assert odo.wait_cover(5_000_000_000, 5.0) is False
