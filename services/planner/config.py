@@ -205,6 +205,11 @@ class HorizonConfig:
     has not mapped. When the start is off the map but mapped stem lies straight ahead along the
     body's heading within this distance, the robot climbs towards it (UP) instead of stopping.
     0 switches this off (the paper's behaviour: stop)."""
+    explore_max_steps: int = 40
+    """When no plan exists (the goal is not mapped yet, or the start's patch of mapped stem is cut
+    off from the rest) but mapped stem lies ahead beyond one step, climb towards it, at most this
+    many times in a row, so the camera maps what lies beyond; then report ``unreachable``. 0 is
+    the paper's behaviour (no plan: stop)."""
     approach_radius_m: float = 0.04
     """Mapped stem counts as "straight ahead" within this distance of the body's axis line (the body
     is pitched back by the ToF setpoint, ~10 deg, which moves the line off the stem as it goes)."""
@@ -221,6 +226,8 @@ class HorizonConfig:
     since): the deadline_ns of the Action. Covers the bridge's done margin and link latency."""
 
     def validate(self) -> None:
+        if self.explore_max_steps < 0:
+            raise ConfigError("horizon.explore_max_steps must be >= 0")
         if self.approach_max_m < 0 or self.approach_radius_m <= 0:
             raise ConfigError("horizon.approach_max_m must be >= 0 and horizon.approach_radius_m > 0")
         if self.ahead_s < 0 or self.ahead_deadline_s <= 0:

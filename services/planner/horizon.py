@@ -96,6 +96,7 @@ class RecedingHorizon:
         self.goal_id = ""
         self.goal: StateGoal | VisibilityGoal | None = None
         self.step = 0
+        self._explores = 0  # explore steps in a row (no plan, mapped stem ahead)
         self._ids = itertools.count(1)
         self._prefix = id_prefix
         self._pose: tuple[int, np.ndarray] | None = None  # (stamp_ns, T_world_camera)
@@ -116,7 +117,7 @@ class RecedingHorizon:
     # -- inputs -------------------------------------------------------------------------------
     def set_goal(self, goal_id: str, goal: StateGoal | VisibilityGoal, now_ns: int) -> Output:
         """A new goal replaces the old one; any action in flight is allowed to finish first."""
-        self.goal_id, self.goal, self.step = goal_id, goal, 0
+        self.goal_id, self.goal, self.step, self._explores = goal_id, goal, 0, 0
         self._goal_ns = now_ns
         if self._action is not None and self._done_ns is None:
             return self._set("executing", "new goal; waiting for the action in flight")
@@ -310,9 +311,22 @@ class RecedingHorizon:
             out.plan = result
             return out
         if result.status != "found":
+            # The map ends where the camera has looked: goal states exist but the start's patch
+            # of mapped stem is cut off from them (a gap the camera has not filled yet). While
+            # mapped stem lies ahead, climb towards it (the camera then maps what is between)
+            # instead of giving up for good. No goal state at all stays unreachable.
+            ahead = (self._mapped_stem_ahead(p, b, beyond=self._max_step())
+                     if result.goal_count > 0 and result.expansions > 0 else None)
+            if ahead is not None and self._explores < h.explore_max_steps:
+                self._explores += 1
+                out = self._send(now_ns, "UP", self._approach_step(ahead),
+                                 f"explore: {result.reason}; mapped stem {ahead * 1000:.0f} mm ahead")
+                out.plan = result
+                return out
             out = self._stop("unreachable", result.reason, send_stop=False)
             out.plan = result
             return out
+        self._explores = 0
         out = self._send(now_ns, result.primitives[0], float(result.magnitudes[0]),
                          f"{len(result.primitives)} actions to go, {result.planning_ms:.1f} ms")
         self._motion = _plan_motion(result)
@@ -340,9 +354,10 @@ class RecedingHorizon:
         """One UP action's length: the planner's linear step."""
         return self.config.search.delta_l_voxels * self.planner.resolution
 
-    def _mapped_stem_ahead(self, p: np.ndarray, b: np.ndarray) -> float | None:
+    def _mapped_stem_ahead(self, p: np.ndarray, b: np.ndarray, beyond: float = 0.0) -> float | None:
         """Distance along the body heading ``b`` to the first traversable centroid near its axis
-        line, within ``approach_max_m``; None when there is none (or the feature is off)."""
+        line, more than ``beyond`` and within ``approach_max_m``; None when there is none (or the
+        feature is off)."""
         h = self.config.horizon
         points = self.planner.traversable_points()
         if h.approach_max_m <= 0 or points is None or not len(points):
@@ -350,7 +365,7 @@ class RecedingHorizon:
         rel = points - p
         t = rel @ b
         lateral = np.linalg.norm(rel - t[:, None] * b, axis=1)
-        ok = (t > 0) & (t <= h.approach_max_m) & (lateral <= h.approach_radius_m)
+        ok = (t > max(beyond, 0.0)) & (t <= h.approach_max_m) & (lateral <= h.approach_radius_m)
         return float(t[ok].min()) if ok.any() else None
 
     def _wait(self, reason: str) -> Output:

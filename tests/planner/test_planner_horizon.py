@@ -155,3 +155,28 @@ def test_a_start_below_the_mapped_stem_approaches_it_and_a_start_beside_it_stops
             assert [a.primitive for a in again.actions] == ["UP"]
         else:
             assert out.actions == [] and h2.state == "stopped" and "not on the map" in h2.reason
+
+
+def test_a_gap_in_the_mapped_stem_is_explored_by_climbing_towards_the_stem_beyond():
+    """Live, the camera maps the stem ahead in patches: a goal whose states are mapped but cut
+    off from the start by an unmapped band is not given up; the robot climbs towards the mapped
+    stem beyond (and the gap would fill in), for at most ``explore_max_steps`` in a row."""
+    _, trav, obs = gt_map("bench_16mm", RES)
+    keep = (trav[:, 2] < 0.09) | (trav[:, 2] > 0.13)  # a 4 cm band the camera has not seen
+    cfg = PlannerConfig()
+    cfg.horizon.explore_max_steps = 3
+    planner = Planner(cfg)
+    planner.set_map(trav[keep], obs, RES)
+    h = RecedingHorizon(planner, cfg)
+    node = planner.locate([0.0, -0.008, 0.07])
+    h.on_map(0)
+    h.on_pose(0, _pose_of(planner, node, cfg), "ok", 0)
+    out = h.set_goal("gap", StateGoal([0.0, -0.008, 0.16]), 0)
+    assert [a.primitive for a in out.actions] == ["UP"] and "explore" in h.reason, h.reason
+    t = 0
+    for _ in range(3):  # the robot does not move here: after explore_max_steps it is unreachable
+        t += S
+        h.on_action_status(out.actions[0].id, "done", "", t, t) if out.actions else None
+        h.on_map(t + 1)
+        out = h.on_pose(t + 2, _pose_of(planner, node, cfg), "ok", t + 2)
+    assert h.state == "unreachable" and "searched" in h.reason, h.reason
