@@ -205,11 +205,12 @@ class HorizonConfig:
     has not mapped. When the start is off the map but mapped stem lies straight ahead along the
     body's heading within this distance, the robot climbs towards it (UP) instead of stopping.
     0 switches this off (the paper's behaviour: stop)."""
-    explore_max_steps: int = 40
-    """When no plan exists (the goal is not mapped yet, or the start's patch of mapped stem is cut
-    off from the rest) but mapped stem lies ahead beyond one step, climb towards it, at most this
-    many times in a row, so the camera maps what lies beyond; then report ``unreachable``. 0 is
-    the paper's behaviour (no plan: stop)."""
+    explore_max_steps: int = 0
+    """When no plan exists (the start's patch of mapped stem is cut off from the goal states) but
+    mapped stem lies ahead beyond one step, climb towards it, at most this many times in a row,
+    so the camera maps what lies beyond; then report ``unreachable``. Off (0, the paper's
+    behaviour: no plan, stop) by default: in live missions it climbed past point goals whose
+    states were mapped but cut off on the far side."""
     approach_radius_m: float = 0.04
     """Mapped stem counts as "straight ahead" within this distance of the body's axis line (the body
     is pitched back by the ToF setpoint, ~10 deg, which moves the line off the stem as it goes)."""

@@ -263,6 +263,11 @@ class RecedingHorizon:
         result = self.planner.plan(start, self.goal, near_to=p)
         if result.status != "found":
             return Output()  # at the goal (or no plan) once this action ends: decided after it
+        if _OPPOSITE.get(result.primitives[0]) == self._action.primitive:
+            # A reversal planned from a *predicted* pose: the prediction overshot (or the goal is
+            # one step away). Sent ahead, RIGHT then LEFT then RIGHT... is a limit cycle that
+            # never reaches the goal; decided from the measured pose after this action instead.
+            return Output()
         self.last_plan = result
         action = ActionCommand(f"{self._prefix}-{self.goal_id}-{next(self._ids)}", result.primitives[0],
                                float(result.magnitudes[0]), h.action_duration_s, deadline_ns=deadline, ahead=True)
@@ -389,6 +394,9 @@ class RecedingHorizon:
         if state != "executing":
             self.goal = None if state in ("reached", "unreachable", "stopped") else self.goal
         return out
+
+
+_OPPOSITE = {"UP": "DOWN", "DOWN": "UP", "LEFT": "RIGHT", "RIGHT": "LEFT"}
 
 
 def _plan_motion(result: PlanResult) -> np.ndarray | None:

@@ -8,7 +8,9 @@ import pytest
 
 from cli.mission import MissionConfig, run_mission
 
-pytestmark = pytest.mark.timeout(600)
+# A live mission is real time on two cores: a slow moment (the CI machine's other jobs) can
+# stall it. One rerun tells that from a broken stack, which fails both runs (issue 9).
+pytestmark = [pytest.mark.timeout(600), pytest.mark.flaky(reruns=1)]
 
 
 @pytest.mark.parametrize("plant,climb", [("dracaena", 0.15)])

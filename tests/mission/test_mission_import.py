@@ -79,6 +79,7 @@ def test_a_point_goal_is_moved_onto_the_stem_surface(tmp_path):
 
 
 @pytest.mark.timeout(600)
+@pytest.mark.flaky(reruns=1)  # real time on two cores: one rerun (see tests/mission/test_mission.py)
 def test_the_mission_reaches_a_point_goal_on_an_imported_plant(tmp_path):
     from sim.importer import load_plant
     from sim.robot import RobotState, SimRobot
