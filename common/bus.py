@@ -48,7 +48,23 @@ class Bus(Protocol):
 _WAKE = object()  # put into a slot by ``wake``: makes a waiting ``take`` look at its stop event
 
 
-class Slot:
+class _Inbox:
+    """What ``Slot`` and ``Fifo`` share: a queue that ``wake`` interrupts, and the subscriber
+    handle that ``undeclare`` releases."""
+
+    _q: queue.SimpleQueue
+    handle: object
+
+    def wake(self) -> None:
+        self._q.put(_WAKE)
+
+    def undeclare(self) -> None:
+        if self.handle is not None:
+            self.handle.undeclare()  # type: ignore[attr-defined]
+            self.handle = None
+
+
+class Slot(_Inbox):
     """The newest payload of a key: a slot of one, where a new sample replaces an unread one.
 
     The subscriber callback only swaps a reference (it never copies, never decodes, never
@@ -102,16 +118,9 @@ class Slot:
             if (stop is not None and stop.is_set()) or remaining == 0.0:
                 return None
 
-    def wake(self) -> None:
-        self._q.put(_WAKE)
-
-    def undeclare(self) -> None:
-        if self.handle is not None:
-            self.handle.undeclare()  # type: ignore[attr-defined]
-            self.handle = None
 
 
-class Fifo:
+class Fifo(_Inbox):
     """Payloads of a key in arrival order, for one consumer; beyond ``maxsize`` waiting ones a
     new payload is dropped and counted (``dropped``), so a stuck consumer never blocks the
     producer. Like ``Slot`` it holds Zenoh's ``ZBytes`` (as Zenoh's own FIFO channel does) and
@@ -139,13 +148,6 @@ class Fifo:
             return None
         return item if type(item) is bytes else bytes(item)  # type: ignore[call-overload]
 
-    def wake(self) -> None:
-        self._q.put(_WAKE)
-
-    def undeclare(self) -> None:
-        if self.handle is not None:
-            self.handle.undeclare()  # type: ignore[attr-defined]
-            self.handle = None
 
 
 def latest_slot(bus: Bus, key: str) -> Slot:
