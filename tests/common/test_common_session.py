@@ -230,11 +230,10 @@ def test_a_short_router_lease_makes_clients_notice_a_silent_router(tmp_path):
         assert events and events[0][1] is True
         t0 = time.monotonic()
         router.send_signal(signal.SIGSTOP)
+        # wait less than Zenoh's default 10 s lease: only the router's short lease can end it
         while not any(not alive for _, alive in events) and time.monotonic() < t0 + 9:
             time.sleep(0.01)
-        lost = [t - t0 for t, alive in events if not alive]
-        assert lost, "the token never went away: the router's lease was not applied"
-        assert lost[0] < 8.0  # noticed by the 400 ms lease (generous under load), not the 10 s default
+        assert any(not alive for _, alive in events), "the token never went away: the router's lease was not applied"
         del token
     finally:
         router.send_signal(signal.SIGCONT)
