@@ -518,6 +518,9 @@ class Action(Message):
     """An action primitive (``cmd/action``). ``magnitude``: metres (UP/DOWN) or radians (LEFT/RIGHT).
 
     ``deadline_ns`` is the wall time after which the robot must not start it (0 = none).
+    ``radius_m`` (LEFT/RIGHT): the stem's radius at the contact, about which the turn is made.
+    The yaw wheels roll on the bark at a fixed surface speed, so the same turn takes twice as
+    long on a stem twice as thick; 0 = unknown: the bridge's nominal stem (8 mm).
     """
 
     id: str
@@ -525,6 +528,7 @@ class Action(Message):
     magnitude: float = 0.0
     duration_s: float = 0.3
     deadline_ns: int = 0
+    radius_m: float = 0.0
     stamp_ns: int = 0
     source: str = ""
 
@@ -535,16 +539,23 @@ class Action(Message):
             raise ValueError("duration_s must be within 0..60 s")
         if self.magnitude < 0:
             raise ValueError("magnitude must be >= 0 (the primitive gives the direction)")
+        if not (0.0 <= self.radius_m <= 1.0):
+            raise ValueError("radius_m must be within 0..1 m (0: the bridge's nominal stem)")
 
 
 @dataclass
 class ActionStatus(Message):
-    """Lifecycle of an action (``cmd/status``)."""
+    """Lifecycle of an action (``cmd/status``).
+
+    ``duration_s`` (``running``): how long the motion runs as the bridge timed it, which is longer
+    than the action's ``duration_s`` when its magnitude needs more than full effort (0: not given).
+    """
 
     id: str
     state: str = choice(*ACTION_STATES)
     reason: str = ""
     stamp_ns: int = 0
+    duration_s: float = 0.0
 
 
 @dataclass
@@ -633,6 +644,10 @@ class RobotState(Message):
     moving: bool = False
     fault: str = ""
     firmware: str = ""
+    yaw_rate_rad_s: float = 0.0
+    """Turn rate round the stem at full yaw command for the latest motion (the bridge's yaw
+    surface speed over the action's ``radius_m``): what integrates ``yaw`` into an angle.
+    0 = not given (a bridge before this field): the nominal rate."""
 
 
 @dataclass

@@ -34,7 +34,9 @@ class ActionConfig:
     settle_s: float = 1.0          # paper: 1 s stationary for SLAM to settle and replanning
     max_motion_s: float = 2.0      # longer motions are rejected: the planner must split them
     vertical_speed_m_s: float = 0.015  # climbing speed at full command, loaded (sim.robot agrees)
-    yaw_rate_rad_s: float = 1.25   # yaw at full command on a 16 mm stem (10 mm/s at the surface)
+    yaw_rate_rad_s: float = 1.25   # yaw at full command on the nominal 16 mm stem, for actions without radius_m
+    yaw_surface_speed_m_s: float = 0.010  # the yaw wheels' speed on the bark at full command (sim.robot agrees):
+                                          # an action's radius_m makes its turn rate this / radius_m
     default_effort: float = 0.6    # when an action gives no magnitude, only a duration
     min_effort: float = 0.15       # below this the gearmotors stall on static friction
     queue_size: int = 8            # queued actions beyond the running one; more are rejected

@@ -110,6 +110,7 @@ class BridgeCore:
         # actions
         self._queue: collections.deque[_Item] = collections.deque()
         self._current: Optional[_Item] = None
+        self._yaw_rate = cfg.actions.yaw_rate_rad_s  # of the latest turn: robot/state's yaw_rate_rad_s
         self._next_wire_id = 1
         self._accepted_ids: collections.OrderedDict[str, int] = collections.OrderedDict()
         self._settle_until = 0.0
@@ -198,7 +199,8 @@ class BridgeCore:
             motion = None
             if not reason:
                 try:
-                    motion = plan_motion(action.primitive, action.magnitude, action.duration_s, self.cfg.actions)
+                    motion = plan_motion(action.primitive, action.magnitude, action.duration_s, self.cfg.actions,
+                                         getattr(action, "radius_m", 0.0))
                 except MotionRejected as exc:
                     reason = str(exc)
             if reason:
@@ -455,6 +457,8 @@ class BridgeCore:
                     continue
                 item = self._queue.popleft()
                 self._current = item
+                if item.motion.yaw_rate_rad_s > 0:
+                    self._yaw_rate = item.motion.yaw_rate_rad_s
             try:
                 moved = self._run(item)
             except Exception:  # a bug here must not leave the robot without status
@@ -528,7 +532,7 @@ class BridgeCore:
     def _running(self, item: _Item) -> None:
         if not item.running_published:
             item.running_published = True
-            self._status(item.action.id, "running", "")
+            self._status(item.action.id, "running", "", item.motion.duration_ms / 1000.0)
 
     def _await_end(self, item: _Item, epoch: int) -> str:
         """Wait for the Nano's DONE/FAILED of ``item``. Returns 'end', 'resend' or 'again'."""
@@ -606,9 +610,10 @@ class BridgeCore:
         return "done" if state == P.ActionState.DONE else "failed"
 
     # ----------------------------------------------------------------------------- outputs
-    def _status(self, action_id: str, state: str, reason: str) -> None:
+    def _status(self, action_id: str, state: str, reason: str, duration_s: float = 0.0) -> None:
         try:
-            self.out.status(ActionStatus(id=action_id, state=state, reason=reason, stamp_ns=self.clock_ns()))
+            self.out.status(ActionStatus(id=action_id, state=state, reason=reason, stamp_ns=self.clock_ns(),
+                                         duration_s=duration_s))
         except Exception:
             log.exception("publishing cmd/status failed")
 
@@ -635,7 +640,7 @@ class BridgeCore:
                 pid_output=s.pid_out / 255.0, action_id=current.action.id if current else "",
                 # moving = travelling along or around the stem; the PID's pitch corrections run
                 # all the time and do not count (they are what holds the robot on the stem)
-                moving=abs(v) > 0.02 or abs(y) > 0.02, fault=fault or ("watchdog" if s.mode == P.Mode.WATCHDOG else ""),
+                moving=abs(v) > 0.02 or abs(y) > 0.02, yaw_rate_rad_s=self._yaw_rate, fault=fault or ("watchdog" if s.mode == P.Mode.WATCHDOG else ""),
                 firmware=f"{hello.fw_major}.{hello.fw_minor} boot {hello.boot_id:08x}" if hello else "")
         try:
             self.out.state(msg)

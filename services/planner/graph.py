@@ -33,6 +33,7 @@ from services.planner.config import SearchConfig
 from services.planner.manifold import Manifold
 
 PRIMITIVES = ("UP", "DOWN", "LEFT", "RIGHT")
+RADIUS_MIN_M, RADIUS_MAX_M = 0.002, 0.05  # a turn's stem radius is clipped to these (noisy normals)
 _TIE = 0.25  # |dot| below this (> ~75 deg) is a tie for the paper's sign test
 
 
@@ -154,3 +155,13 @@ class StateGraph:
         """The robot action's magnitude for ``primitive`` from ``node``: metres or radians."""
         i = node >> 2
         return float(self.magnitude[i, self.node_dirs[node, primitive]])
+
+    def radius_of(self, node: int, primitive: int) -> float:
+        """LEFT/RIGHT: the stem radius the turn is made about (the step's length over its turn),
+        so that the bridge drives the yaw wheels exactly the step's length along the bark and
+        the robot lands on the successor whatever the stem's thickness; 0 for UP/DOWN."""
+        if primitive < 2:
+            return 0.0
+        i, d = node >> 2, self.node_dirs[node, primitive]
+        turn = float(self.magnitude[i, d])
+        return float(np.clip(self.cost[i, d] / max(turn, 1e-9), RADIUS_MIN_M, RADIUS_MAX_M))

@@ -64,6 +64,7 @@ class ActionCommand:
     duration_s: float
     deadline_ns: int = 0
     ahead: bool = False  # sent ahead, to start when the running action ends
+    radius_m: float = 0.0  # LEFT/RIGHT: the stem radius the turn is about (Action.radius_m)
 
 
 @dataclass
@@ -154,7 +155,8 @@ class RecedingHorizon:
             return self._plan_ahead(int(stamp_ns), now_ns)
         return Output()
 
-    def on_action_status(self, action_id: str, state: str, reason: str, stamp_ns: int, now_ns: int) -> Output:
+    def on_action_status(self, action_id: str, state: str, reason: str, stamp_ns: int, now_ns: int,
+                         duration_s: float = 0.0) -> Output:
         """``cmd/status`` for an action; statuses of other actions are ignored."""
         if self._next is not None and action_id == self._next.id:
             if state in ("failed", "rejected"):  # never started (queue full, deadline): the step
@@ -168,6 +170,8 @@ class RecedingHorizon:
             return Output()
         if state == "running":
             self._run_ns = int(stamp_ns) if stamp_ns else now_ns
+            if duration_s > 0:  # the bridge stretched a motion that needs more than full effort
+                self._action.duration_s = float(duration_s)
             return Output()
         if state in ("failed", "rejected"):
             if self._action.ahead and "deadline" in reason and self._next is None:
@@ -270,7 +274,8 @@ class RecedingHorizon:
             return Output()
         self.last_plan = result
         action = ActionCommand(f"{self._prefix}-{self.goal_id}-{next(self._ids)}", result.primitives[0],
-                               float(result.magnitudes[0]), h.action_duration_s, deadline_ns=deadline, ahead=True)
+                               float(result.magnitudes[0]), h.action_duration_s, deadline_ns=deadline, ahead=True,
+                               radius_m=_radius(result))
         out = self._queue_ahead(action, _plan_motion(result), now_ns,
                                 f"{len(result.primitives)} actions to go, {result.planning_ms:.1f} ms")
         out.plan = result
@@ -333,14 +338,14 @@ class RecedingHorizon:
             return out
         self._explores = 0
         out = self._send(now_ns, result.primitives[0], float(result.magnitudes[0]),
-                         f"{len(result.primitives)} actions to go, {result.planning_ms:.1f} ms")
+                         f"{len(result.primitives)} actions to go, {result.planning_ms:.1f} ms", _radius(result))
         self._motion = _plan_motion(result)
         out.plan = result
         return out
 
-    def _send(self, now_ns: int, primitive: str, magnitude: float, why: str) -> Output:
+    def _send(self, now_ns: int, primitive: str, magnitude: float, why: str, radius_m: float = 0.0) -> Output:
         action = ActionCommand(f"{self._prefix}-{self.goal_id}-{next(self._ids)}", primitive, magnitude,
-                               self.config.horizon.action_duration_s)
+                               self.config.horizon.action_duration_s, radius_m=radius_m)
         self._action, self._sent_ns, self._done_ns = action, now_ns, None
         self._motion, self._run_ns, self._no_ahead = None, None, False
         self.step += 1
@@ -406,6 +411,10 @@ def _plan_motion(result: PlanResult) -> np.ndarray | None:
     S0 = state_transform(result.points[0], result.normals[0], result.headings[0])
     S1 = state_transform(result.points[1], result.normals[1], result.headings[1])
     return np.linalg.inv(S0) @ S1
+
+
+def _radius(result: PlanResult) -> float:
+    return float(result.radii[0]) if result.radii else 0.0
 
 
 def _straight_motion(action: ActionCommand) -> np.ndarray | None:

@@ -138,7 +138,7 @@ class PlannerNode:
     def _on_status(self, status: ActionStatus) -> None:
         with self._lock:
             self._publish(self.horizon.on_action_status(status.id, status.state, status.reason,
-                                                        status.stamp_ns, now_ns()))
+                                                        status.stamp_ns, now_ns(), status.duration_s))
 
     def _pose_loop(self) -> None:
         touched = 0.0
@@ -207,6 +207,7 @@ class PlannerNode:
         for a in out.actions:
             self.actions.put(Action(id=a.id, primitive=a.primitive, magnitude=float(a.magnitude),
                                     duration_s=float(a.duration_s), deadline_ns=int(a.deadline_ns),
+                                    radius_m=float(a.radius_m),
                                     stamp_ns=stamp, source="planner"))
         if out.plan is not None:
             r = out.plan

@@ -34,6 +34,7 @@ class PlanResult:
     headings: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
     primitives: list[str] = field(default_factory=list)
     magnitudes: list[float] = field(default_factory=list)
+    radii: list[float] = field(default_factory=list)  # per action: LEFT/RIGHT stem radius (m), else 0
     expansions: int = 0
     planning_ms: float = 0.0
     goal_count: int = 0
@@ -190,10 +191,11 @@ class Planner:
                               goal_count=len(goals), goals=goals)
         states = [graph.state(v) for v in res.nodes]
         mags = [graph.magnitude_of(u, a) for u, a in zip(res.nodes[:-1], res.primitives)]
+        radii = [graph.radius_of(u, a) for u, a in zip(res.nodes[:-1], res.primitives)]
         return PlanResult("found" if res.primitives else "at_goal", nodes=res.nodes,
                           points=np.array([s_[0] for s_ in states]), normals=np.array([s_[1] for s_ in states]),
                           headings=np.array([s_[2] for s_ in states]),
-                          primitives=[PRIMITIVES[a] for a in res.primitives], magnitudes=mags,
+                          primitives=[PRIMITIVES[a] for a in res.primitives], magnitudes=mags, radii=radii,
                           expansions=res.expansions, planning_ms=ms, goal_count=len(goals), goals=goals,
                           engine=res.engine)
 

@@ -49,7 +49,13 @@ class RegistrationConfig:
 
     method: str = "point_to_plane"
     """'point_to_plane' (residual along the model normal) or 'gicp' (plane-to-plane, Mahalanobis)."""
-    max_iterations: int = 15
+    max_iterations: int = 30
+    """Gauss-Newton iterations at most (it stops earlier once a step is below the converge_*
+    thresholds, so easy frames cost the same). A live mission on two cores processes only every
+    second or third frame, and a turn round the stem at full speed is then 0.15-0.25 rad between
+    processed frames: 15 iterations stopped short of the minimum there and the error grew turn
+    by turn (a recorded dracaena mission replayed through the frames the live SLAM had
+    processed: ATE 8.0 mm at 15, 0.65 mm at 30; every frame: 0.47 / 0.41 mm, 33 ms / frame)."""
     max_correspondence_m: float = 0.012
     """Correspondences farther than this are rejected. At 30 frames/s the robot moves < 1 mm per
     frame, so the prediction is rarely more than a few mm off; 12 mm is three source voxels."""
@@ -133,6 +139,14 @@ class LoopConfig:
     """... and loop edges, tighter: registered against an overlapping keyframe, not chained."""
     loop_sigma_rotation_rad: float = 0.005
     optimiser_iterations: int = 10
+    publish_min_correction_m: float = 0.001
+    publish_min_correction_rad: float = 0.0035
+    """A closed loop is published (``slam/trajectory``, a new epoch) only when it moved some
+    keyframe at least this far (or turned it 0.2 deg) from the pose its consumers last got.
+    Every published trajectory makes the mapper re-integrate its stored observations (seconds
+    on two cores, no map deltas meanwhile); a robot that turns in place closes a "loop" with
+    each new keyframe, each correcting by a fraction of a millimetre. Smaller corrections stay
+    in the keyframes and go out with the next one that counts."""
 
 
 @dataclass(frozen=True)
@@ -257,6 +271,8 @@ def validate(cfg: SlamConfig) -> None:
         raise ConfigError(f"registration.method must be 'point_to_plane' or 'gicp', got {r.method!r}")
     if r.max_iterations < 1 or r.max_correspondence_m <= 0 or r.kernel_m <= 0 or r.point_sigma_m <= 0:
         raise ConfigError("registration needs max_iterations >= 1 and positive lengths")
+    if cfg.loop.publish_min_correction_m < 0 or cfg.loop.publish_min_correction_rad < 0:
+        raise ConfigError("loop.publish_min_correction_m and loop.publish_min_correction_rad must be >= 0")
     if cfg.keyframes.local_map_keyframes < 1:
         raise ConfigError("keyframes.local_map_keyframes must be >= 1")
     if not cfg.relocalisation.max_correspondence_m:

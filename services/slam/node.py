@@ -28,6 +28,7 @@ from common.messages import Frame, Pose, RobotState, Trajectory
 from common.runtime import Service
 from services.slam.backend import FrameError, PoseEstimate, SlamBackend, TrajectoryUpdate, make_backend
 from services.slam.config import SlamConfig
+from services.slam.geometry import pose_distance
 from services.slam.odometry import CommandOdometry
 
 INPUTS = {"camera/rgbd": "Frame: depth (uint16) + intrinsics + depth scale; newest only",
@@ -46,6 +47,7 @@ class NodeStats:
     lost: int = 0
     relocalised: int = 0
     loop_closures: int = 0
+    loops_unpublished: int = 0          # closed, but every correction below loop.publish_min_correction_*
     process_ms: list[float] = field(default_factory=list)
 
     def as_dict(self) -> dict:
@@ -53,6 +55,7 @@ class NodeStats:
         return {"processed": self.processed, "bad_frames": self.bad_frames, "errors": self.errors,
                 "lost": self.lost,
                 "relocalised": self.relocalised, "loop_closures": self.loop_closures,
+                "loops_unpublished": self.loops_unpublished,
                 "process_ms_mean": round(float(np.mean(recent)), 2) if recent else 0.0}
 
 
@@ -76,7 +79,8 @@ class SlamNode:
         if config.odometry.enabled and getattr(self.backend, "name", "") == "fast":
             self.odometry = CommandOdometry(config.odometry)
             odo = self.odometry
-            service.ordered("robot/state", RobotState, lambda m: odo.add(m.stamp_ns, m.vertical, m.yaw))
+            service.ordered("robot/state", RobotState, lambda m: odo.add(m.stamp_ns, m.vertical, m.yaw,
+                                                                             m.yaw_rate_rad_s))
         self.pose_out = service.output("slam/pose", "stream")
         self.trajectory_out = service.output("slam/trajectory", "state")
         self.epoch = 0
@@ -84,6 +88,7 @@ class SlamNode:
         self._saved_t = 0.0
         self._map_saved = False
         self._last_state = "ok"
+        self._told: dict[int, np.ndarray] = {}  # keyframe seq -> the pose consumers last got for it
         service.extra_stats = lambda: {"slam": {**self.stats.as_dict(), "backend": self.backend.name,
                                                 "keyframes": len(self.backend.keyframes()),
                                                 "epoch": self.epoch}}
@@ -126,11 +131,22 @@ class SlamNode:
                                        getattr(frame, "seq", None))
             return None
         latency_ms = (time.perf_counter() - t0) * 1e3
+        if est.keyframe:  # this frame's pose goes out below: consumers will know it
+            self._told[est.seq] = np.array(est.T_world_camera, float)
         update = self.backend.trajectory_updates()
         if update is not None:
-            self.epoch += 1
             self.stats.loop_closures += 1
-            self.trajectory_out.put(self._trajectory(update))
+            moved_m, moved_rad = self._correction(update)
+            loop = self.config.loop
+            if moved_m >= loop.publish_min_correction_m or moved_rad >= loop.publish_min_correction_rad:
+                self.epoch += 1
+                self.trajectory_out.put(self._trajectory(update))
+                self._told.update((k.seq, k.T_world_camera.copy()) for k in update.keyframes)
+                self.service.log.info("loop closed at frame %s: %d keyframes corrected (up to %.1f mm, %.2f deg), "
+                                      "epoch %d", est.seq, len(update.keyframes), moved_m * 1e3,
+                                      np.degrees(moved_rad), self.epoch)
+            else:
+                self.stats.loops_unpublished += 1
         self.stats.processed += 1
         self.stats.process_ms.append(latency_ms)
         del self.stats.process_ms[:-1000]
@@ -152,6 +168,20 @@ class SlamNode:
                 self._map_saved = True
                 save_resume_map(self.config.resume_file, local())
         return est
+
+    def _correction(self, update: TrajectoryUpdate) -> tuple[float, float]:
+        """Largest move of a keyframe from the pose consumers last got for it (its ``slam/pose``
+        or the last published trajectory); a keyframe they never got counts as moved."""
+        worst_m = worst_rad = 0.0
+        for k in update.keyframes:
+            if k.seq < 0:  # the resumed map's anchor: no frame of it was ever published
+                continue
+            told = self._told.get(k.seq)
+            if told is None:
+                return float("inf"), float("inf")
+            dt, dr = pose_distance(told, k.T_world_camera)
+            worst_m, worst_rad = max(worst_m, dt), max(worst_rad, dr)
+        return worst_m, worst_rad
 
     def _trajectory(self, update: TrajectoryUpdate) -> Trajectory:
         kfs = update.keyframes

@@ -36,7 +36,9 @@ class OdometryConfig:
     vertical_speed_m_s: float = 0.015
     """Climbing speed at full command (the bridge's ``actions.vertical_speed_m_s``)."""
     yaw_rate_rad_s: float = 1.25
-    """Turn rate round the stem at full command (the bridge's ``actions.yaw_rate_rad_s``)."""
+    """Turn rate round the stem at full command when ``robot/state`` gives none (the bridge's
+    nominal ``actions.yaw_rate_rad_s``). The bridge times each turn for the stem radius the
+    planner measured and reports that rate (``RobotState.yaw_rate_rad_s``): used when present."""
     stem_radius_m: float = 0.008
     """Distance from the contact point to the stem axis: only the centre of the turn. The turn
     angle is what the geometry cannot see; a wrong centre is a sideways shift it does see."""
@@ -75,7 +77,7 @@ class OdometryConfig:
 
 
 class CommandOdometry:
-    """Holds recent ``(stamp_ns, vertical, yaw)`` samples; integrates them sample-and-hold."""
+    """Holds recent ``(stamp_ns, vertical, turn rate)`` samples; integrates them sample-and-hold."""
 
     def __init__(self, config: OdometryConfig | None = None, keep: int = 2000) -> None:
         self.config = config or OdometryConfig()
@@ -84,12 +86,16 @@ class CommandOdometry:
         self._keep = keep
         self._lock = threading.Condition()  # samples arrive in the bus's thread, frames in the worker
 
-    def add(self, stamp_ns: int, vertical: float, yaw: float) -> None:
+    def add(self, stamp_ns: int, vertical: float, yaw: float, yaw_rate_rad_s: float = 0.0) -> None:
+        """One ``robot/state`` sample. ``yaw_rate_rad_s``: the turn rate at full command the bridge
+        timed the latest turn with (the stem's radius, ``RobotState.yaw_rate_rad_s``); 0 or not
+        finite: ``config.yaw_rate_rad_s``."""
+        rate = float(yaw_rate_rad_s) if np.isfinite(yaw_rate_rad_s) and yaw_rate_rad_s > 0 else self.config.yaw_rate_rad_s
         with self._lock:
             if self._t and stamp_ns <= self._t[-1]:
                 return  # out of order or repeated: the ordered input should not do this
             self._t.append(int(stamp_ns))
-            self._v.append((float(np.clip(vertical, -1, 1)), float(np.clip(yaw, -1, 1))))
+            self._v.append((float(np.clip(vertical, -1, 1)), float(np.clip(yaw, -1, 1)) * rate))
             if len(self._t) > self._keep:
                 del self._t[: -self._keep]
                 del self._v[: -self._keep]
@@ -125,7 +131,7 @@ class CommandOdometry:
             dt = (end - t) * 1e-9
             v, y = self._v[i]
             s += v * self.config.vertical_speed_m_s * dt
-            a += y * self.config.yaw_rate_rad_s * dt
+            a += y * dt
             t = end
             i += 1
             if i >= len(self._t):
@@ -134,7 +140,7 @@ class CommandOdometry:
                     v, y = self._v[i]
                     dt = (t1_ns - t) * 1e-9
                     s += v * self.config.vertical_speed_m_s * dt
-                    a += y * self.config.yaw_rate_rad_s * dt
+                    a += y * dt
                 break
         return s, a
 

@@ -13,6 +13,7 @@ Outputs: ``map/delta`` (reliable, one per fusion, the first of each epoch ``full
 from __future__ import annotations
 
 import threading
+import time
 from collections import deque
 from typing import Callable
 
@@ -55,7 +56,13 @@ class MapperNode:
         service.ordered("semantics/labels", Labels, lambda m: self._accept(self.mapper.accept_labels, m))
         service.ordered("slam/trajectory", Trajectory, self._on_trajectory)
         service.queryable("map/snapshot", self.snapshot)
-        service.extra_stats = lambda: {"mapper": {**self.mapper.info(), "dropped_observations": self.dropped}}
+        service.extra_stats = self._stats
+
+    def _stats(self) -> dict:
+        # the stats thread reads the tree while the fusion worker grows it: under the same lock
+        with self.lock:
+            info = self.mapper.info()
+        return {"mapper": {**info, "dropped_observations": self.dropped}}
 
     def _accept(self, accept: Callable, msg) -> None:
         with self.lock:
@@ -68,6 +75,8 @@ class MapperNode:
 
     def _push(self, job: tuple) -> None:
         with self._wake:
+            if job[0] == "trajectory":  # absolute poses: a newer trajectory supersedes a waiting one
+                self.jobs = deque(j for j in self.jobs if j[0] != "trajectory")
             if job[0] == "fuse" and sum(j[0] == "fuse" for j in self.jobs) >= QUEUE:
                 for i, j in enumerate(self.jobs):
                     if j[0] == "fuse":
@@ -85,8 +94,13 @@ class MapperNode:
             if not self.jobs:
                 return False
             kind, payload = self.jobs.popleft()
+        t0 = time.perf_counter()
         with self.lock:
             deltas = self.mapper.fuse_ready([payload]) if kind == "fuse" else self.mapper.on_trajectory(payload)
+        if kind == "trajectory":  # seconds of work during which no delta goes out: worth a line
+            self.service.log.info("re-integrated %d stored observations under %d corrected keyframes in %.2f s "
+                                  "(epoch %d)", len(self.mapper.store), len(payload.seqs),
+                                  time.perf_counter() - t0, self.mapper.epoch)
         for d in deltas:
             self.delta_out.put(d)
         return True
