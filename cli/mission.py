@@ -60,6 +60,7 @@ class MissionConfig:
     step_voxels: float = 2.5              # planner step (UP/DOWN and LEFT/RIGHT) in map voxels
     camera_rate_hz: float = 10.0          # the D405 gives 30; 10 keeps the whole stack (rendering
                                           # included) inside two cores with room to spare
+    segment_rate_hz: float = 2.0          # segmenter labels per second at most (see mission_args)
     restart: bool = True                  # restart a service process that dies
     max_resumes: int = 20
     unmapped_retries: int = 5             # re-sends after "unreachable" because the goal is not mapped yet
@@ -219,6 +220,11 @@ def mission_services(cfg: MissionConfig, mission, T0: np.ndarray) -> list[Servic
                    "--set", f"sim.start_s={mission.start_s}", "--set", f"sim.start_angle={mission.start_angle}",
                    "--set", f"pid.setpoint_m={mission.d_tof_m}", "--set", f"actions.settle_s={cfg.settle_s}",
                    "--set", f"camera.rate_hz={cfg.camera_rate_hz}", *meshes],
+        # The geometric segmenter takes ~0.3 s a frame; left at its 5 Hz cap it labels without a
+        # pause and holds a whole core, and SLAM, starved, processed a third of the frames: the
+        # turns between them outgrew its registration. The mapper fuses at ~1 Hz (the paper's
+        # rate) whatever the segmenter does beyond that.
+        "segmenter": ["--set", f"max_rate_hz={cfg.segment_rate_hz}"],
         "slam": ["--set", "initial_pose=" + json.dumps([float(v) for v in T0.ravel()]),
                  "--set", f"resume_file={os.path.abspath(os.path.join(cfg.out_dir, 'slam-resume.json'))}"],
         # A live map is sparser than the ground-truth maps the planner's defaults were tuned on:

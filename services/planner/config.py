@@ -211,6 +211,10 @@ class HorizonConfig:
     so the camera maps what lies beyond; then report ``unreachable``. Off (0, the paper's
     behaviour: no plan, stop) by default: in live missions it climbed past point goals whose
     states were mapped but cut off on the far side."""
+    approach_on_map_m: float = 0.01
+    """... and it goes on until the contact point is this close to mapped stem (a hysteresis
+    below ``search.max_start_offset``, where planning starts), so that the plan's first step
+    does not leave the map again at once."""
     approach_radius_m: float = 0.04
     """Mapped stem counts as "straight ahead" within this distance of the body's axis line (the body
     is pitched back by the ToF setpoint, ~10 deg, which moves the line off the stem as it goes)."""
@@ -229,6 +233,8 @@ class HorizonConfig:
     def validate(self) -> None:
         if self.explore_max_steps < 0:
             raise ConfigError("horizon.explore_max_steps must be >= 0")
+        if self.approach_on_map_m < 0:
+            raise ConfigError("horizon.approach_on_map_m must be >= 0")
         if self.approach_max_m < 0 or self.approach_radius_m <= 0:
             raise ConfigError("horizon.approach_max_m must be >= 0 and horizon.approach_radius_m > 0")
         if self.ahead_s < 0 or self.ahead_deadline_s <= 0:

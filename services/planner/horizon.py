@@ -257,6 +257,9 @@ class RecedingHorizon:
         deadline = end_ns + int(h.ahead_deadline_s * 1e9)
         try:
             start = self.planner.locate(p, n, b)
+            ahead = self._still_approaching(p, b)
+            if ahead is not None:
+                raise PlannerInputError("approaching")
         except PlannerInputError:
             ahead = self._mapped_stem_ahead(p, b)
             if ahead is None:
@@ -313,6 +316,9 @@ class RecedingHorizon:
             if ahead is None:
                 return self._stop("stopped", f"start not on the map: {exc}", send_stop=False)
             return self._send(now_ns, "UP", self._approach_step(ahead), f"approach: mapped stem {ahead * 1000:.0f} mm ahead")
+        ahead = self._still_approaching(p, b)
+        if ahead is not None:
+            return self._send(now_ns, "UP", self._approach_step(ahead), f"approach: mapped stem {ahead * 1000:.0f} mm ahead")
         result = self.planner.plan(start, self.goal, near_to=p)
         self.last_plan = result
         self._done_ns = None
@@ -352,6 +358,16 @@ class RecedingHorizon:
         out = self._set("executing", f"step {self.step}: {primitive} {magnitude:.4f} ({why})")
         out.actions.append(action)
         return out
+
+    def _still_approaching(self, p: np.ndarray, b: np.ndarray) -> float | None:
+        """Hysteresis of the approach: a start only just inside ``search.max_start_offset`` of
+        mapped stem, with mapped stem straight ahead, goes on climbing towards it; planned from
+        there, a first step DOWN took it off the map again and the approach back UP (a DOWN/UP
+        limit cycle). Returns the distance to the mapped stem ahead, or None to plan."""
+        h = self.config.horizon
+        if h.approach_max_m <= 0 or self.planner.start_offset(p) <= h.approach_on_map_m:
+            return None
+        return self._mapped_stem_ahead(p, b)
 
     def _approach_step(self, ahead: float) -> float:
         """UP towards mapped stem ``ahead`` m away: one step, not less than half of one (a

@@ -122,6 +122,12 @@ class Planner:
         return self.graph
 
     # -- states -------------------------------------------------------------------------------
+    def start_offset(self, position) -> float:
+        """Distance [m] from ``position`` to the nearest traversable centroid (inf: no map)."""
+        if self.graph is None or len(self.graph) == 0:
+            return float("inf")
+        return float(self.graph.manifold.tree.query(np.asarray(position, dtype=float).reshape(3))[0])
+
     def locate(self, position, normal=None, heading=None) -> int:
         """The start node for a robot at ``position`` (nearest traversable centroid) whose normal
         and heading, when known, pick the sign bits (default: canonical n outwards, b distal)."""
