@@ -33,7 +33,7 @@ from services.planner.config import SearchConfig
 from services.planner.manifold import Manifold
 
 PRIMITIVES = ("UP", "DOWN", "LEFT", "RIGHT")
-RADIUS_MIN_M, RADIUS_MAX_M = 0.002, 0.05  # a turn's stem radius is clipped to these (noisy normals)
+RADIUS_MIN_M, RADIUS_MAX_M = 0.0035, 0.05  # a turn's stem radius: the thinnest stem climbed (7 mm) .. a trunk
 _TIE = 0.25  # |dot| below this (> ~75 deg) is a tie for the paper's sign test
 
 
@@ -100,7 +100,20 @@ class StateGraph:
         turn = np.arccos(np.clip(np.abs(dn), -1.0, 1.0))
         # where the normals did not turn measurably (noise, a flat patch) the yaw is the arc over
         # the radius of the widest stem the robot climbs, so an action never has magnitude 0
-        turn = np.where(turn > 0.01, turn, cost / cfg.yaw_radius_fallback)
+        # The stem radius a turn is made about, from the normals' rotation over each step: one
+        # edge's rotation is noise-dominated on a sparse live map (up to 90 deg for a 7.5 mm
+        # step), so the radius is the median over the node's LEFT/RIGHT steps and then over its
+        # 16 nearest nodes. Where the normals did not turn measurably (< 0.01 rad: noise, a flat
+        # patch) a step counts at the radius of the widest stem the robot climbs. The yaw's
+        # magnitude is the step over that radius: never 0, never a 90-degree spike, and the
+        # angle SLAM's command odometry expects for the arc the bridge drives (docs/planner.md).
+        edge_r = np.where(turn > 0.01, cost / np.maximum(turn, 1e-9), cfg.yaw_radius_fallback)
+        node_r = np.median(edge_r[:, 2:], axis=1) if num else np.zeros(0)
+        if num > 1:
+            _, near = manifold.tree.query(p, k=min(16, num))
+            node_r = np.median(node_r[near], axis=1)
+        self.radius = np.clip(node_r, RADIUS_MIN_M, RADIUS_MAX_M)
+        turn = cost / np.maximum(self.radius[:, None], 1e-9) if num else turn
         self.magnitude = np.where(np.arange(4) < 2, along, turn)
         self._tabulate()
 
@@ -157,11 +170,9 @@ class StateGraph:
         return float(self.magnitude[i, self.node_dirs[node, primitive]])
 
     def radius_of(self, node: int, primitive: int) -> float:
-        """LEFT/RIGHT: the stem radius the turn is made about (the step's length over its turn),
-        so that the bridge drives the yaw wheels exactly the step's length along the bark and
-        the robot lands on the successor whatever the stem's thickness; 0 for UP/DOWN."""
+        """LEFT/RIGHT: the stem radius the turn is made about (the magnitude is the step's length
+        over it), so that the bridge drives the yaw wheels exactly the step's length along the
+        bark and the robot lands on the successor whatever the stem's thickness; 0 for UP/DOWN."""
         if primitive < 2:
             return 0.0
-        i, d = node >> 2, self.node_dirs[node, primitive]
-        turn = float(self.magnitude[i, d])
-        return float(np.clip(self.cost[i, d] / max(turn, 1e-9), RADIUS_MIN_M, RADIUS_MAX_M))
+        return float(self.radius[node >> 2])

@@ -57,3 +57,21 @@ def test_config_validation_names_the_problem():
     cfg = load_config(BridgeConfig, overrides={"mode": "sim", "camera.source": "sim", "serial.port": "loop://"},
                       env={"STEMBOT_BRIDGE_ACTIONS__SETTLE_S": "0.2"}, env_prefix="STEMBOT_BRIDGE_")
     assert cfg.actions.settle_s == 0.2 and cfg.serial.port == "loop://"
+
+
+def test_a_turn_is_timed_for_the_stem_radius_it_is_made_on():
+    from services.bridge.config import ActionConfig
+    from services.bridge.motion import plan_motion
+    cfg = ActionConfig()
+    nominal = plan_motion("LEFT", 0.3, 0.5, cfg)
+    thin = plan_motion("LEFT", 0.3, 0.5, cfg, radius_m=0.008)
+    thick = plan_motion("LEFT", 0.3, 0.5, cfg, radius_m=0.016)
+    # the wheels roll on the bark at yaw_surface_speed_m_s: the same angle on a stem twice as
+    # thick is twice the travel (effort x duration), at half the turn rate
+    work = lambda m: m.effort_permille * m.duration_ms
+    assert work(thin) == pytest.approx(work(nominal), rel=0.01)   # 8 mm is the nominal stem
+    assert work(thick) == pytest.approx(2 * work(thin), rel=0.01)
+    assert thick.yaw_rate_rad_s == pytest.approx(cfg.yaw_surface_speed_m_s / 0.016)
+    assert plan_motion("UP", 0.005, 0.5, cfg, radius_m=0.016).yaw_rate_rad_s == 0.0
+    with pytest.raises(MotionRejected):
+        plan_motion("LEFT", 0.3, 0.5, cfg, radius_m=float("nan"))

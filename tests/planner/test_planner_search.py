@@ -119,3 +119,25 @@ def test_weighted_astar_expands_less():
         res[w] = planner.plan(planner.locate([0.0165, 0.0, 0.05]), StateGoal([-0.0165, 0.0, 0.45]))
         assert res[w].status == "found"
     assert res[2.0].expansions < res[1.0].expansions
+
+
+@pytest.mark.parametrize("plant,radius", [("bench_16mm", 0.008), ("bench_20mm", 0.010)])
+def test_turns_carry_the_stem_radius_and_a_steady_angle(plant, radius):
+    """A LEFT/RIGHT action's radius is the stem's (the bridge times the turn with it, so the yaw
+    wheels drive the step's length along the bark), and its angle is the step over that radius:
+    no edge's normal noise becomes a 90-degree turn."""
+    _, trav, obs = gt_map(plant, RES)
+    planner = Planner()
+    planner.set_map(trav, obs, RES)
+    g = planner.graph
+    mid = np.flatnonzero((trav[:, 2] > 0.08) & (trav[:, 2] < 0.25))  # away from the ends
+    r = g.radius[mid]
+    assert abs(np.median(r) - radius) < 0.25 * radius, np.median(r)
+    node = 4 * int(mid[len(mid) // 2])
+    for prim in (2, 3):  # LEFT, RIGHT
+        i, d = node >> 2, g.node_dirs[node, prim]
+        assert g.radius_of(node, prim) == pytest.approx(g.radius[i])
+        assert g.magnitude_of(node, prim) == pytest.approx(g.cost[i, d] / g.radius[i])
+    turns = g.magnitude[mid][:, 2:]
+    assert turns.max() < np.radians(60)
+    assert g.radius_of(node, 0) == 0.0  # UP

@@ -95,3 +95,13 @@ def test_a_frame_waits_for_the_motor_state_that_covers_it():
     assert turn > 0.1
     # a stream that stopped long ago is not waited for
     assert odo.wait_cover(5_000_000_000, 5.0) is False
+
+
+def test_the_turn_rate_the_bridge_reports_integrates_the_yaw():
+    o = CommandOdometry()
+    o.add(0, 0.0, 1.0, 0.5)        # the bridge timed this turn at 0.5 rad/s (a thick stem)
+    o.add(1_000_000_000, 0.0, 0.0)  # stopped; no rate given: the nominal (irrelevant at yaw 0)
+    assert o.integrate(0, 1_000_000_000)[1] == pytest.approx(0.5)
+    o2 = CommandOdometry()
+    o2.add(0, 0.0, 1.0)             # no rate (an older bridge): the configured nominal
+    assert o2.integrate(0, 1_000_000_000)[1] == pytest.approx(1.25)
