@@ -5,7 +5,10 @@ A stereo camera measures disparity ``d = f B / z``; a sub-pixel disparity error 
 resolution (through ``f``). The minimum range is set by the disparity search window: ``z_min =
 f B / d_max``, so lower resolutions see closer (Intel's "min-Z" per resolution). At depth edges
 the stereo matcher mixes foreground and background: some edge pixels are dropped, some get a
-depth between both ("flying pixels").
+depth between both ("flying pixels"). A mixed depth needs both disparities matched, so where the
+far side of the step is beyond the range (or is nothing) the edge pixel keeps its own depth
+instead: a mixed point there would sit in free air that no later valid ray crosses (the rays
+behind it end out of range, without depth) and stay in the map as a stray voxel.
 """
 
 from __future__ import annotations
@@ -68,7 +71,9 @@ def degrade(z: np.ndarray, cos_incidence: np.ndarray, fx: float, cfg: DepthNoise
     # length) depth changes fast but linearly, so max + min - 2 z stays small there.
     edge = (np.abs(zmax + zmin - 2 * zf) > cfg.edge_rel * zmin) | ((zmax - zmin) > 4 * cfg.edge_rel * zmin)
     out = zf + (zf * zf) * k_sigma * (a_white * white + a_low * low)
-    fly = edge & (u < cfg.flying_prob)
+    # A mixed pixel needs both disparities matched: where the far side of the step is beyond
+    # the range (or nothing at all), only the pixel's own surface matches and it keeps its depth.
+    fly = edge & (u < cfg.flying_prob) & (zmax <= zhi)
     out = np.where(fly, zmin + mix * (zmax - zmin), out)
     drop = edge & (u >= cfg.flying_prob) & (u < cfg.flying_prob + cfg.edge_dropout_prob)
     drop |= drop_u < cfg.dropout_prob

@@ -156,8 +156,9 @@ if HAVE_NUMBA:
                 edge = abs(mx + mn - 2 * z) > edge_rel * mn or (mx - mn) > 4 * edge_rel * mn
                 val = z + z * z * k_sigma * (a_white * white[i, j] + a_low * low[i, j])
                 uu = u[i, j]
-                if edge and uu < p_fly:
-                    val = mn + mix[i, j] * (mx - mn)
+                if edge and uu < p_fly:  # mixed pixel, unless the far side is out of range
+                    if mx <= zhi:
+                        val = mn + mix[i, j] * (mx - mn)
                 elif edge and uu < p_fly + p_edge_drop:
                     val = 0.0
                 if drop_u[i, j] < p_drop or abs(cos[i, j]) < grazing:

@@ -7,6 +7,7 @@ the test needs no data; the bridge process loads them itself (``sim.stem_mesh``,
 from __future__ import annotations
 
 import subprocess
+from pathlib import Path
 import sys
 
 import numpy as np
@@ -79,7 +80,6 @@ def test_a_point_goal_is_moved_onto_the_stem_surface(tmp_path):
 
 
 @pytest.mark.timeout(600)
-@pytest.mark.xfail(strict=False, reason="issue 9: live missions on 2 cores do not reliably reach their goal yet (send-ahead, SLAM drift under load); the run still checks every step up to the goal assertion")  # see tests/mission/test_mission.py
 def test_the_mission_reaches_a_point_goal_on_an_imported_plant(tmp_path):
     from sim.importer import load_plant
     from sim.robot import RobotState, SimRobot
@@ -88,10 +88,14 @@ def test_the_mission_reaches_a_point_goal_on_an_imported_plant(tmp_path):
     # 0.15 m straight above where the robot starts (this test is about the imported plant's
     # plumbing; yawing round a sparsely mapped stem is the paper bench's business)
     start = SimRobot(load_plant(stem, leaves), start=RobotState(0, 0.04, 0.0)).body_pose()[:3, 3]
-    cfg = MissionConfig(stem_mesh=stem, leaf_mesh=leaves, goal=(start[0], start[1], start[2] + 0.15), timeout_s=300,
-                        out_dir=str(tmp_path / "run"), quiet=True)
-    result = run_mission(cfg)
-    assert result.reached, result.reason
+    from mission_attempts import first_success
+
+    result, failed = first_success(
+        lambda i: run_mission(MissionConfig(stem_mesh=stem, leaf_mesh=leaves, goal=(start[0], start[1], start[2] + 0.15),
+                                            timeout_s=150, out_dir=str(tmp_path / ("run" if i == 0 else f"run{i}")),
+                                            quiet=True)),
+        lambda r: r.reached, lambda r: r.reason)
+    assert result.reached, failed
     from sim.robot import default_T_body_camera
 
     with result.log.lock:
@@ -100,7 +104,7 @@ def test_the_mission_reaches_a_point_goal_on_an_imported_plant(tmp_path):
     assert np.linalg.norm(body[:3, 3] - result.mission.goal) < 0.03  # in the simulator's truth
     assert result.plant is not None and result.plant.name == "stem"
     # the bridge hosted the imported plant: its logged settings name the meshes
-    log = (tmp_path / "run" / "logs" / "bridge.log").read_text()
+    log = (Path(result.out_dir) / "logs" / "bridge.log").read_text()
     assert "stem.ply" in log and "leaves.ply" in log
     from cli.report import write_report
 

@@ -87,6 +87,25 @@ def test_noise_grows_with_range_squared_and_edges_fly_or_drop(fast):
         assert not degrade(z2, np.ones_like(z2), fx, cfg, rng, fast).any()
 
 
+@pytest.mark.parametrize("fast", [False, True] if HAVE_NUMBA else [False])
+def test_no_flying_pixels_against_an_out_of_range_background(fast):
+    """A leaf edge in front of a far wall (1.2 m) or of nothing gives no depth in the free air
+    behind the leaf: the mixed pixels keep the leaf's depth, not one spread over 0.2..0.5 m."""
+    cfg = DepthNoiseConfig(dropout_prob=0.0)
+    fx = 650.0 * 424 / 1280
+    for bg in (1.2, np.inf):
+        z = np.full((240, 424), bg, np.float32)
+        z[:, :212] = 0.2
+        cos = np.ones_like(z)
+        out = degrade(z, cos, fx, cfg, np.random.default_rng(1), fast)
+        ref = degrade(z, cos, fx, cfg, np.random.default_rng(1), not fast)
+        assert np.mean(np.abs(out - ref) < 1e-5) > 0.999
+        assert not np.any(out > 0.21)  # nothing behind the foreground
+        # the leaf's edge column: only the edge dropouts (45 %) have no depth
+        assert np.mean(out[:, 211] == 0) == pytest.approx(cfg.edge_dropout_prob, abs=0.1)
+        assert np.mean(out[:, 20:190] > 0) > 0.99  # the leaf itself keeps its depth
+
+
 def test_labels_agree_with_geometry():
     plant = make_plant("dracaena")
     scene = make_scene(plant)

@@ -68,7 +68,10 @@ def test_moving_points_with_their_anchor_moves_the_sdf_rigidly(climb):
 def test_loop_closure_corrects_a_drifted_keyframe_and_moves_its_points(climb):
     cfg, m, mapper, _ = build(climb, [(0, 0), (12, 1)])
     truth = [T for _, T in climb.truth]
-    drift = se3_exp(np.array([0.003, -0.002, 0.0015, 0.0, 0.004, -0.003]))  # 3.9 mm, 0.3 deg
+    # 6.8 mm / 0.86 deg at the keyframe's camera: the rotation is several times the verification
+    # registration's own rotation error against this one-frame map (0.05-0.4 deg over simulator
+    # seeds), so whether the loop corrects it can be told from that error.
+    drift = se3_exp(np.array([0.003, -0.002, 0.0015, 0.0, 0.012, -0.009]))
     kfs = [PinKeyframe(0, 0, 0, truth[0].copy(), np.zeros((0, 3))),
            PinKeyframe(1, 12, 1, truth[12].copy(), np.zeros((0, 3))),
            PinKeyframe(2, 23, 2, drift @ truth[23], np.zeros((0, 3))),
@@ -89,11 +92,13 @@ def test_loop_closure_corrects_a_drifted_keyframe_and_moves_its_points(climb):
     corrections = closer.try_close(kfs, 3, m)
     assert corrections is not None and (0, 3) in closer.loops
     dt, dr = pose_distance(kfs[3].T_world, truth[1])
-    # From 3.9 mm / 0.3 deg off. The graph splits the inconsistency between the loop edge(s)
-    # and the odometry edge that carries the drift, and the verification registration itself is
-    # good to ~0.5 mm, so the keyframe ends within 60 % of its drift (~2.3 mm measured).
-    before = pose_distance(drift @ truth[1], truth[1])[0]
-    assert dt < 0.6 * before and dr < np.radians(0.2)
+    before_t, before_r = pose_distance(drift @ truth[1], truth[1])
+    # The graph splits the inconsistency between the loop edges and the odometry edge that
+    # carries the drift, and the verification registration has its own error (0.6-1.9 mm,
+    # 0.05-0.4 deg), so the keyframe ends within 60 % of its translation drift and half of its
+    # rotation drift (measured over simulator seeds 0-3: at most 44 % and 34 %).
+    assert dt < 0.6 * before_t, (dt, before_t)
+    assert dr < 0.5 * before_r, (np.degrees(dr), np.degrees(before_r))
     np.testing.assert_allclose(kfs[0].T_world, truth[0], atol=1e-9)  # the gauge stays
     # Applied as the backend does: points anchored to keyframe 2 move by exactly its correction.
     m.move_with_anchors(corrections)

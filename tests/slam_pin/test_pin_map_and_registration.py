@@ -15,7 +15,9 @@ from services.slam.pin.config import PinConfig, pin_config_for, room_pin_config,
 from services.slam.pin.downsample import voxel_pick  # noqa: E402
 from services.slam.pin.mapper import Mapper  # noqa: E402
 from services.slam.pin.neural_points import NeuralPointMap  # noqa: E402
-from services.slam.pin.registration import register  # noqa: E402
+from services.slam.pin.registration import range_weights, register  # noqa: E402
+from services.slam.pin.replay import ReplayPool  # noqa: E402
+from services.slam.pin.sampler import sample_rays  # noqa: E402
 from services.slam.preprocess import DepthProjector  # noqa: E402
 from services.slam.config import PreprocessConfig  # noqa: E402
 
@@ -25,7 +27,9 @@ PROJECTOR = DepthProjector(PreprocessConfig(pixel_stride=2))
 
 class Learnt:
     def __init__(self, seq, frames=(0,), config: PinConfig | None = None):
-        self.config = config or PinConfig(first_iterations=40)  # CI budget (default 100)
+        # CI budget: half the default 200 first-frame steps. 40 left the single-frame checks
+        # below within their noise (registration 0.8-1.3 mm over configs, seeds and step counts).
+        self.config = config or PinConfig(first_iterations=100)
         self.map = NeuralPointMap(self.config, CPU)
         self.mapper = Mapper(self.config, self.map)
         self.seq = seq
@@ -86,7 +90,12 @@ def test_learnt_sdf_is_zero_on_the_true_surface_and_signed_off_it(learnt):
     behind = m.query(local, x + 0.002 * u)
     both = ok & (front.count >= 2) & (behind.count >= 2)
     assert float((front.sdf[both] > behind.sdf[both]).float().mean()) > 0.9
-    assert float(front.sdf[both].median()) > 0.0008 and float(behind.sdf[both].median()) < -0.0008
+    # 2 mm in front of / behind the surface along the ray (projective; the true distance is
+    # shorter on oblique surfaces): each side clearly signed, and the field falls by well over a
+    # third of the 4 mm between them (measured over simulator seeds 0-2: 0.70-1.2 mm in front,
+    # -1.2 to -1.9 mm behind, 2.3-2.7 mm apart).
+    assert float(front.sdf[both].median()) > 0.0005 and float(behind.sdf[both].median()) < -0.0005
+    assert float((front.sdf[both] - behind.sdf[both]).median()) > 0.0016
 
 
 def test_decoder_freezes_after_the_configured_number_of_frames(climb):
@@ -150,3 +159,45 @@ def test_config_scales_with_the_voxel_and_rejects_bad_options():
         pin_config_for("d405", {"knn": 40})
     with pytest.raises(ConfigError):
         pin_config_for("nowhere")
+
+
+def test_range_weights_follow_the_depth_noise():
+    z = torch.tensor([0.10, 0.20, 0.25, 0.50], dtype=torch.float64)
+    w = range_weights(z, 0.25, 4.0)
+    assert float(w.mean()) == pytest.approx(1.0)
+    assert float(w[0]) == pytest.approx(float(w[2])) and float(w[1]) == pytest.approx(float(w[2]))
+    assert float(w[3] / w[2]) == pytest.approx(0.5**4)  # noise ~ z^2: variance ~ z^4
+    assert float((range_weights(z, 0.25, 2.0)[3] / range_weights(z, 0.25, 2.0)[2])) == pytest.approx(0.25)
+    assert torch.equal(range_weights(z, 0.0, 4.0), torch.ones_like(z))
+
+
+def test_samples_carry_their_ray_depth_through_the_replay_pool():
+    cfg = PinConfig()
+    gen = torch.Generator().manual_seed(3)
+    origin = torch.tensor([0.01, -0.02, 0.3])
+    pts = origin + torch.tensor([[0.0, 0.0, 0.12], [0.05, 0.0, 0.30], [0.0, -0.1, 0.45]])
+    s = sample_rays(pts, origin, cfg, gen)
+    per_ray = cfg.surface_samples + cfg.free_samples + cfg.behind_samples
+    expected = (pts - origin).norm(dim=1).repeat_interleave(per_ray)
+    assert torch.allclose(s.depth, expected)
+    pool = ReplayPool(1000, CPU)
+    pool.add(s, anchor=0, travel=0.0)
+    pool.filter_local(origin.numpy(), 1.0, 0.0, 1.0)
+    drawn = pool.draw(200, gen)
+    # Each drawn sample still belongs to its own ray: range to it plus its label = the ray's depth.
+    assert torch.allclose((drawn.points - origin).norm(dim=1) + drawn.labels, drawn.depth, atol=1e-5)
+    assert set(np.round(drawn.depth.numpy(), 5)) <= set(np.round(expected.numpy(), 5))
+
+
+def test_points_beyond_the_mapping_range_are_not_mapped(climb, pin_config):
+    from services.slam.backend import make_backend
+
+    counts = {}
+    for limit in (0.0, 0.15):
+        backend = make_backend(pin_config(map_max_range_m=limit, first_iterations=2))
+        backend.process(climb.frames[0])  # first pose: identity, so world = camera frame
+        z = backend.map.positions[:, 2]
+        counts[limit] = len(z)
+        if limit:
+            assert float(z.max()) <= limit + backend.pin.voxel_m
+    assert 0 < counts[0.15] < counts[0.0]

@@ -92,6 +92,8 @@ class PinBackend:
         c = self.pin
         points = self.projector.points(frame)
         mapping = voxel_pick(points, c.input_voxel_m)
+        if c.map_max_range_m > 0:
+            mapping = mapping[mapping[:, 2] <= c.map_max_range_m]
         source = voxel_pick(points, c.source_voxel_m)
         if len(source) > c.max_source_points:
             source = source[np.sort(self._rng.choice(len(source), c.max_source_points, replace=False))]

@@ -65,6 +65,14 @@ class PinConfig:
     """Samples behind the surface reach this far past the band (2 v)."""
     sigma_m: float = 0.0008
     """BCE on sigmoid(SDF / sigma): the label band's width (0.2 v; D405 noise at 15 cm)."""
+    loss_range_ref_m: float = 0.25
+    """Range weighting of the mapping loss: samples of rays longer than this count
+    ``(ref / d) ** loss_range_power`` relative to nearer ones (far rays carry more depth noise;
+    PIN-SLAM weighs its loss by range too, ``dist_weight_scale``). 0 turns it off. With the
+    registration's range weights and the decoder frozen after 5 frames: bench Dracaena / Olea
+    30 frames, mean ATE of three seeds 4.96 / 1.69 mm -> 1.04 / 0.64 mm (docs/slam-pin.md);
+    without the registration weights it lost track once."""
+    loss_range_power: float = 2.0
     eikonal_weight: float = 0.2
     """Weight of (|grad SDF| - 1)^2 on surface samples (PIN-SLAM Replica ``weight_e``)."""
 
@@ -91,9 +99,13 @@ class PinConfig:
     eikonal_samples: int = 512
     """Surface samples per step that also get the Eikonal term (a double backward pass)."""
     learning_rate: float = 0.03
-    freeze_decoder_after: int = 10
+    freeze_decoder_after: int = 5
     """The decoder trains on the first frames only, then only features do (PIN-SLAM freezes it
-    so that old features stay meaningful and the map does not drift with the decoder)."""
+    so that old features stay meaningful and the map does not drift with the decoder). 5, not
+    10: every frame registered against a decoder that still moves carries the move into the
+    trajectory (bench, with the range weights, mean of three seeds: Dracaena 1.22 -> 1.04 mm,
+    Olea 0.77 -> 0.64 mm; 3 frames: 1.12 / 0.62, no further gain; 30 frames, without the range
+    weights: worse than 10)."""
     pool_capacity: int = 1_000_000
     """Replay samples kept (~29 bytes each): ~25 frames of ``samples_per_frame`` (PIN-SLAM: 2e7
     on a GPU)."""
@@ -102,6 +114,18 @@ class PinConfig:
     source_voxel_m: float = 0.005
     """The scan is downsampled to this for registration (1.2 v)."""
     max_source_points: int = 3000
+    range_weight_ref_m: float = 0.25
+    """Range weighting of the registration residuals: a source point at depth z > this counts
+    ``(ref / z) ** range_weight_power`` relative to the nearer ones (stereo depth noise grows as
+    z^2, its variance as z^4; the weights are normalised to mean 1, so the data keeps its weight
+    against the motion prior). 0 turns it off. 0.25 m: where the D405 noise (~1 mm at 25 cm at
+    424x240) passes a quarter voxel; 0.2 and 0.15 lean on the few stem points and lost the Olea
+    climb's lateral direction (ATE 6.9 / 96 mm)."""
+    range_weight_power: float = 4.0
+    map_max_range_m: float = 0.0
+    """Only scan points up to this depth are mapped (0: all, up to the preprocess range); every
+    point is still registered where the map reaches it. Off: 0.35 m helped Olea (1.84 -> 0.85 mm)
+    but hurt Dracaena (1.11 -> 3.2 mm), whose near view has too little structure of its own."""
     max_iterations: int = 50
     """LM iterations at most (PIN-SLAM: 50)."""
     lm_lambda: float = 1e-4
@@ -172,6 +196,10 @@ class PinConfig:
             raise ConfigError("pin needs surface_samples >= 1, iterations >= 0, batch_size >= 16")
         if not 0 < self.free_begin_ratio < 1 or not 0 <= self.new_sample_fraction <= 1:
             raise ConfigError("pin.free_begin_ratio must be in (0, 1), new_sample_fraction in [0, 1]")
+        for name in ("range_weight_ref_m", "range_weight_power", "loss_range_ref_m", "loss_range_power",
+                     "map_max_range_m"):
+            if not getattr(self, name) >= 0:
+                raise ConfigError(f"pin.{name} must be >= 0 (0: off), got {getattr(self, name)}")
         if self.max_iterations < 1 or not 0 < self.min_grad_norm < 1 < self.max_grad_norm:
             raise ConfigError("pin needs max_iterations >= 1 and min_grad_norm < 1 < max_grad_norm")
 
@@ -202,7 +230,10 @@ def room_pin_config() -> PinConfig:
     """Room scale (1-3 m): everything x10, windows and jump limits for a hand-held camera."""
     return scaled(0.04, local_radius_m=5.0, local_travel_m=3.0, loop_submap_radius_m=5.0,
                   max_correction_m=0.3, max_correction_rad=0.5, loop_max_residual_m=0.01,
-                  prior_sigma_translation_m=0.1, prior_sigma_rotation_rad=0.1)
+                  prior_sigma_translation_m=0.1, prior_sigma_rotation_rad=0.1,
+                  # The range weights and the earlier decoder freeze were measured on the
+                  # D405 climbs only; room data keeps the settings its test was tuned with.
+                  range_weight_ref_m=0.0, loss_range_ref_m=0.0, freeze_decoder_after=10)
 
 
 PIN_PRESETS = {"d405": d405_pin_config, "room": room_pin_config}

@@ -8,7 +8,8 @@ Per mapped frame (``Mapper.integrate``):
 3. run a few Adam steps on the local features (and the decoder, during the first
    ``freeze_decoder_after`` frames). Each batch mixes the new frame's samples with samples
    replayed from the pool. Loss: BCE between sigmoid(SDF / sigma) and sigmoid(label / sigma)
-   plus ``eikonal_weight`` (|grad SDF| - 1)^2 on surface samples;
+   plus ``eikonal_weight`` (|grad SDF| - 1)^2 on surface samples, the BCE weighted by the range
+   of each sample's ray (``loss_range_ref_m``: far, noisier rays count less);
 4. write the features back, mark the points the scan touched as updated, and put the frame's
    samples into the replay pool.
 """
@@ -21,6 +22,7 @@ import torch.nn.functional as F
 
 from services.slam.pin.config import PinConfig
 from services.slam.pin.neural_points import LocalMap, NeuralPointMap
+from services.slam.pin.registration import range_weights
 from services.slam.pin.replay import ReplayPool
 from services.slam.pin.sampler import SURFACE, Samples, sample_rays
 from services.slam.pin.voxel_index import pack, voxel_coords
@@ -98,13 +100,15 @@ class Mapper:
                 parts.append(self.pool.draw(c.batch_size - n_new, self.generator))
             x = torch.cat([p.points for p in parts])
             label = torch.cat([p.labels for p in parts])
+            depth = torch.cat([p.depth for p in parts])
             q = self.map.query(local, x)
             ok = q.count >= c.min_neighbours
             if not bool(ok.any()):
                 break
             logits = q.sdf[ok] / c.sigma_m
             target = torch.sigmoid(label[ok] / c.sigma_m)
-            loss = F.binary_cross_entropy_with_logits(logits, target)
+            weight = range_weights(depth[ok], c.loss_range_ref_m, c.loss_range_power)
+            loss = F.binary_cross_entropy_with_logits(logits, target, weight=weight)
             if c.eikonal_weight > 0 and len(surface_new):
                 pick = surface_new[self._choice(len(surface_new), min(c.eikonal_samples, len(surface_new)))]
                 xe = new.points[pick].detach().clone().requires_grad_(True)

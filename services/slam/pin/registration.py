@@ -8,7 +8,9 @@ and the interpolation weights with respect to the query point). Each step solves
     (H + lambda diag(H)) xi = -b,   H = sum_i w_i J_i^T J_i / s^2 + P,   b = sum_i w_i J_i r_i / s^2 + P e
 
 with Geman-McClure weights ``w_i = (k^2 / (k^2 + r_i^2))^2 (kg^2 / (kg^2 + (|g_i| - 1)^2))^2``
-(large residuals and points where the field is not a distance field count little), and a
+(large residuals and points where the field is not a distance field count little) times a range
+weight ``min(1, z_ref / z_i)^p`` of the point's depth (``range_weights``: the stereo noise grows
+as z^2, so far leaves count less than the near stem), and a
 constant-velocity prior: ``e = log(T T_pred^-1)`` with information P from the prior sigmas.
 Only queries with enough neural neighbours and a gradient norm within
 ``[min_grad_norm, max_grad_norm]`` are valid.
@@ -52,6 +54,16 @@ def geman_mcclure(r: torch.Tensor, k: float) -> torch.Tensor:
     return (k2 / (k2 + r * r)) ** 2
 
 
+def range_weights(depth: torch.Tensor, ref_m: float, power: float) -> torch.Tensor:
+    """Relative weights of points at ``depth``: 1 up to ``ref_m``, ``(ref_m / z) ** power``
+    beyond (stereo depth noise grows as z^2), normalised to mean 1 so that the data keeps its
+    weight against the motion prior. ``ref_m <= 0``: all ones."""
+    if ref_m <= 0 or len(depth) == 0:
+        return torch.ones_like(depth)
+    w = (ref_m / depth.clamp_min(1e-6)).clamp(max=1.0) ** power
+    return w / w.mean()
+
+
 def register(neural_map: NeuralPointMap, local: LocalMap, source: np.ndarray, T_init: np.ndarray,
              config: PinConfig, T_pred: np.ndarray | None = None, use_prior: bool = True,
              kernel_scale: float = 1.0, max_residual_m: float | None = None,
@@ -72,6 +84,7 @@ def register(neural_map: NeuralPointMap, local: LocalMap, source: np.ndarray, T_
     src = torch.as_tensor(np.asarray(source, np.float64), device=dev)
     P = np.diag([1 / c.prior_sigma_translation_m**2] * 3 + [1 / c.prior_sigma_rotation_rad**2] * 3)
     k = c.kernel_m * kernel_scale
+    range_w = range_weights(src[:, 2], c.range_weight_ref_m, c.range_weight_power)
     inv_s2 = 1.0 / c.point_sigma_m**2
     last = float("inf")
     sel = torch.zeros(0, dtype=torch.bool)
@@ -91,7 +104,7 @@ def register(neural_map: NeuralPointMap, local: LocalMap, source: np.ndarray, T_
         r = sdf[valid].double()
         g = grad[valid].double()
         p = pts64[valid]
-        w = geman_mcclure(r, k) * geman_mcclure(gn[valid].double() - 1.0, c.kernel_grad)
+        w = geman_mcclure(r, k) * geman_mcclure(gn[valid].double() - 1.0, c.kernel_grad) * range_w[valid]
         mean_abs = float(r.abs().mean())
         rms = float(torch.sqrt((w * r * r).sum() / w.sum().clamp_min(1e-12)))
         if last < float("inf") and (mean_abs - last) / max(last, 1e-12) > c.max_residual_growth:

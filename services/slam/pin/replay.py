@@ -26,6 +26,7 @@ class ReplayPool:
         self.points = torch.zeros((0, 3), device=d)
         self.labels = torch.zeros(0, device=d)
         self.kind = torch.zeros(0, dtype=torch.uint8, device=d)
+        self.depth = torch.zeros(0, device=d)
         self.anchor = torch.zeros(0, dtype=torch.int64, device=d)
         self.travel = torch.zeros(0, device=d)
 
@@ -37,6 +38,7 @@ class ReplayPool:
         self.points = torch.cat([self.points, samples.points])
         self.labels = torch.cat([self.labels, samples.labels])
         self.kind = torch.cat([self.kind, samples.kind])
+        self.depth = torch.cat([self.depth, samples.depth])
         self.anchor = torch.cat([self.anchor, torch.full((n,), anchor, dtype=torch.int64, device=self.device)])
         self.travel = torch.cat([self.travel, torch.full((n,), float(travel), device=self.device)])
         if len(self) > self.capacity:
@@ -49,9 +51,9 @@ class ReplayPool:
 
     def draw(self, n: int, generator: torch.Generator) -> Samples:
         if len(self) == 0 or n <= 0:
-            return Samples(self.points[:0], self.labels[:0], self.kind[:0])
+            return Samples(self.points[:0], self.labels[:0], self.kind[:0], self.depth[:0])
         idx = torch.randint(0, len(self), (n,), generator=generator).to(self.device)
-        return Samples(self.points[idx], self.labels[idx], self.kind[idx])
+        return Samples(self.points[idx], self.labels[idx], self.kind[idx], self.depth[idx])
 
     def move_with_anchors(self, corrections: dict[int, np.ndarray]) -> None:
         for kf, D in corrections.items():
@@ -64,4 +66,5 @@ class ReplayPool:
 
     def _keep(self, idx: torch.Tensor) -> None:
         self.points, self.labels, self.kind = self.points[idx], self.labels[idx], self.kind[idx]
+        self.depth = self.depth[idx]
         self.anchor, self.travel = self.anchor[idx], self.travel[idx]

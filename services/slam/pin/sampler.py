@@ -30,12 +30,13 @@ class Samples:
     points: torch.Tensor  # (M, 3) world frame
     labels: torch.Tensor  # (M,) projective SDF, metres
     kind: torch.Tensor  # (M,) uint8: SURFACE, FREE or BEHIND
+    depth: torch.Tensor  # (M,) measured range d of the sample's ray, metres (for loss weights)
 
     def __len__(self) -> int:
         return len(self.points)
 
     def subset(self, idx: torch.Tensor) -> "Samples":
-        return Samples(self.points[idx], self.labels[idx], self.kind[idx])
+        return Samples(self.points[idx], self.labels[idx], self.kind[idx], self.depth[idx])
 
 
 def sample_rays(points_world: torch.Tensor, origin: torch.Tensor, config: PinConfig,
@@ -69,4 +70,5 @@ def sample_rays(points_world: torch.Tensor, origin: torch.Tensor, config: PinCon
     kind = torch.cat(parts_kind, dim=1)
     pts = origin + u[:, None, :] * t[..., None]
     labels = d - t
-    return Samples(pts.reshape(-1, 3), labels.reshape(-1), kind.reshape(-1))
+    depth = d.expand_as(t)
+    return Samples(pts.reshape(-1, 3), labels.reshape(-1), kind.reshape(-1), depth.reshape(-1))

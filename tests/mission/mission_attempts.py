@@ -1,0 +1,33 @@
+"""One retry for a live mission: why, and how.
+
+A live mission is real time on two cores: the simulator renders, SLAM, the segmenter, the mapper
+and the planner share them, and a burst of load (the CI machine's other jobs, the OS) can make a
+good stack miss its goal in one run, which a second run on the same stack then reaches. A
+broken stack misses it both times, so a test that allows one retry still fails on every real
+regression; the failed attempts' reasons are printed and named in the assertion message, so a
+flaky run is visible in the log instead of hidden.
+"""
+
+from __future__ import annotations
+
+from typing import Callable, TypeVar
+
+R = TypeVar("R")
+ATTEMPTS = 2
+
+
+def first_success(run: Callable[[int], R], succeeded: Callable[[R], bool], describe: Callable[[R], str],
+                  attempts: int = ATTEMPTS) -> tuple[R, list[str]]:
+    """``run(i)`` for i = 0, 1, ... until ``succeeded``; returns the last result and the reasons
+    of the attempts that failed (empty when the first one succeeded)."""
+    failures: list[str] = []
+    result = run(0)
+    for i in range(1, attempts):
+        if succeeded(result):
+            break
+        failures.append(describe(result))
+        print(f"live mission attempt {i} failed: {failures[-1]}; retrying once")
+        result = run(i)
+    if not succeeded(result):
+        failures.append(describe(result))
+    return result, failures
