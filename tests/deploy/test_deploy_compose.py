@@ -188,5 +188,9 @@ def test_the_mission_settings_reach_the_service_configs_through_the_entrypoint(t
     assert bridge.mode == "sim" and bridge.sim.plant == "dracaena" and bridge.camera.source == "sim"
     planner = load_config(PlannerConfig, env_prefix="STEMBOT_PLANNER_", env=env)
     assert planner.search.delta_l_voxels == 2.5
-    prefixes = ("STEMBOT_SLAM_", "STEMBOT_BRIDGE_", "STEMBOT_PLANNER_")
+    from services.semantics.segmenter.config import SegmenterServiceConfig
+
+    segmenter = load_config(SegmenterServiceConfig, env_prefix="STEMBOT_SEGMENTER_", env=env)
+    assert segmenter.max_rate_hz == 2.0  # capped in missions: SLAM needs the CPU (cli/mission.py)
+    prefixes = ("STEMBOT_SLAM_", "STEMBOT_BRIDGE_", "STEMBOT_PLANNER_", "STEMBOT_SEGMENTER_")
     assert all(k.startswith(prefixes) for k in env if k not in ("STEMBOT_MISSION_ENV",))
