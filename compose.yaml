@@ -186,6 +186,9 @@ services:
     build:
       <<: *build
       dockerfile: deploy/docker/mapper.Dockerfile
+    volumes:
+      - mission:/run/stembot/mission:ro
+      - mapper-state:/var/lib/stembot   # the resume map: a restarted mapper keeps what it had mapped
     environment:
       <<: *bus
       ZENOH_USER: mapper
@@ -261,6 +264,7 @@ networks:
 volumes:
   mission: {}
   slam-state: {}
+  mapper-state: {}
   planner-state: {}
 
 secrets:

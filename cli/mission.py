@@ -225,6 +225,7 @@ def mission_services(cfg: MissionConfig, mission, T0: np.ndarray) -> list[Servic
         # turns between them outgrew its registration. The mapper fuses at ~1 Hz (the paper's
         # rate) whatever the segmenter does beyond that.
         "segmenter": ["--set", f"max_rate_hz={cfg.segment_rate_hz}"],
+        "mapper": ["--set", f"resume_file={os.path.abspath(os.path.join(cfg.out_dir, 'mapper-map.bin'))}"],
         "slam": ["--set", "initial_pose=" + json.dumps([float(v) for v in T0.ravel()]),
                  "--set", f"resume_file={os.path.abspath(os.path.join(cfg.out_dir, 'slam-resume.json'))}"],
         # A live map is sparser than the ground-truth maps the planner's defaults were tuned on:
@@ -269,7 +270,7 @@ def mission_env(cfg: MissionConfig, state_dir: str = "/var/lib/stembot") -> dict
     """The services' settings for this mission as ``STEMBOT_<SERVICE>_<FIELD>`` variables (the same
     ``--set`` values the launcher passes), for a stack the launcher does not start: the compose
     ``sim`` profile writes them with ``stembot demo --write-env`` and every container's entrypoint
-    reads them. Resume files (SLAM's pose, the planner's goal) go to ``state_dir`` inside the
+    reads them. Resume files (SLAM's pose, the map, the planner's goal) go to ``state_dir`` inside the
     containers (a volume each)."""
     plant, mission, T0 = build_mission(cfg)
     env: dict[str, str] = {}
@@ -294,9 +295,10 @@ def run_mission(cfg: MissionConfig, *, on_running: Callable[[Launcher, MissionLo
     (fault-injection tests kill services from there)."""
     plant, mission, T0 = build_mission(cfg)
     os.makedirs(cfg.out_dir, exist_ok=True)
-    stale = os.path.join(cfg.out_dir, "slam-resume.json")
-    if os.path.exists(stale):
-        os.remove(stale)  # a new mission starts from the robot's true start, not an old run's end
+    for name in ("slam-resume.json", "slam-resume.json.map.npz", "mapper-map.bin", "planner-goal.bin"):
+        stale = os.path.join(cfg.out_dir, name)
+        if os.path.exists(stale):
+            os.remove(stale)  # a new mission starts from the robot's true start, not an old run's end
     port = cfg.port or free_port()
     launcher = AttachedStack(cfg.attach) if cfg.attach is not None else Launcher(
         mission_services(cfg, mission, T0), listen=f"tcp/127.0.0.1:{port}", restart=cfg.restart,

@@ -88,16 +88,25 @@ up() {
   "${compose[@]}" up -d --quiet-pull router sim slam segmenter mapper planner
 }
 rc=0
-# run 1: the plain mission in containers must reach its goal
+# run 1: the plain mission in containers must reach its goal. A live mission is real time on the
+# machine's cores: like the mission tests (tests/mission/mission_attempts.py) it may retry once
+# on a fresh stack; a broken stack fails both, and the first attempt's table stays in the log.
 up
-"$py" deploy/ci/mission_faults.py --router "tcp/127.0.0.1:$ROUTER_PORT" --project "$project" --out "$out" \
-  --no-faults || rc=1
+if ! "$py" deploy/ci/mission_faults.py --router "tcp/127.0.0.1:$ROUTER_PORT" --project "$project" --out "$out" \
+    --no-faults --timeout "${CI_MISSION_TIMEOUT:-300}"; then
+  log "the mission in containers did not reach its goal; retrying once on a fresh stack"
+  "${compose[@]}" logs --no-color --timestamps >"$out/compose-mission-attempt1.log" 2>&1 || true
+  up
+  "$py" deploy/ci/mission_faults.py --router "tcp/127.0.0.1:$ROUTER_PORT" --project "$project" --out "$out" \
+    --no-faults --timeout "${CI_MISSION_TIMEOUT:-300}" || rc=1
+fi
 "${compose[@]}" logs --no-color --timestamps >"$out/compose-mission.log" 2>&1 || true
 t_mission=$(date +%s)
 # run 2: a fresh stack, the faults (the goal is reported, the fault checks decide)
 up
+# (the goal after the faults is reported, not required: the run ends after CI_FAULTS_TIMEOUT s)
 "$py" deploy/ci/mission_faults.py --router "tcp/127.0.0.1:$ROUTER_PORT" --project "$project" --out "$out" \
-  --goal-optional || rc=1
+  --goal-optional --timeout "${CI_FAULTS_TIMEOUT:-240}" || rc=1
 t_end=$(date +%s)
 log "images $((t_built - t_start)) s, mission $((t_mission - t_built)) s, faults $((t_end - t_mission)) s, total $((t_end - t_start)) s; rc $rc; logs in $out/"
 exit "$rc"

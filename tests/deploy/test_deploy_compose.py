@@ -192,5 +192,7 @@ def test_the_mission_settings_reach_the_service_configs_through_the_entrypoint(t
 
     segmenter = load_config(SegmenterServiceConfig, env_prefix="STEMBOT_SEGMENTER_", env=env)
     assert segmenter.max_rate_hz == 2.0  # capped in missions: SLAM needs the CPU (cli/mission.py)
-    prefixes = ("STEMBOT_SLAM_", "STEMBOT_BRIDGE_", "STEMBOT_PLANNER_", "STEMBOT_SEGMENTER_")
+    assert env["STEMBOT_MAPPER_RESUME_FILE"] == "/var/lib/stembot/mapper-map.bin"
+    assert "mapper-state:/var/lib/stembot" in " ".join(volumes["mapper"])
+    prefixes = ("STEMBOT_SLAM_", "STEMBOT_BRIDGE_", "STEMBOT_PLANNER_", "STEMBOT_SEGMENTER_", "STEMBOT_MAPPER_")
     assert all(k.startswith(prefixes) for k in env if k not in ("STEMBOT_MISSION_ENV",))

@@ -109,3 +109,35 @@ def test_service_process_over_zenoh_answers_snapshots_and_streams_deltas():
     assert sum(not d.full for d in deltas) >= 2, text
     assert snap.resolution == 0.006 and len(snap.keys) > 0, text
     assert proc.returncode == 0, text
+
+
+def test_a_restarted_mapper_starts_from_its_resume_map(tmp_path):
+    """Killed mid-mission and restarted, the mapper holds what it had mapped (not only what the
+    camera sees from where the robot stands), and a damaged file is ignored, not fatal."""
+    keys = Keys("m2")
+    path = tmp_path / "map.bin"
+    cfg = ServiceConfig(octree=OctreeConfig(resolution=0.005), resume_file=str(path), resume_every_s=0.01)
+    bus = MemoryBus()
+    with Service("mapper", bus, keys, settings=cfg) as svc:
+        node = MapperNode(svc, cfg)
+        svc.start()
+        for i, T in enumerate(pose(rot_y(0.05 * i), (0.01 * i, 0, 0)) for i in range(2)):
+            f, p, lab = messages(i, T)
+            for key, msg in (("semantics/labels", lab), ("camera/rgbd", f), ("slam/pose", p)):
+                bus.put(keys.topic(key), msg.encode())
+        deadline = time.monotonic() + 20
+        while node.mapper.stats.fused < 2 and time.monotonic() < deadline:
+            node.step(0.2)
+            time.sleep(0.02)
+        node._save(force=True)
+        before = node.mapper.snapshot()
+    assert path.is_file() and len(before.keys) > 0
+    bus2 = MemoryBus()
+    with Service("mapper", bus2, keys, settings=cfg) as svc2:
+        again = MapperNode(svc2, cfg)
+        after = again.mapper.snapshot()
+        assert np.array_equal(after.keys, before.keys) and np.array_equal(after.logodds, before.logodds)
+        assert again.mapper.stats.fused == 0  # loaded, not re-fused
+    path.write_bytes(b"\x93 not a map")
+    with Service("mapper", MemoryBus(), keys, settings=cfg) as svc3:
+        assert len(MapperNode(svc3, cfg).mapper.snapshot().keys) == 0

@@ -131,12 +131,21 @@ class ServiceConfig:
     snapshot_every: int = 0
     """If > 0, also publish a full delta (the whole map) every this many fusions, so a consumer
     that lost deltas heals without a query. 0: consumers query ``map/snapshot`` on a gap."""
+    resume_file: str = ""
+    """Crash recovery (empty: off). The whole map (a ``MapSnapshot``, free voxels included) is
+    written here every ``resume_every_s`` while fusing (to a temporary file, then renamed), and a
+    mapper that starts and finds the file starts from that map, in a new epoch: restarted
+    mid-mission it would otherwise hold only what the camera sees from where the robot stands,
+    and the planner found the goal cut off from the robot on that map."""
+    resume_every_s: float = 3.0
 
     def validate(self) -> None:
         self.octree.validate()
         self.fusion.validate()
         if self.snapshot_every < 0:
             raise ConfigError("snapshot_every must be >= 0")
+        if not self.resume_every_s > 0:
+            raise ConfigError("resume_every_s must be > 0")
         if self.delta_dtype not in ("float32", "float16"):
             raise ConfigError("delta_dtype must be float32 or float16")
         missing = set(self.fusion.class_map.values()) - set(self.octree.classes)

@@ -12,6 +12,7 @@ Outputs: ``map/delta`` (reliable, one per fusion, the first of each epoch ``full
 
 from __future__ import annotations
 
+import os
 import threading
 import time
 from collections import deque
@@ -57,6 +58,44 @@ class MapperNode:
         service.ordered("slam/trajectory", Trajectory, self._on_trajectory)
         service.queryable("map/snapshot", self.snapshot)
         service.extra_stats = self._stats
+        self.resume_file = config.resume_file
+        self._resume_every = config.resume_every_s
+        self._saved_t = time.monotonic()
+        if self.resume_file:
+            self._resume()
+
+    def _resume(self) -> None:
+        """Start from the map in ``resume_file`` when there is a usable one (else: empty, logged)."""
+        path = self.resume_file
+        if not os.path.exists(path):
+            return
+        try:
+            with open(path, "rb") as fh:
+                snap = MapSnapshot.decode(fh.read())
+            tree = self.mapper.tree
+            if abs(snap.resolution - tree.resolution) > 1e-9 or list(snap.classes) != self.mapper.classes:
+                raise StembotError(f"map of {snap.resolution} m, classes {snap.classes}; this mapper has "
+                                   f"{tree.resolution} m, {self.mapper.classes}")
+            tree.set_voxels(snap.keys, snap.logodds)
+        except (OSError, DecodeError, StembotError, ValueError) as exc:
+            self.service.log.warning("ignoring resume map %s: %s (starting with an empty map)", path, exc)
+            return
+        self.service.log.info("resuming from the map in %s: %d voxels", path, len(snap.keys))
+
+    def _save(self, force: bool = False) -> None:
+        """Write the whole map to ``resume_file`` (atomically) at most every ``resume_every_s``."""
+        if not self.resume_file or (not force and time.monotonic() - self._saved_t < self._resume_every):
+            return
+        self._saved_t = time.monotonic()
+        with self.lock:
+            snap = self.mapper.snapshot()
+        tmp = f"{self.resume_file}.tmp"
+        try:
+            with open(tmp, "wb") as fh:
+                fh.write(snap.encode())
+            os.replace(tmp, self.resume_file)
+        except OSError as exc:
+            self.service.log.warning("could not write the resume map %s: %s", self.resume_file, exc)
 
     def _stats(self) -> dict:
         # the stats thread reads the tree while the fusion worker grows it: under the same lock
@@ -103,6 +142,7 @@ class MapperNode:
                                   time.perf_counter() - t0, self.mapper.epoch)
         for d in deltas:
             self.delta_out.put(d)
+        self._save()
         return True
 
     def snapshot(self, params: str) -> MapSnapshot:
