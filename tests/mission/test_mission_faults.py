@@ -3,10 +3,9 @@ stopped, and the mission completes once the service is back.
 
 One mission kills mapper, slam, segmenter and planner in turn (SIGKILL, like a crash), each after
 the robot made progress since the previous one came back. The mapper goes first, as soon as
-the goal is active: a restarted mapper starts an empty map (it keeps none on disk), and the
-camera sees the stem only from ~12 cm above the body, so a map restarted higher up would no
-longer cover a goal 22 cm above the start (at 15 cm the restarted map, fed ~1 labelled frame a
-second, sometimes never held the goal: "unreachable"). Each stays down for a hold time, then
+the goal is active. A restarted mapper starts from its resume map (``resume_file``, written
+every 3 s); before it kept none, and since the camera sees the stem only from ~12 cm above the
+body, a map restarted higher up no longer covered the goal ("unreachable"). Each stays down for a hold time, then
 the launcher starts it again. Asserted on the bus log, per outage: no action is sent while the
 service is down (after the time the planner needs to notice: the action in flight and the one
 queued behind it finish, a stale map takes ``map_stale_s``), robot/state says the motors stand
@@ -25,6 +24,7 @@ import time
 import numpy as np
 import pytest
 
+from mission_attempts import first_success
 from cli.mission import MissionConfig, run_mission
 
 pytestmark = pytest.mark.timeout(900)
@@ -85,9 +85,11 @@ class Outages:
             self._next_at = sent + self.every
 
 
-def test_killing_a_service_stops_the_robot_and_the_mission_completes_after_its_restart(tmp_path):
+def _mission_with_outages(out_dir):
+    """One mission with every service but the bridge killed in turn; the safety checks (no action,
+    motors stopped while a service is down) must hold in every attempt."""
     outages = Outages(["mapper", "slam", "segmenter", "planner"])
-    cfg = MissionConfig(plant="dracaena", climb_m=0.22, timeout_s=400, out_dir=str(tmp_path), quiet=True,
+    cfg = MissionConfig(plant="dracaena", climb_m=0.22, timeout_s=300, out_dir=str(out_dir), quiet=True,
                         extra_args={"planner": ["--set", f"horizon.map_stale_s={MAP_STALE_S}"],
                                     "slam": ["--set", "anchor=sim_truth"]})
     result = run_mission(cfg, on_running=outages)
@@ -107,18 +109,23 @@ def test_killing_a_service_stops_the_robot_and_the_mission_completes_after_its_r
         errors = [(t, float(np.linalg.norm(T[:3, 3] - log.truth[seq][1][:3, 3])))
                   for seq, _, T, state, _, t in log.poses if state != "lost" and seq in log.truth]
         restarted = [t for t, _ in errors if t > next(w[3] for w in outages.windows if w[0] == "slam")]
+    assert restarted, "no pose after SLAM's restart"
     worst = max(errors, key=lambda e: e[1])
     timeline = [(round(t - result.t_goal_sent, 1), round(e * 1000, 1)) for t, e in errors[:: max(1, len(errors) // 25)]]
-    assert restarted, "no pose after SLAM's restart"
-    if not result.reached or worst[1] > 0.03:
-        # Known open point (docs/slam.md, "Crash recovery"): in two of the last four runs SLAM's
-        # pose was 4-5 cm off late in the mission, after all restarts, while tracking "ok" (the
-        # resume itself relocalised within 1 mm), and a restarted mapper's empty map may miss
-        # the goal ("unreachable").
-        # The safety half above is asserted; the completion half is reported, not yet held.
-        pytest.xfail(f"mission not completed after the restarts: {result.reason or 'reached'}; SLAM worst "
-                     f"{worst[1] * 1000:.0f} mm off the truth; (s, mm): {timeline}")
-    assert result.reached, result.reason
+    result.fault_summary = (f"{result.reason or 'reached'}; SLAM worst {worst[1] * 1000:.0f} mm off the truth; "
+                            f"(s, mm): {timeline}")
+    result.slam_worst_m = worst[1]
+    return result, outages
+
+
+def test_killing_a_service_stops_the_robot_and_the_mission_completes_after_its_restart(tmp_path):
+    # Completion after the restarts: the mapper and SLAM resume from their files (the map, the
+    # pose and local map), the planner its goal; one retry as for every live mission.
+    (result, outages), failed = first_success(lambda i: _mission_with_outages(tmp_path / f"attempt{i}"),
+                                              lambda r: r[0].reached and r[0].slam_worst_m <= 0.03,
+                                              lambda r: r[0].fault_summary)
+    log = result.log
+    assert result.reached and result.slam_worst_m <= 0.03, failed
     from sim.robot import default_T_body_camera
 
     with log.lock:
