@@ -77,6 +77,7 @@ class Faults:
         self.probe: subprocess.Popen | None = None
         self.probe_lines: list[dict] = []
         self.events: list[str] = []
+        self.tof_routed: list[float] = []  # wall times robot/tof samples arrived through the router
 
     # -- helpers -------------------------------------------------------------------------------
     def container(self, service: str) -> str:
@@ -289,6 +290,9 @@ class Faults:
         to_wall = time.time() - time.monotonic()
         with log.lock:
             routed = [t + to_wall for t, _ in log.robot if t + to_wall <= self.t_cut1 + self.args.hold_s]
+        # robot/tof comes at ~70 Hz (robot/state at 10 Hz): its last routed sample dates the cut to
+        # ~15 ms instead of up to 100 ms
+        routed += [t for t in list(self.tof_routed) if t <= self.t_cut1 + self.args.hold_s]
         last_routed = max((t for t in routed if t >= self.t_cut0 - 1.0), default=self.t_cut0)
         t_cut = max(self.t_cut0, last_routed)
         c.figures = {"docker_disconnect_ms": round((self.t_cut1 - self.t_cut0) * 1e3),
@@ -343,10 +347,16 @@ def main() -> int:
     attach = BusSettings(mode="client", connect=[a.router], multicast=False, user="laptop", password=password,
                          connect_timeout_s=120)
     faults = Faults(a)
+    from common.bus import ZenohBus
+    from common.session import open_session
+
     cfg = MissionConfig(plant=a.plant, seed=a.seed, climb_m=a.climb, timeout_s=a.timeout, out_dir=a.out,
                         startup_timeout_s=600, max_resumes=200, attach=attach)
     t0 = time.monotonic()
-    result = run_mission(cfg, on_running=None if a.no_faults else faults)
+    with open_session(attach) as tof_session:
+        tof_sub = ZenohBus(tof_session).subscribe(attach.keys.topic("robot/tof"),  # noqa: F841 (kept alive)
+                                                  lambda k, p: faults.tof_routed.append(time.time()))
+        result = run_mission(cfg, on_running=None if a.no_faults else faults)
     if faults.probe is not None and faults.probe.poll() is None:
         faults.probe.terminate()
     if not a.no_faults:
