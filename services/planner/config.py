@@ -175,6 +175,12 @@ class VisibilityConfig:
     """Ignore the first voxels around the target (the target may sit on the leaf it inspects)."""
     max_goals: int = 400
     """Keep at most this many goal states (nearest to the start first when one is known)."""
+    approach_target: bool = True
+    """While no mapped stem point sees the target and the robot is farther than ``max_range``
+    from it (it starts beyond the D405's range), plan to the mapped stem point nearest to it
+    instead of stopping: the camera maps what lies
+    beyond on the way and the goal states appear. Unreachable only once the robot stands
+    there (within d_goal) and still no stem point sees it. False: the paper's stop."""
 
     def validate(self) -> None:
         if self.n_rays < 1 or self.max_goals < 1:

@@ -174,6 +174,25 @@ class Planner:
         return entry
 
     # -- planning -----------------------------------------------------------------------------
+    def _towards_target(self, start: int, goal: VisibilityGoal) -> PlanResult | None:
+        """A plan to the mapped stem point nearest to a target beyond the camera's range from the
+        robot, or None: the target is in range (and no stem point sees it: occluded), the robot
+        already stands at that point, or it cannot get there on this map."""
+        graph = self._require_map()
+        points = graph.manifold.points
+        target = np.asarray(goal.target, float)
+        here = graph.state(start)[0]
+        if np.linalg.norm(target - here) <= self.config.visibility.max_range:
+            return None  # the robot is in range and no stem point sees it: occluded, not far
+        nearest = points[int(np.argmin(np.linalg.norm(points - target, axis=1)))]
+        if np.linalg.norm(nearest - here) <= self.config.search.d_goal:
+            return None
+        result = self.plan(start, StateGoal(tuple(float(v) for v in nearest)))
+        if result.status != "found":
+            return None
+        result.reason = "no stem point sees the target yet: towards the mapped stem nearest to it"
+        return result
+
     def plan(self, start: int, goal: StateGoal | VisibilityGoal, near_to=None) -> PlanResult:
         """A* from node ``start`` to ``goal``. Never raises for an unreachable goal: says so."""
         t0 = time.perf_counter()
@@ -181,6 +200,10 @@ class Planner:
         if not (0 <= start < len(graph)):
             raise PlannerInputError(f"start node {start} is not a node of the current map")
         goals, mask, h = self.goal_set(goal, near_to=near_to)
+        if len(goals) == 0 and isinstance(goal, VisibilityGoal) and self.config.visibility.approach_target:
+            approach = self._towards_target(start, goal)
+            if approach is not None:
+                return approach
         if len(goals) == 0:
             return PlanResult("unreachable", reason="no goal state: no stem point sees the target"
                               if isinstance(goal, VisibilityGoal) else "empty goal set",

@@ -141,3 +141,29 @@ def test_turns_carry_the_stem_radius_and_a_steady_angle(plant, radius):
     turns = g.magnitude[mid][:, 2:]
     assert turns.max() < np.radians(60)
     assert g.radius_of(node, 0) == 0.0  # UP
+
+
+def test_a_target_no_stem_point_sees_yet_is_approached_along_the_mapped_stem():
+    """A visibility target beyond the camera's range from all of the mapped stem (the paper's
+    Olea and Monstera targets start 0.56 m away): the plan climbs to the mapped stem nearest to
+    it, so the camera maps what lies beyond; standing there, with still no goal state, it is
+    unreachable. Off (``visibility.approach_target = False``): unreachable at once."""
+    import dataclasses
+
+    from services.planner.config import VisibilityConfig
+    from services.planner.goals import VisibilityGoal
+
+    _, trav, obs = gt_map("bench_16mm", RES)
+    low = trav[trav[:, 2] < 0.12]
+    planner = Planner()
+    planner.set_map(low, obs[obs[:, 2] < 0.12], RES)
+    target = VisibilityGoal((0.03, 0.0, 0.75))  # > 0.5 m from every mapped stem point
+    start = planner.locate([0.0, -0.008, 0.03])
+    result = planner.plan(start, target)
+    assert result.status == "found" and "towards the mapped stem nearest" in result.reason
+    assert result.points[-1][2] > 0.1 and "UP" in result.primitives
+    top = planner.locate(result.points[-1])
+    assert planner.plan(top, target).status == "unreachable"
+    off = Planner(dataclasses.replace(PlannerConfig(), visibility=VisibilityConfig(approach_target=False)))
+    off.set_map(low, obs[obs[:, 2] < 0.12], RES)
+    assert off.plan(off.locate([0.0, -0.008, 0.03]), target).status == "unreachable"
