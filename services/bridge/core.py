@@ -200,7 +200,7 @@ class BridgeCore:
             if not reason:
                 try:
                     motion = plan_motion(action.primitive, action.magnitude, action.duration_s, self.cfg.actions,
-                                         getattr(action, "radius_m", 0.0))
+                                         action.radius_m)
                 except MotionRejected as exc:
                     reason = str(exc)
             if reason:

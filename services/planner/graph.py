@@ -98,8 +98,6 @@ class StateGraph:
         # land there), at least a quarter voxel so that no action is a no-op
         along = np.maximum(np.abs(np.einsum("nj,nkj->nk", b_c, step)), 0.25 * self.resolution)
         turn = np.arccos(np.clip(np.abs(dn), -1.0, 1.0))
-        # where the normals did not turn measurably (noise, a flat patch) the yaw is the arc over
-        # the radius of the widest stem the robot climbs, so an action never has magnitude 0
         # The stem radius a turn is made about, from the normals' rotation over each step: one
         # edge's rotation is noise-dominated on a sparse live map (up to 90 deg for a 7.5 mm
         # step), so the radius is the median over the node's LEFT/RIGHT steps and then over its

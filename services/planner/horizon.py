@@ -256,14 +256,13 @@ class RecedingHorizon:
             return Output()
         deadline = end_ns + int(h.ahead_deadline_s * 1e9)
         try:
-            start = self.planner.locate(p, n, b)
-            ahead = self._still_approaching(p, b)
-            if ahead is not None:
-                raise PlannerInputError("approaching")
+            start: int | None = self.planner.locate(p, n, b)
         except PlannerInputError:
-            ahead = self._mapped_stem_ahead(p, b)
-            if ahead is None:
-                return Output()  # the step after this one decides (and says why)
+            start = None
+        ahead = self._mapped_stem_ahead(p, b) if start is None else self._still_approaching(p, b)
+        if start is None and ahead is None:
+            return Output()  # the step after this one decides (and says why)
+        if ahead is not None:
             action = ActionCommand(f"{self._prefix}-{self.goal_id}-{next(self._ids)}", "UP",
                                    self._approach_step(ahead), h.action_duration_s, deadline_ns=deadline, ahead=True)
             return self._queue_ahead(action, None, now_ns, f"approach: mapped stem {ahead * 1000:.0f} mm ahead")

@@ -75,3 +75,18 @@ def test_a_turn_is_timed_for_the_stem_radius_it_is_made_on():
     assert plan_motion("UP", 0.005, 0.5, cfg, radius_m=0.016).yaw_rate_rad_s == 0.0
     with pytest.raises(MotionRejected):
         plan_motion("LEFT", 0.3, 0.5, cfg, radius_m=float("nan"))
+
+
+def test_bad_turn_radius_and_new_settings_are_refused_with_one_clear_error():
+    from common.messages import Action
+    from services.planner.config import HorizonConfig
+    from services.semantics.mapper.config import ServiceConfig as MapperConfig
+    from services.slam.config import LoopConfig, SlamConfig, validate
+    with pytest.raises(ValueError, match="radius_m"):
+        Action(id="a", primitive="LEFT", magnitude=0.2, radius_m=-0.01)
+    with pytest.raises(ConfigError, match="approach_on_map_m"):
+        HorizonConfig(approach_on_map_m=-1.0).validate()
+    with pytest.raises(ConfigError, match="resume_every_s"):
+        MapperConfig(resume_every_s=0.0).validate()
+    with pytest.raises(ConfigError, match="publish_min_correction"):
+        validate(SlamConfig(loop=LoopConfig(publish_min_correction_m=-1.0)))
