@@ -160,7 +160,27 @@ class Launcher:
                 p.log.close()  # type: ignore[attr-defined]
 
     def __enter__(self) -> "Launcher":
+        # SIGTERM / SIGHUP (``kill``, a closed terminal, a CI timeout) would end this process
+        # without unwinding, leaving every service and the router running. Where nobody handles
+        # them yet (``stembot up`` does), turn them into SystemExit in the main thread so that
+        # ``__exit__`` shuts the stack down.
+        self._old_handlers: dict[int, object] = {}
+        if threading.current_thread() is threading.main_thread():
+            for sig in (signal.SIGTERM, signal.SIGHUP):
+                if signal.getsignal(sig) in (signal.SIG_DFL, None):
+                    self._old_handlers[sig] = signal.signal(sig, _exit_on_signal)
         return self
 
     def __exit__(self, *exc: object) -> None:
-        self.shutdown()
+        for sig in self._old_handlers:
+            signal.signal(sig, signal.SIG_IGN)  # a second signal must not cut the shutdown short
+        try:
+            self.shutdown()
+        finally:
+            for sig, old in self._old_handlers.items():
+                signal.signal(sig, old)  # type: ignore[arg-type]
+            self._old_handlers = {}
+
+
+def _exit_on_signal(signum: int, _frame: object) -> None:
+    raise SystemExit(128 + signum)

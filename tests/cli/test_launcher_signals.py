@@ -1,0 +1,76 @@
+"""A supervisor killed with SIGTERM (``kill``, a CI timeout) must take its services with it.
+
+Before the fix, ``stembot demo`` / ``stembot bench paper`` ended on SIGTERM without unwinding and
+left the router and five service processes running, loading the machine for later work."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+from pathlib import Path
+
+from common.session import free_port
+
+ROOT = Path(__file__).resolve().parents[2]
+HERE = Path(__file__).resolve().parent
+
+SUPERVISOR = textwrap.dedent("""
+    import sys, time
+    from cli.launcher import Launcher, ServiceSpec
+    spec = ServiceSpec("sleeper", "sleeper_service")
+    with Launcher([spec], listen="tcp/127.0.0.1:" + sys.argv[1], restart=False) as launcher:
+        launcher.start_all()
+        print("CHILD", launcher.procs["sleeper"].popen.pid, flush=True)
+        launcher.run()
+""")
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    try:  # a zombie (exited, not yet reaped by its parent) counts as gone
+        with open(f"/proc/{pid}/stat") as fh:
+            return fh.read().split(")")[-1].split()[0] != "Z"
+    except FileNotFoundError:
+        return False
+
+
+def _run_and_signal(sig: int, port: int) -> tuple[int, int]:
+    proc = subprocess.Popen([sys.executable, "-c", SUPERVISOR, str(port)], cwd=ROOT, stdout=subprocess.PIPE,
+                            text=True, env=dict(os.environ, PYTHONPATH=f"{ROOT}{os.pathsep}{HERE}"))
+    try:
+        line = proc.stdout.readline()
+        assert line.startswith("CHILD"), line
+        child = int(line.split()[1])
+        assert _alive(child)
+        time.sleep(0.5)
+        proc.send_signal(sig)
+        rc = proc.wait(timeout=20)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    return rc, child
+
+
+def test_sigterm_to_the_supervisor_stops_its_services():
+    rc, child = _run_and_signal(signal.SIGTERM, free_port())
+    deadline = time.monotonic() + 5
+    while _alive(child) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert not _alive(child), "the service outlived its supervisor"
+    assert rc == 128 + signal.SIGTERM
+
+
+def test_sighup_too():
+    rc, child = _run_and_signal(signal.SIGHUP, free_port())
+    deadline = time.monotonic() + 5
+    while _alive(child) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert not _alive(child)
+    assert rc == 128 + signal.SIGHUP
