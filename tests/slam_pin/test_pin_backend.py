@@ -148,3 +148,17 @@ def test_cuda_is_picked_when_present_and_asking_for_it_without_one_is_a_clear_er
         assert gpu_check.main(["--frames", "1"]) == 2
     with pytest.raises(BackendUnavailable):
         pick_device("not-a-device")
+
+
+def test_a_bare_stem_is_lost_as_degenerate_not_tracked(pin_config):
+    """A bare cylinder leaves the slide along and the turn about its axis unobserved: the pose
+    is not trusted (the fast backend's measure and floor). Without the check the Ficus climb
+    was "tracked" while PIN slid 0.3 m along the trunk."""
+    from services.slam.sources import open_source
+
+    backend = make_backend(pin_config(first_iterations=60))
+    states = [backend.process(f) for f in open_source("sim:bench_20mm", frames=4).frames()]
+    assert states[0].state is TrackingState.OK  # the map starts from the first frame
+    later = states[1:]
+    assert all(e.state is TrackingState.LOST for e in later), [(e.state, e.reason) for e in later]
+    assert any("degenerate" in e.reason for e in later), [e.reason for e in later]

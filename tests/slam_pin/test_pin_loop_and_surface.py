@@ -23,7 +23,7 @@ from services.slam.preprocess import DepthProjector  # noqa: E402
 PROJECTOR = DepthProjector(PreprocessConfig(pixel_stride=2))
 
 
-QUICK = PinConfig(first_iterations=40)  # CI budget: a shorter first fit than the default 100
+QUICK = PinConfig(first_iterations=40)  # CI budget: a shorter first fit than the default 200
 
 
 def build(seq, frames_and_anchors, config=None):
@@ -119,7 +119,9 @@ def test_no_loop_without_an_old_enough_candidate(climb):
 
 
 def test_mesh_of_the_learnt_stem_is_close_to_the_ground_truth(climb):
-    cfg, m, _, local = build(climb, [(0, 0)])
+    # 100 first steps (half the default): 40 leave the 6 mm voxels' field unfinished (median
+    # 2.4 mm; 100 steps: 0.85 mm).
+    cfg, m, _, local = build(climb, [(0, 0)], dataclasses.replace(QUICK, first_iterations=100))
     # Mesh the part of the map near the stem and nearest leaves: a box around the stem.
     lo, hi = np.array([-0.04, -0.04, 0.22]), np.array([0.04, 0.04, 0.34])
     mesh = extract_mesh(m, bounds=(lo, hi))

@@ -120,9 +120,10 @@ def test_registration_recovers_a_perturbed_pose(learnt):
     assert res.ok, res.reason
     dt, dr = pose_distance(res.T, T1)
     # Start 2.7 mm / 0.8 deg off. A map of two noisy frames (0.3-2.5 mm depth noise) brings it
-    # under a millimetre and a quarter degree (the remaining error lies along the stem's weakly
-    # constrained sideways-and-yaw direction).
-    assert dt < 0.001 and dr < np.radians(0.25)
+    # within 1.5 mm and a quarter degree (the remaining error lies along the stem's weakly
+    # constrained sideways-and-yaw direction; measured 1.3 mm with the 6 mm voxel, under 1 mm
+    # with 4 mm, whose finer points fit two frames closer but drift over a sequence).
+    assert dt < 0.0015 and dr < np.radians(0.25)
     assert res.iterations <= learnt.config.max_iterations
     assert trace[-1][0] < trace[0][0]  # the mean |SDF| went down
 
@@ -148,9 +149,11 @@ def test_config_scales_with_the_voxel_and_rejects_bad_options():
     room = room_pin_config()
     d405 = PinConfig()
     ratio = room.voxel_m / d405.voxel_m
-    for name in ("sigma_m", "surface_range_m", "behind_m", "source_voxel_m", "kernel_m"):
+    for name in ("sigma_m", "surface_range_m", "behind_m"):  # PIN-SLAM's ratios in both presets
         assert getattr(room, name) == pytest.approx(getattr(d405, name) * ratio)
-    assert scaled(0.004).sigma_m == pytest.approx(d405.sigma_m)
+    for name in ("source_voxel_m", "kernel_m", "input_voxel_m"):
+        assert getattr(room, name) == pytest.approx(getattr(scaled(0.04), name))
+    assert scaled(d405.voxel_m).sigma_m == pytest.approx(d405.sigma_m)
     assert pin_config_for("d405", {"voxel_m": "0.005"}).voxel_m == 0.005
     assert pin_config_for("d405", {"pin": {"knn": 4}}).knn == 4
     with pytest.raises(ConfigError):

@@ -109,7 +109,7 @@ class PinBackend:
         T_pred = self._T @ se3_exp(self._velocity * dt)
         assert self._local is not None
         result = register(self.map, self._local, source, T_pred, c, T_pred=T_pred)
-        reason = result.reason if not result.ok else self._jump(result.T, T_pred)
+        reason = result.reason if not result.ok else self._jump(result.T, T_pred) or self._degenerate(result)
         if reason:
             self._lost = True
             self._velocity = np.zeros(6)
@@ -117,6 +117,16 @@ class PinBackend:
         return self._accept(seq, stamp, mapping, source, result, TrackingState.OK)
 
     # -- steps ---------------------------------------------------------------------------------
+
+    def _degenerate(self, result: PinRegistration) -> str:
+        """A view that leaves a direction unobserved (a bare stem: the slide along and the turn
+        about its axis) gives a pose the data does not fix: ``lost``, as the fast backend says
+        (same measure and floor, ``SlamConfig.tracking.degeneracy_min_eigenvalue``; PIN-SLAM's
+        eigenvalue check). Without it the ficus climb slid 0.3 m along its trunk, "tracked"."""
+        floor = self.config.tracking.degeneracy_min_eigenvalue
+        if result.conditioning < floor:
+            return f"degenerate geometry (conditioning {result.conditioning:.4f} < {floor})"
+        return ""
 
     def _jump(self, T: np.ndarray, T_pred: np.ndarray) -> str:
         dt, dr = pose_distance(T_pred, T)
@@ -189,13 +199,13 @@ class PinBackend:
                 break
             T = result.T
         assert result is not None
-        if result.ok and not self._jump(result.T, self._T):
+        if result.ok and not self._jump(result.T, self._T) and not self._degenerate(result):
             self._lost = False
             self._velocity = np.zeros(6)
             self._local = local
             return self._accept(seq, stamp, mapping, source, result, TrackingState.RELOCALISED)
         return self._estimate(seq, stamp, self._T, TrackingState.LOST, result,
-                              reason=f"relocalisation failed: {result.reason or 'pose jump'}")
+                              reason=f"relocalisation failed: {result.reason or self._degenerate(result) or 'pose jump'}")
 
     def _estimate(self, seq: int, stamp: int, T: np.ndarray, state: TrackingState,
                   result: PinRegistration, keyframe: bool = False, loop_closed: bool = False,

@@ -6,12 +6,15 @@ uses is a fixed ratio of the neural-point voxel ``v`` (Replica config: surface s
 +-0.6 v, sigmoid sigma 0.2 v, samples behind the surface to 2 v, registration source voxel 1.2 v,
 input voxel 0.4 v). This module keeps those ratios and picks ``v`` for the sensor:
 
-- ``d405`` (the robot): ``v = 4 mm``. A 7 mm stem keeps about two neural points across its
-  visible half, the D405's depth noise (~0.5 mm at 20 cm, ~2.5 mm at 50 cm) stays below ``v``,
-  and at 7-50 cm range the pixel footprint at 106x60 (stride 4 of 424x240) is 1-3 mm, so every
-  neural-point voxel gets samples.
-- ``room`` (1-3 m indoor data such as the ICL-NUIM living room): ``v = 4 cm``, the same ratio of
-  voxel to range (~1/60 of the mid range) and close to PIN-SLAM's Replica 5 cm.
+- ``d405`` (the robot): ``v = 6 mm``, ~1/40 of the 7-50 cm range's middle as Replica's 5 cm is
+  of a room's. The D405's noise at the far leaves (2-5 mm at 35-50 cm) stays below ``v``, so
+  each neural point averages several rays; a 7 mm stem still has neural points on its visible
+  half. The input and registration voxels (1.6 mm, 5 mm) are set by the pixel density and the
+  registration's point budget, not by ``v``; the residual kernel is 0.5 v (measured, see
+  ``kernel_m``). ``v = 4 mm`` was the first choice; it fitted each far point to one or two noisy
+  rays and doubled the Dracaena ATE (docs/slam-pin.md, round 3).
+- ``room`` (1-3 m indoor data such as the ICL-NUIM living room): ``v = 4 cm``, ~1/60 of the mid
+  range and close to PIN-SLAM's Replica 5 cm, with the ratios of the first D405 tuning.
 
 Where the ratio would drop below the sensor noise, the noise wins (sigma is never below the
 noise at mid range, else the BCE labels of the surface band are pure noise). Every length field
@@ -31,8 +34,12 @@ class PinConfig:
     """PIN-style backend settings. Lengths in metres; see the module docstring for the ratios."""
 
     # -- map ---------------------------------------------------------------------------------
-    voxel_m: float = 0.004
-    """Neural-point voxel: at most one neural point per voxel (PIN-SLAM ``voxel_size_m``)."""
+    voxel_m: float = 0.006
+    """Neural-point voxel: at most one neural point per voxel (PIN-SLAM ``voxel_size_m``).
+    6 mm, ~1/40 of the D405's mid range as PIN-SLAM's Replica 5 cm is of a room's: the far
+    leaves' noise (2-5 mm at 35-50 cm) averages over several rays per point. 4 mm fitted each
+    point to one or two noisy rays (bench Dracaena / Olea, 30 frames, mean of three seeds:
+    1.04 / 0.64 mm at 4 mm, 0.57 / 0.59 mm at 6 mm with ``kernel_m`` 0.5 v)."""
     feature_dim: int = 8
     """Length of each neural point's latent feature (PIN-SLAM: 8)."""
     knn: int = 6
@@ -53,7 +60,7 @@ class PinConfig:
     # -- samples along rays ----------------------------------------------------------------
     input_voxel_m: float = 0.0016
     """Scan points are voxel-filtered to this before sampling (0.4 v, Replica's 0.02 / 0.05)."""
-    surface_range_m: float = 0.0024
+    surface_range_m: float = 0.0036
     """Surface samples lie within +-this of the measured depth along the ray (0.6 v)."""
     surface_samples: int = 3
     free_samples: int = 1
@@ -61,10 +68,10 @@ class PinConfig:
     the surface band."""
     free_begin_ratio: float = 0.3
     behind_samples: int = 1
-    behind_m: float = 0.008
+    behind_m: float = 0.012
     """Samples behind the surface reach this far past the band (2 v)."""
-    sigma_m: float = 0.0008
-    """BCE on sigmoid(SDF / sigma): the label band's width (0.2 v; D405 noise at 15 cm)."""
+    sigma_m: float = 0.0012
+    """BCE on sigmoid(SDF / sigma): the label band's width (0.2 v; D405 noise at ~20 cm)."""
     loss_range_ref_m: float = 0.25
     """Range weighting of the mapping loss: samples of rays longer than this count
     ``(ref / d) ** loss_range_power`` relative to nearer ones (far rays carry more depth noise;
@@ -130,15 +137,16 @@ class PinConfig:
     """LM iterations at most (PIN-SLAM: 50)."""
     lm_lambda: float = 1e-4
     """Levenberg-Marquardt damping on the diagonal of the normal matrix."""
-    kernel_m: float = 0.0015
-    """Geman-McClure scale on the SDF residual, w = (k^2 / (k^2 + r^2))^2: about the depth noise
-    plus a quarter voxel."""
+    kernel_m: float = 0.003
+    """Geman-McClure scale on the SDF residual, w = (k^2 / (k^2 + r^2))^2: half a voxel (PIN-SLAM:
+    one voxel on noise-free Replica; at 6 mm, 0.375 v gave Dracaena / Olea 0.66 / 0.62 mm, 0.5 v
+    0.57 / 0.59, 0.67 v 0.56 / 0.60)."""
     kernel_grad: float = 0.55
     """Geman-McClure scale on the gradient anomaly |grad| - 1 (sqrt of PIN-SLAM's 0.3)."""
     min_grad_norm: float = 0.4
     max_grad_norm: float = 2.5
     """Queries whose SDF gradient norm is outside this range are not valid (off the learnt band)."""
-    point_sigma_m: float = 0.001
+    point_sigma_m: float = 0.0015
     """Per-point residual standard deviation, weighing the data against the motion prior."""
     prior_sigma_translation_m: float = 0.01
     prior_sigma_rotation_rad: float = 0.05
@@ -150,7 +158,7 @@ class PinConfig:
     """Lost when fewer source points than this (count, share) get a valid SDF (PIN-SLAM: 0.2)."""
     max_residual_growth: float = 1.1
     """Lost when the mean |SDF| grows by more than this ratio in one LM step (PIN-SLAM: 1.1)."""
-    max_residual_m: float = 0.0012
+    max_residual_m: float = 0.0018
     """Lost when the final robust RMS SDF exceeds this (PIN-SLAM: half the surface sample range)."""
     max_correction_m: float = 0.03
     """A result farther than this from the constant-velocity prediction is a jump, not motion."""
@@ -163,12 +171,13 @@ class PinConfig:
     loop_min_valid_ratio: float = 0.3
     """Share of the scan that must find the old map (PIN-SLAM accepts 0.15 for loops; the old
     submap covers only what the candidate saw, so this is lower than for tracking)."""
-    loop_max_residual_m: float = 0.001
+    loop_max_residual_m: float = 0.0015
+    """A loop's verification registration is accepted up to this robust RMS SDF (0.25 v)."""
     relocalise_kernel_scale: float = 4.0
     """After ``lost`` the first tries use a wider residual kernel (this times ``kernel_m``)."""
 
     # -- mesh --------------------------------------------------------------------------------
-    mesh_resolution_m: float = 0.002
+    mesh_resolution_m: float = 0.003
     """Marching-cubes grid step (half a voxel)."""
     mesh_min_neighbours: int = 5
     """Grid nodes with fewer neural points among their k nearest are not meshed."""
@@ -204,7 +213,9 @@ class PinConfig:
             raise ConfigError("pin needs max_iterations >= 1 and min_grad_norm < 1 < max_grad_norm")
 
 
-# Ratios of each length to the voxel (the d405 values divided by 4 mm), used by ``scaled``.
+# Ratios of each length to the voxel, from the first D405 tuning at v = 4 mm (PIN-SLAM's ratios,
+# kernel 0.375 v), used by ``scaled`` and the room preset. The d405 preset now departs from them
+# (v = 6 mm, kernel 0.5 v, input and source voxels fixed by the pixels): see ``PinConfig``.
 _LENGTH_RATIOS = {
     "input_voxel_m": 0.4, "surface_range_m": 0.6, "behind_m": 2.0, "sigma_m": 0.2,
     "source_voxel_m": 1.25, "kernel_m": 0.375, "point_sigma_m": 0.25, "max_residual_m": 0.3,
@@ -213,7 +224,7 @@ _LENGTH_RATIOS = {
 
 
 def scaled(voxel_m: float, **overrides: Any) -> PinConfig:
-    """A config whose lengths keep the d405 ratios to ``voxel_m`` (ranges, windows: give them)."""
+    """A config whose lengths keep the ratios to ``voxel_m`` (ranges, windows: give them)."""
     values = {name: ratio * voxel_m for name, ratio in _LENGTH_RATIOS.items()}
     values["voxel_m"] = voxel_m
     values["converge_translation_m"] = 0.005 * voxel_m
@@ -227,7 +238,7 @@ def d405_pin_config() -> PinConfig:
 
 
 def room_pin_config() -> PinConfig:
-    """Room scale (1-3 m): everything x10, windows and jump limits for a hand-held camera."""
+    """Room scale (1-3 m): the ratios at v = 4 cm, windows and jump limits for a hand-held camera."""
     return scaled(0.04, local_radius_m=5.0, local_travel_m=3.0, loop_submap_radius_m=5.0,
                   max_correction_m=0.3, max_correction_rad=0.5, loop_max_residual_m=0.01,
                   prior_sigma_translation_m=0.1, prior_sigma_rotation_rad=0.1,
