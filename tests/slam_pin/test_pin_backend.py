@@ -162,3 +162,19 @@ def test_a_bare_stem_is_lost_as_degenerate_not_tracked(pin_config):
     later = states[1:]
     assert all(e.state is TrackingState.LOST for e in later), [(e.state, e.reason) for e in later]
     assert any("degenerate" in e.reason for e in later), [e.reason for e in later]
+
+
+@pytest.mark.parametrize("every", [1, 3, 10])
+def test_frames_are_mapped_at_the_configured_rate(climb, pin_config, every):
+    """The first frame, every keyframe and every ``map_every_frames``-th tracked frame since the
+    last mapped one are mapped; the others are registered only."""
+    backend = make_backend(pin_config(first_iterations=20, iterations=1, map_every_frames=every))
+    expected, last = 0, None
+    for i, f in enumerate(climb.frames[:8]):
+        e = backend.process(f)
+        assert e.state is TrackingState.OK, (e.state, e.reason)
+        if last is None or e.keyframe or i - last >= every:
+            expected, last = expected + 1, i
+        assert backend.mapper.frames_mapped == expected, (i, every)
+    if every == 10:
+        assert expected < 8  # some frames were registered only

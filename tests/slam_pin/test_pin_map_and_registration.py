@@ -159,6 +159,8 @@ def test_config_scales_with_the_voxel_and_rejects_bad_options():
     with pytest.raises(ConfigError):
         pin_config_for("d405", {"no_such_option": 1})
     with pytest.raises(ConfigError):
+        pin_config_for("d405", {"map_every_frames": 0})
+    with pytest.raises(ConfigError):
         pin_config_for("d405", {"knn": 40})
     with pytest.raises(ConfigError):
         pin_config_for("nowhere")

@@ -76,6 +76,7 @@ class PinBackend:
         self._local: LocalMap | None = None
         self._travel = 0.0
         self._frame_no = 0
+        self._last_mapped = 0
 
     def trajectory_updates(self) -> TrajectoryUpdate | None:
         update, self._update = self._update, None
@@ -151,6 +152,7 @@ class PinBackend:
         world = mapping @ T[:3, :3].T + T[:3, 3]
         assert self._ref is not None
         self._local = self.mapper.integrate(world, T[:3, 3], self._frame_no, self._ref, self._travel)
+        self._last_mapped = self._frame_no
 
     def _accept(self, seq: int, stamp: int, mapping: np.ndarray, source: np.ndarray,
                 result: PinRegistration, state: TrackingState) -> PoseEstimate:
@@ -179,7 +181,8 @@ class PinBackend:
                 self.mapper.pool.move_with_anchors(corrections)
                 self._T = self.kfs[kf.id].T_world.copy()
                 self._update = TrajectoryUpdate(stamp, self.keyframes(), list(self.loops.loops))
-        self._map_frame(mapping)
+        if is_kf or self._frame_no - self._last_mapped >= self.pin.map_every_frames:
+            self._map_frame(mapping)
         ref = self.kfs[self._ref]
         self._frames.append((seq, stamp, ref.id, inv(ref.T_world) @ self._T))
         return self._estimate(seq, stamp, self._T, state, result, keyframe=is_kf, loop_closed=loop_closed)

@@ -84,6 +84,14 @@ class PinConfig:
     """Weight of (|grad SDF| - 1)^2 on surface samples (PIN-SLAM Replica ``weight_e``)."""
 
     # -- training --------------------------------------------------------------------------
+    map_every_frames: int = 10
+    """Map (new points, samples, Adam steps) every this many tracked frames, and at every
+    keyframe (PIN-SLAM ``mapping_freq_frame``); frames in between are only registered. Every
+    mapped frame also writes its own pose error into the map, and the next frames register
+    against that. Bench Dracaena / Olea, 120 frames, decoder frozen after the first frame,
+    mean of three seeds: every frame 0.92 / 0.74 mm, every 3rd 0.56 / 0.70, every 10th
+    0.48 / 0.62, keyframes only 0.47 / 0.60 (fast backend 0.51 / 0.50). 10 keeps the map
+    growing between keyframes (a third of a second at 30 Hz) for a few per cent."""
     iterations: int = 8
     """Adam steps per frame (PIN-SLAM: 15-20 on a GPU; fewer on a CPU, with a replay pool the
     map still sees every region many times)."""
@@ -106,13 +114,14 @@ class PinConfig:
     eikonal_samples: int = 512
     """Surface samples per step that also get the Eikonal term (a double backward pass)."""
     learning_rate: float = 0.03
-    freeze_decoder_after: int = 5
-    """The decoder trains on the first frames only, then only features do (PIN-SLAM freezes it
-    so that old features stay meaningful and the map does not drift with the decoder). 5, not
-    10: every frame registered against a decoder that still moves carries the move into the
-    trajectory (bench, with the range weights, mean of three seeds: Dracaena 1.22 -> 1.04 mm,
-    Olea 0.77 -> 0.64 mm; 3 frames: 1.12 / 0.62, no further gain; 30 frames, without the range
-    weights: worse than 10)."""
+    freeze_decoder_after: int = 1
+    """The decoder trains on the first mapped frames only, then only features do (PIN-SLAM freezes
+    it so that old features stay meaningful and the map does not drift with the decoder). Every
+    frame registered against a decoder that still moves carries the move into the trajectory:
+    with the first frame's ``first_iterations`` steps the decoder is done after one frame (bench,
+    30 frames, 6 mm voxel, mean of three seeds, Dracaena / Olea / Monstera: 0.57 / 0.59 / 0.47 mm
+    frozen after 5, 0.46 / 0.58 / 0.31 after 1; at 4 mm, 10 -> 5 had taken Dracaena from 1.22 to
+    1.04 mm)."""
     pool_capacity: int = 1_000_000
     """Replay samples kept (~29 bytes each): ~25 frames of ``samples_per_frame`` (PIN-SLAM: 2e7
     on a GPU)."""
@@ -201,6 +210,8 @@ class PinConfig:
             raise ConfigError("pin needs feature_dim >= 1, hidden_dim >= 1 and 1 <= knn <= 27")
         if not 1 <= self.min_neighbours <= self.knn:
             raise ConfigError("pin.min_neighbours must be within 1..knn")
+        if self.map_every_frames < 1:
+            raise ConfigError(f"pin.map_every_frames must be >= 1, got {self.map_every_frames}")
         if self.surface_samples < 1 or self.iterations < 0 or self.batch_size < 16:
             raise ConfigError("pin needs surface_samples >= 1, iterations >= 0, batch_size >= 16")
         if not 0 < self.free_begin_ratio < 1 or not 0 <= self.new_sample_fraction <= 1:
@@ -244,7 +255,8 @@ def room_pin_config() -> PinConfig:
                   prior_sigma_translation_m=0.1, prior_sigma_rotation_rad=0.1,
                   # The range weights and the earlier decoder freeze were measured on the
                   # D405 climbs only; room data keeps the settings its test was tuned with.
-                  range_weight_ref_m=0.0, loss_range_ref_m=0.0, freeze_decoder_after=10)
+                  range_weight_ref_m=0.0, loss_range_ref_m=0.0, freeze_decoder_after=10,
+                  map_every_frames=1)
 
 
 PIN_PRESETS = {"d405": d405_pin_config, "room": room_pin_config}
