@@ -9,8 +9,9 @@ Per frame (``PinBackend.process``):
    SDF residuals, Geman-McClure weights, the prediction as a prior); a failed registration
    means ``lost``: the pose stays the last trusted one and nothing is mapped; following frames
    try to relocalise against the whole map near the last trusted pose with widening kernels;
-4. map the frame at the new pose (``mapper.Mapper.integrate``: new neural points, ray samples,
-   a few Adam steps with replay);
+4. every ``map_every_frames``-th frame and at every keyframe, map the frame at the new pose
+   (``mapper.Mapper.integrate``: new neural points, ray samples, a few Adam steps with replay);
+   mapping every frame let each frame's pose error into the map (docs/slam-pin.md, round 3);
 5. after enough motion the frame becomes a keyframe (new points are anchored to it), and loop
    closure runs (``loop.LoopCloser``); an accepted loop corrects every keyframe and moves the
    neural points and replay samples with their anchors.
