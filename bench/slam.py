@@ -20,6 +20,7 @@ examples:
   python -m bench.slam --sequences tum:../shared/datasets/livingroom1_clean_micro
   python -m bench.slam --cache /tmp/slam-frames          # keep rendered frames between runs
   python -m bench.slam --sequences sim:dracaena sim:olea --frames 30 --methods fast pin kiss-icp small_gicp
+  python -m bench.slam --sequences sim:dracaena sim:olea --frames 120 --methods fast pin --pin-seeds 0 1 2
 
 ``--methods pin`` adds the PIN-SLAM-style backend (``services/slam/pin``, ~1 frame/s on a CPU,
 so use few ``--frames``; on a GPU machine ``bench/gpu_pin.sh`` times it at full resolution).
@@ -32,6 +33,7 @@ import json
 import pickle
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 from typing import Callable, Iterable
 
@@ -127,8 +129,6 @@ def _rate(n: int, seconds: float) -> float:
 
 def run_ours(cfg: SlamConfig, frames: list, backend_name: str = "fast") -> tuple[list[tuple[int, np.ndarray]], float, dict]:
     """One of our backends through the same interface the service uses (``fast`` or ``pin``)."""
-    from dataclasses import replace
-
     from services.slam.backend import make_backend
     from services.slam.replay import run_backend
 
@@ -160,19 +160,20 @@ def load_frames(spec: str, n: int | None, cache: Path | None) -> tuple[list, lis
 
 
 def bench(sequences: Iterable[str], n: int | None, threads: int, cache: Path | None,
-          methods: list[str]) -> list[dict]:
+          methods: list[str], pin_seeds: list[int] | None = None) -> list[dict]:
     rows = []
     for spec in sequences:
         frames, gt, preset = load_frames(spec, n, cache)
         cfg = preset_config(preset)
-        from dataclasses import replace
-
         cfg = replace(cfg, registration=replace(cfg.registration, num_threads=threads))
         runs = {}
         if "fast" in methods:
             runs["fast"] = run_ours(cfg, frames)
-        if "pin" in methods:  # ~1 frame/s on a CPU: bench it with --frames 30
-            runs["pin"] = run_ours(cfg, frames, "pin")
+        if "pin" in methods:  # a few frames/s on a CPU: bench it with --frames 30-120
+            seeds = pin_seeds or [0]
+            for seed in seeds:  # PIN's result depends on its seed (initialisation, sampling)
+                name = "pin" if len(seeds) == 1 else f"pin:s{seed}"
+                runs[name] = run_ours(replace(cfg, backend_options={"seed": seed}), frames, "pin")
         if "kiss-icp" in methods:
             runs["kiss-icp"] = run_peer(KissIcpOdometry, cfg, frames)
         if "small_gicp" in methods:
@@ -188,6 +189,12 @@ def bench(sequences: Iterable[str], n: int | None, threads: int, cache: Path | N
             row.update(extra)
             rows.append(row)
             print(json.dumps(row), file=sys.stderr, flush=True)
+        seeded = [r for r in rows if r["sequence"] == spec and r["method"].startswith("pin:s")]
+        if seeded and all(r.get("ate_mm") is not None for r in seeded):
+            rows.append({"sequence": spec, "method": f"pin:mean{len(seeded)}", "frames": len(frames),
+                         "ate_mm": round(float(np.mean([r["ate_mm"] for r in seeded])), 3),
+                         "rpe_mm": round(float(np.mean([r["rpe_mm"] for r in seeded])), 4),
+                         "rpe_deg": round(float(np.mean([r["rpe_deg"] for r in seeded])), 4)})
         seq_rows = [r for r in rows if r["sequence"] == spec]
         ref = next((r.get("ate_mm") for r in seq_rows if r["method"] == "fast"), None)
         for r in seq_rows:  # the issue's targets are "no worse than the fast backend"
@@ -213,10 +220,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--methods", nargs="+", default=["fast", "kiss-icp", "small_gicp"],
                     help="fast, pin, kiss-icp, small_gicp (pin is slow on a CPU: use few --frames)")
     ap.add_argument("--cache", type=Path, help="folder to keep rendered frames between runs")
+    ap.add_argument("--pin-seeds", type=int, nargs="+", metavar="SEED",
+                    help="run pin once per seed (rows pin:sK) and add their mean (pin:meanN)")
     ap.add_argument("--json", action="store_true", help="print the rows as one JSON list")
     args = ap.parse_args(argv)
     seqs = args.sequences or DEFAULT_SEQUENCES + ([f"tum:{LIVINGROOM}"] if LIVINGROOM.is_dir() else [])
-    rows = bench(seqs, args.frames, args.threads, args.cache, args.methods)
+    rows = bench(seqs, args.frames, args.threads, args.cache, args.methods, args.pin_seeds)
     if args.json:
         print(json.dumps(rows))
     else:

@@ -13,6 +13,8 @@ import textwrap
 import time
 from pathlib import Path
 
+import pytest
+
 from common.session import free_port
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -58,19 +60,11 @@ def _run_and_signal(sig: int, port: int) -> tuple[int, int]:
     return rc, child
 
 
-def test_sigterm_to_the_supervisor_stops_its_services():
-    rc, child = _run_and_signal(signal.SIGTERM, free_port())
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGHUP], ids=["SIGTERM", "SIGHUP"])
+def test_a_signal_to_the_supervisor_stops_its_services(sig):
+    rc, child = _run_and_signal(sig, free_port())
     deadline = time.monotonic() + 5
     while _alive(child) and time.monotonic() < deadline:
         time.sleep(0.1)
     assert not _alive(child), "the service outlived its supervisor"
-    assert rc == 128 + signal.SIGTERM
-
-
-def test_sighup_too():
-    rc, child = _run_and_signal(signal.SIGHUP, free_port())
-    deadline = time.monotonic() + 5
-    while _alive(child) and time.monotonic() < deadline:
-        time.sleep(0.1)
-    assert not _alive(child)
-    assert rc == 128 + signal.SIGHUP
+    assert rc == 128 + sig

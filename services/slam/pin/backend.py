@@ -203,13 +203,17 @@ class PinBackend:
                 break
             T = result.T
         assert result is not None
-        if result.ok and not self._jump(result.T, self._T) and not self._degenerate(result):
+        if not result.ok:
+            why = result.reason
+        else:
+            why = "pose jump" if self._jump(result.T, self._T) else self._degenerate(result)
+        if not why:
             self._lost = False
             self._velocity = np.zeros(6)
             self._local = local
             return self._accept(seq, stamp, mapping, source, result, TrackingState.RELOCALISED)
         return self._estimate(seq, stamp, self._T, TrackingState.LOST, result,
-                              reason=f"relocalisation failed: {result.reason or self._degenerate(result) or 'pose jump'}")
+                              reason=f"relocalisation failed: {why}")
 
     def _estimate(self, seq: int, stamp: int, T: np.ndarray, state: TrackingState,
                   result: PinRegistration, keyframe: bool = False, loop_closed: bool = False,

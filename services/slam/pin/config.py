@@ -85,8 +85,9 @@ class PinConfig:
 
     # -- training --------------------------------------------------------------------------
     map_every_frames: int = 10
-    """Map (new points, samples, Adam steps) every this many tracked frames, and at every
-    keyframe (PIN-SLAM ``mapping_freq_frame``); frames in between are only registered. Every
+    """Map (new points, samples, Adam steps) when this many frames have come since the last
+    mapped one, and at every keyframe (PIN-SLAM ``mapping_freq_frame``); frames in between are
+    only registered (lost frames map nothing but count). Every
     mapped frame also writes its own pose error into the map, and the next frames register
     against that. Bench Dracaena / Olea, 120 frames, decoder frozen after the first frame,
     mean of three seeds: every frame 0.92 / 0.74 mm, every 3rd 0.56 / 0.70, every 10th
