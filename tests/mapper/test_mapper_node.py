@@ -141,3 +141,27 @@ def test_a_restarted_mapper_starts_from_its_resume_map(tmp_path):
     path.write_bytes(b"\x93 not a map")
     with Service("mapper", MemoryBus(), keys, settings=cfg) as svc3:
         assert len(MapperNode(svc3, cfg).mapper.snapshot().keys) == 0
+
+
+def test_the_first_fusion_writes_the_resume_map_at_once(tmp_path):
+    """A mapper killed soon after it first fused must still leave its map: the first save is not
+    held back by ``resume_every_s`` (the later ones are)."""
+    keys = Keys("m3")
+    path = tmp_path / "map.bin"
+    cfg = ServiceConfig(octree=OctreeConfig(resolution=0.005), resume_file=str(path), resume_every_s=600.0)
+    bus = MemoryBus()
+    with Service("mapper", bus, keys, settings=cfg) as svc:
+        node = MapperNode(svc, cfg)
+        svc.start()
+        f, p, lab = messages(0, pose(rot_y(0.0), (0.0, 0, 0)))
+        for key, msg in (("semantics/labels", lab), ("camera/rgbd", f), ("slam/pose", p)):
+            bus.put(keys.topic(key), msg.encode())
+        deadline = time.monotonic() + 20
+        while node.mapper.stats.fused < 1 and time.monotonic() < deadline:
+            node.step(0.2)
+            time.sleep(0.02)
+        assert node.mapper.stats.fused >= 1
+        assert path.is_file()
+        first = path.stat().st_mtime_ns
+        node._save()  # within resume_every_s of the first save: not written again
+        assert path.stat().st_mtime_ns == first

@@ -60,7 +60,10 @@ class MapperNode:
         service.extra_stats = self._stats
         self.resume_file = config.resume_file
         self._resume_every = config.resume_every_s
-        self._saved_t = time.monotonic()
+        # The first fusion saves at once: a mapper killed within ``resume_every_s`` of its first
+        # fusion otherwise left no file, and its restart started from an empty map (seen in the
+        # kill-a-service mission: the planner then found 3 reachable states and no goal).
+        self._saved_t = -float("inf")
         if self.resume_file:
             self._resume()
 
