@@ -133,7 +133,7 @@ class ServiceConfig:
     that lost deltas heals without a query. 0: consumers query ``map/snapshot`` on a gap."""
     resume_file: str = ""
     """Crash recovery (empty: off). The whole map (a ``MapSnapshot``, free voxels included) is
-    written here every ``resume_every_s`` while fusing (to a temporary file, then renamed), and a
+    written here at the first fusion and then every ``resume_every_s`` while fusing (to a temporary file, then renamed), and a
     mapper that starts and finds the file starts from that map, in a new epoch: restarted
     mid-mission it would otherwise hold only what the camera sees from where the robot stands,
     and the planner found the goal cut off from the robot on that map."""
