@@ -321,7 +321,7 @@ class BridgeCore:
             self.stats.faults[name] = self.stats.faults.get(name, 0) + 1
             if m.code != P.FaultCode.BOOT:
                 self._fault, self._fault_t = name, time.monotonic()
-            log.info("Nano fault: %s (detail %d)", name, m.detail)
+            (log.info if m.code == P.FaultCode.BOOT else log.warning)("Nano fault: %s (detail %d)", name, m.detail)
 
     # ----------------------------------------------------------------------------- link helpers
     def _command(self, msg: P.Message, retries: Optional[int] = None) -> Optional[P.Ack]:
@@ -476,6 +476,7 @@ class BridgeCore:
             self.stats.done += 1
         else:
             self.stats.failed += 1
+            log.warning("action %s (%s) failed: %s", item.action.id, item.action.primitive, reason)
         self._status(item.action.id, state, reason)
 
     def _run(self, item: _Item) -> bool:

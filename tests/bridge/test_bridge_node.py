@@ -50,7 +50,8 @@ def test_node_in_sim_mode_over_the_memory_bus():
         assert node.core.wait_ready(5.0)
         status = lambda: _decoded(bus, keys, "cmd/status", ActionStatus)  # noqa: E731
         bus.put(keys.topic("cmd/action"), Action(id="n1", primitive="UP", magnitude=0.002).encode())
-        assert _wait(lambda: [s.state for s in status() if s.id == "n1"][-1:] == ["done"])
+        assert _wait(lambda: [s.state for s in status() if s.id == "n1"][-1:] == ["done"]), (
+            [(s.state, s.reason) for s in status() if s.id == "n1"], node.stats())
         assert [s.state for s in status() if s.id == "n1"] == ["accepted", "running", "done"]
         bus.put(keys.topic("cmd/action"), Action(id="n2", primitive="LEFT", duration_s=2.0).encode())
         assert _wait(lambda: any(s.id == "n2" and s.state == "running" for s in status()))

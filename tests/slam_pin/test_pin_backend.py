@@ -91,6 +91,26 @@ def test_blank_frames_are_lost_then_tracking_relocalises(climb, pin_config):
         assert np.linalg.norm(est[f.stamp_ns][:3, 3] - rel_true[:3, 3]) < 0.0025
 
 
+def test_a_relocalisation_that_fits_worse_than_tracking_did_is_refused(climb, pin_config):
+    """After a blackout the search near the last pose can settle on a pose that fits the map
+    below ``max_residual_m`` but clearly worse than tracking did (the bench's Monstera climb:
+    wrong poses 2-3 cm off, then tracked on). Here the frame after the blackout carries 3 mm of
+    extra depth noise: its best fit (1.6 mm) is under the 1.8 mm ceiling but above 1.5x the
+    tracking median (~1.0 mm), so it stays lost, and the next clean frame relocalises."""
+    backend = make_backend(pin_config(iterations=4))
+    for f in climb.frames[:4]:
+        assert backend.process(f).state is TrackingState.OK
+    backend.process(dataclasses.replace(climb.frames[4], depth=np.zeros_like(climb.frames[4].depth)))
+    f = climb.frames[5]
+    depth = f.depth.astype(float)
+    seen = depth > 0
+    depth[seen] += np.random.default_rng(0).normal(0.0, 30.0, int(seen.sum()))  # 3 mm at 1e4 / m
+    noisy = backend.process(dataclasses.replace(f, depth=np.clip(depth, 0, 65535).astype(np.uint16)))
+    assert noisy.state is TrackingState.LOST and "worse than" in noisy.reason, noisy
+    assert noisy.residual < backend.pin.max_residual_m  # the ceiling alone would have let it in
+    assert backend.process(climb.frames[6]).state is TrackingState.RELOCALISED
+
+
 def test_first_frame_without_depth_waits_and_reset_forgets(climb, pin_config):
     backend = make_backend(pin_config(first_iterations=5, iterations=1))
     blank = dataclasses.replace(climb.frames[0], depth=np.zeros_like(climb.frames[0].depth))

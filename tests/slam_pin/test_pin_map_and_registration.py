@@ -17,7 +17,7 @@ from services.slam.pin.mapper import Mapper  # noqa: E402
 from services.slam.pin.neural_points import NeuralPointMap  # noqa: E402
 from services.slam.pin.registration import range_weights, register  # noqa: E402
 from services.slam.pin.replay import ReplayPool  # noqa: E402
-from services.slam.pin.sampler import sample_rays  # noqa: E402
+from services.slam.pin.sampler import BEHIND, FREE, sample_rays  # noqa: E402
 from services.slam.preprocess import DepthProjector  # noqa: E402
 from services.slam.config import PreprocessConfig  # noqa: E402
 
@@ -206,3 +206,26 @@ def test_points_beyond_the_mapping_range_are_not_mapped(climb, pin_config):
         if limit:
             assert float(z.max()) <= limit + backend.pin.voxel_m
     assert 0 < counts[0.15] < counts[0.0]
+
+
+def test_free_space_samples_reach_the_loss_as_often_as_those_behind(learnt):
+    """Only samples with neural points around them have an SDF and enter the loss, and neural
+    points sit on surfaces. Free samples spread from 0.3 of the depth (PIN-SLAM's range) mostly
+    fell where nothing answers, so the surface band was pressed from behind only and the learnt
+    surface sat in front of the true one (docs/slam-pin.md, round 4). The default keeps them
+    within 5 % of the depth in front of the band (measured here: 95 % of the free samples and
+    93 % of those behind answered; 13 % of the free ones from 0.3 of the depth)."""
+    m, local, c = learnt.map, learnt.local, learnt.config
+    T = learnt.seq.truth[3][1]
+    pts = voxel_pick(PROJECTOR.points(learnt.seq.frames[3]), c.input_voxel_m) @ T[:3, :3].T + T[:3, 3]
+    origin = torch.tensor(T[:3, 3], dtype=torch.float32)
+
+    def answered(config):
+        s = sample_rays(torch.tensor(pts, dtype=torch.float32), origin, config, torch.Generator().manual_seed(0))
+        ok = m.query(local, s.points).count >= c.min_neighbours
+        return [float(ok[s.kind == k].float().mean()) for k in (FREE, BEHIND)]
+
+    free, behind = answered(c)
+    assert behind > 0.8 and free > 0.75 * behind, (free, behind)
+    free_wide, _ = answered(dataclasses.replace(c, free_begin_ratio=0.3))
+    assert free_wide < 0.5 * behind, (free_wide, behind)

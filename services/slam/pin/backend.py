@@ -8,7 +8,8 @@ Per frame (``PinBackend.process``):
 3. register the source points against the local neural map (``registration.register``: LM on
    SDF residuals, Geman-McClure weights, the prediction as a prior); a failed registration
    means ``lost``: the pose stays the last trusted one and nothing is mapped; following frames
-   try to relocalise against the whole map near the last trusted pose with widening kernels;
+   try to relocalise against the whole map near the last trusted pose with widening kernels,
+   trusted only when they fit about as well as tracking did (``_poor_fit``);
 4. every ``map_every_frames``-th frame and at every keyframe, map the frame at the new pose
    (``mapper.Mapper.integrate``: new neural points, ray samples, a few Adam steps with replay);
    mapping every frame let each frame's pose error into the map (docs/slam-pin.md, round 3);
@@ -18,6 +19,8 @@ Per frame (``PinBackend.process``):
 """
 
 from __future__ import annotations
+
+import collections
 
 import numpy as np
 import torch
@@ -40,6 +43,10 @@ from services.slam.pin.neural_points import LocalMap, NeuralPointMap
 from services.slam.pin.registration import PinRegistration, register
 from services.slam.pin.downsample import voxel_pick
 from services.slam.preprocess import DepthProjector
+
+
+_RESIDUAL_HISTORY = 10
+"""Tracked frames whose residuals set the bar a relocalisation must meet."""
 
 
 class PinBackend:
@@ -78,6 +85,7 @@ class PinBackend:
         self._travel = 0.0
         self._frame_no = 0
         self._last_mapped = 0
+        self._residuals: collections.deque[float] = collections.deque(maxlen=_RESIDUAL_HISTORY)
 
     def trajectory_updates(self) -> TrajectoryUpdate | None:
         update, self._update = self._update, None
@@ -130,6 +138,18 @@ class PinBackend:
             return f"degenerate geometry (conditioning {result.conditioning:.4f} < {floor})"
         return ""
 
+    def _poor_fit(self, result: PinRegistration) -> str:
+        """A relocalisation must fit the map about as well as tracking did: after a blackout with
+        motion the search near the last pose also finds wrong poses below ``max_residual_m``,
+        with a clearly worse fit (``PinConfig.relocalise_residual_ratio``)."""
+        if not self._residuals:
+            return ""
+        bar = self.pin.relocalise_residual_ratio * float(np.median(self._residuals))
+        if result.residual > bar:
+            return (f"fit {result.residual * 1e3:.2f} mm worse than {self.pin.relocalise_residual_ratio:g}x "
+                    f"the tracking median ({bar * 1e3:.2f} mm)")
+        return ""
+
     def _jump(self, T: np.ndarray, T_pred: np.ndarray) -> str:
         dt, dr = pose_distance(T_pred, T)
         if dt > self.pin.max_correction_m or dr > self.pin.max_correction_rad:
@@ -166,6 +186,8 @@ class PinBackend:
         self._travel += float(np.linalg.norm(T[:3, 3] - self._T[:3, 3]))
         self._T = T
         self._last_tracked_stamp = stamp
+        if state is TrackingState.OK:
+            self._residuals.append(float(result.residual))
         assert self._ref is not None
         dtrans, drot = pose_distance(self.kfs[self._ref].T_world, T)
         is_kf = state is TrackingState.RELOCALISED or dtrans > kcfg.translation_m or drot > kcfg.rotation_rad
@@ -206,7 +228,7 @@ class PinBackend:
         if not result.ok:
             why = result.reason
         else:
-            why = "pose jump" if self._jump(result.T, self._T) else self._degenerate(result)
+            why = "pose jump" if self._jump(result.T, self._T) else self._degenerate(result) or self._poor_fit(result)
         if not why:
             self._lost = False
             self._velocity = np.zeros(6)

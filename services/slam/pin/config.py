@@ -66,7 +66,15 @@ class PinConfig:
     free_samples: int = 1
     """Free-space samples in front of the surface, between ``free_begin_ratio`` of the depth and
     the surface band."""
-    free_begin_ratio: float = 0.3
+    free_begin_ratio: float = 0.95
+    """Free samples start at this share of the depth, i.e. within 5 % of it in front of the band
+    (15 mm at 30 cm). A sample with fewer than ``min_neighbours`` neural points near it has no
+    SDF and drops out of the loss, and neural points sit only on surfaces: from PIN-SLAM's 0.3 of
+    the depth, 18 % of the free samples of an Olea frame reached the loss against 90 % of those
+    behind (95 % at 0.95: 80 %). The band was then pressed from behind only, and the learnt
+    surface sat 0.2 mm in front of the true one (median SDF of the next frame's points at their
+    true pose, Olea, map built at the true poses: -0.22 mm at 0.3, 0.00 at 0.95). Each mapped
+    frame added that offset to the trajectory as a lag along the view. docs/slam-pin.md, round 4."""
     behind_samples: int = 1
     behind_m: float = 0.012
     """Samples behind the surface reach this far past the band (2 v)."""
@@ -84,15 +92,17 @@ class PinConfig:
     """Weight of (|grad SDF| - 1)^2 on surface samples (PIN-SLAM Replica ``weight_e``)."""
 
     # -- training --------------------------------------------------------------------------
-    map_every_frames: int = 10
+    map_every_frames: int = 5
     """Map (new points, samples, Adam steps) when this many frames have come since the last
     mapped one, and at every keyframe (PIN-SLAM ``mapping_freq_frame``); frames in between are
-    only registered (lost frames map nothing but count). Every
-    mapped frame also writes its own pose error into the map, and the next frames register
-    against that. Bench Dracaena / Olea, 120 frames, decoder frozen after the first frame,
-    mean of three seeds: every frame 0.92 / 0.74 mm, every 3rd 0.56 / 0.70, every 10th
-    0.48 / 0.62, keyframes only 0.47 / 0.60 (fast backend 0.51 / 0.50). 10 keeps the map
-    growing between keyframes (a third of a second at 30 Hz) for a few per cent."""
+    only registered (lost frames map nothing but count). Every mapped frame also writes its own
+    pose error into the map, and the next frames register against that. With the free samples
+    from 0.3 of the depth (a surface biased towards the camera, see ``free_begin_ratio``), bench
+    Dracaena / Olea, 120 frames, mean of three seeds: every frame 0.92 / 0.74 mm, every 3rd
+    0.56 / 0.70, every 10th 0.48 / 0.62, keyframes only 0.47 / 0.60 (fast backend 0.51 / 0.50).
+    Without that bias mapping more often pays again: every 10th 0.47 / 0.49, every 5th
+    0.47 / 0.48 (five seeds each), every 3rd 0.54 / 0.48 (three); over 30 frames every 5th is best on all three
+    plants (docs/slam-pin.md, round 4)."""
     iterations: int = 8
     """Adam steps per frame (PIN-SLAM: 15-20 on a GPU; fewer on a CPU, with a replay pool the
     map still sees every region many times)."""
@@ -185,6 +195,12 @@ class PinConfig:
     """A loop's verification registration is accepted up to this robust RMS SDF (0.25 v)."""
     relocalise_kernel_scale: float = 4.0
     """After ``lost`` the first tries use a wider residual kernel (this times ``kernel_m``)."""
+    relocalise_residual_ratio: float = 1.5
+    """A relocalisation is trusted only when its robust RMS SDF is at most this times the median
+    of the last tracked frames' (``max_residual_m`` alone is a ceiling for any view). After a
+    blackout with motion (the bench's Monstera climb: 29 frames with no points in range, 2 cm of
+    climbing) the search near the last pose found wrong poses at 1.2-1.4 mm against 0.75 mm
+    while tracking, and tracking went on from them (ATE 3-18 mm)."""
 
     # -- mesh --------------------------------------------------------------------------------
     mesh_resolution_m: float = 0.003
@@ -215,12 +231,16 @@ class PinConfig:
             raise ConfigError(f"pin.map_every_frames must be >= 1, got {self.map_every_frames}")
         if self.surface_samples < 1 or self.iterations < 0 or self.batch_size < 16:
             raise ConfigError("pin needs surface_samples >= 1, iterations >= 0, batch_size >= 16")
+        if min(self.free_samples, self.behind_samples) < 0:
+            raise ConfigError("pin.free_samples and behind_samples must be >= 0")
         if not 0 < self.free_begin_ratio < 1 or not 0 <= self.new_sample_fraction <= 1:
             raise ConfigError("pin.free_begin_ratio must be in (0, 1), new_sample_fraction in [0, 1]")
         for name in ("range_weight_ref_m", "range_weight_power", "loss_range_ref_m", "loss_range_power",
                      "map_max_range_m"):
             if not getattr(self, name) >= 0:
                 raise ConfigError(f"pin.{name} must be >= 0 (0: off), got {getattr(self, name)}")
+        if not self.relocalise_residual_ratio >= 1:
+            raise ConfigError(f"pin.relocalise_residual_ratio must be >= 1, got {self.relocalise_residual_ratio}")
         if self.max_iterations < 1 or not 0 < self.min_grad_norm < 1 < self.max_grad_norm:
             raise ConfigError("pin needs max_iterations >= 1 and min_grad_norm < 1 < max_grad_norm")
 
