@@ -43,9 +43,18 @@ def _alive(pid: int) -> bool:
         return False
 
 
+def _as_from_a_terminal() -> None:
+    """The supervisor starts with both signals at their defaults, as from a shell. Under
+    ``nohup`` the test runner and everything it starts inherit an ignored SIGHUP, and the
+    launcher rightly leaves an ignored signal ignored."""
+    for s in (signal.SIGTERM, signal.SIGHUP):
+        signal.signal(s, signal.SIG_DFL)
+
+
 def _run_and_signal(sig: int, port: int) -> tuple[int, int]:
     proc = subprocess.Popen([sys.executable, "-c", SUPERVISOR, str(port)], cwd=ROOT, stdout=subprocess.PIPE,
-                            text=True, env=dict(os.environ, PYTHONPATH=f"{ROOT}{os.pathsep}{HERE}"))
+                            text=True, env=dict(os.environ, PYTHONPATH=f"{ROOT}{os.pathsep}{HERE}"),
+                            preexec_fn=_as_from_a_terminal)
     try:
         line = proc.stdout.readline()
         assert line.startswith("CHILD"), line
