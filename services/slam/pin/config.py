@@ -67,8 +67,8 @@ class PinConfig:
     """Free-space samples in front of the surface, between ``free_begin_ratio`` of the depth and
     the surface band."""
     free_begin_ratio: float = 0.95
-    """Free samples start at this share of the depth, i.e. within 5 % of it in front of the band
-    (15 mm at 30 cm). A sample with fewer than ``min_neighbours`` neural points near it has no
+    """Free samples start at this share of the depth: at 30 cm they fill the 11 mm in front of the
+    band. A sample with fewer than ``min_neighbours`` neural points near it has no
     SDF and drops out of the loss, and neural points sit only on surfaces: from PIN-SLAM's 0.3 of
     the depth, 18 % of the free samples of an Olea frame reached the loss against 90 % of those
     behind (95 % at 0.95: 80 %). The band was then pressed from behind only, and the learnt
