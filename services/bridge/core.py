@@ -298,7 +298,7 @@ class BridgeCore:
             self.out.tof(reading)
         elif isinstance(m, P.State):
             self.last_state = m
-            self._publish_state()
+            self._publish_state(from_nano=True)
         elif isinstance(m, P.Ack):
             with self._cv:
                 self._acks[(m.ref_type, m.ref_seq)] = m
@@ -618,9 +618,14 @@ class BridgeCore:
         except Exception:
             log.exception("publishing cmd/status failed")
 
-    def _publish_state(self, force: bool = False) -> None:
+    def _publish_state(self, force: bool = False, from_nano: bool = False) -> None:
+        """Publish robot/state at most at ``state_hz``. A fresh state from the Nano, which sends
+        at that same rate, only needs half a period since the last: with the full period a packet
+        a millisecond early was dropped and robot/state went 200 ms stale about every other
+        sample (the container CI's network-cut check dated a motor stop up to 100 ms late)."""
         now = time.monotonic()
-        if not force and now - self._last_state_pub < 1.0 / max(self.cfg.state_hz, 1e-3):
+        gap = (0.5 if from_nano else 1.0) / max(self.cfg.state_hz, 1e-3)
+        if not force and now - self._last_state_pub < gap:
             return
         self._last_state_pub = now
         s = self.last_state if self.link.connected else None

@@ -1,6 +1,9 @@
-"""Pure parts of the bridge: action -> timed motion, motor unmixing, config validation."""
+"""Pure parts of the bridge: action -> timed motion, motor unmixing, config validation, the
+robot/state cadence."""
 
 from __future__ import annotations
+
+import time
 
 import pytest
 
@@ -90,3 +93,21 @@ def test_bad_turn_radius_and_new_settings_are_refused_with_one_clear_error():
         MapperConfig(resume_every_s=0.0).validate()
     with pytest.raises(ConfigError, match="publish_min_correction"):
         validate(SlamConfig(loop=LoopConfig(publish_min_correction_m=-1.0)))
+
+
+def test_every_state_from_the_nano_reaches_robot_state():
+    """The Nano sends its state at ``state_hz``, and the bridge publishes robot/state at most that
+    often. A packet arriving a little early must not be dropped as too soon: with the full period
+    as the minimum gap, packets 99 ms apart were dropped every other time, and robot/state went
+    200 ms stale (the container CI's network-cut check then dated a motor stop late)."""
+    from services.bridge import protocol as P
+    from services.bridge.config import BridgeConfig
+    from services.bridge.core import BridgeCore, BridgeOutputs
+
+    published = []
+    core = BridgeCore(BridgeConfig(), BridgeOutputs(state=published.append))
+    period = 1.0 / core.cfg.state_hz
+    for i in range(8):
+        core._on_packet(P.Packet(i, P.State(t_ms=i * 99)))
+        time.sleep(period - 0.001)  # the Nano's clock runs a little fast against ours
+    assert len(published) == 8
