@@ -319,9 +319,11 @@ class BridgeCore:
         elif isinstance(m, P.Fault):
             name = FAULTS.get(m.code, f"fault {m.code}")
             self.stats.faults[name] = self.stats.faults.get(name, 0) + 1
-            if m.code != P.FaultCode.BOOT:
+            if m.code == P.FaultCode.BOOT:
+                log.info("Nano fault: %s (detail %d)", name, m.detail)
+            else:
                 self._fault, self._fault_t = name, time.monotonic()
-            (log.info if m.code == P.FaultCode.BOOT else log.warning)("Nano fault: %s (detail %d)", name, m.detail)
+                log.warning("Nano fault: %s (detail %d)", name, m.detail)
 
     # ----------------------------------------------------------------------------- link helpers
     def _command(self, msg: P.Message, retries: Optional[int] = None) -> Optional[P.Ack]:

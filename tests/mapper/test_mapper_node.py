@@ -111,6 +111,19 @@ def test_service_process_over_zenoh_answers_snapshots_and_streams_deltas():
     assert proc.returncode == 0, text
 
 
+def _fuse(bus, keys, node, n):
+    """Put ``n`` labelled frames with their poses on the bus (the robot turning and moving along
+    x) and step the node until it has fused them (20 s at most)."""
+    for i in range(n):
+        f, p, lab = messages(i, pose(rot_y(0.05 * i), (0.01 * i, 0, 0)))
+        for key, msg in (("semantics/labels", lab), ("camera/rgbd", f), ("slam/pose", p)):
+            bus.put(keys.topic(key), msg.encode())
+    deadline = time.monotonic() + 20
+    while node.mapper.stats.fused < n and time.monotonic() < deadline:
+        node.step(0.2)
+        time.sleep(0.02)
+
+
 def test_a_restarted_mapper_starts_from_its_resume_map(tmp_path):
     """Killed mid-mission and restarted, the mapper holds what it had mapped (not only what the
     camera sees from where the robot stands), and a damaged file is ignored, not fatal."""
@@ -121,14 +134,7 @@ def test_a_restarted_mapper_starts_from_its_resume_map(tmp_path):
     with Service("mapper", bus, keys, settings=cfg) as svc:
         node = MapperNode(svc, cfg)
         svc.start()
-        for i, T in enumerate(pose(rot_y(0.05 * i), (0.01 * i, 0, 0)) for i in range(2)):
-            f, p, lab = messages(i, T)
-            for key, msg in (("semantics/labels", lab), ("camera/rgbd", f), ("slam/pose", p)):
-                bus.put(keys.topic(key), msg.encode())
-        deadline = time.monotonic() + 20
-        while node.mapper.stats.fused < 2 and time.monotonic() < deadline:
-            node.step(0.2)
-            time.sleep(0.02)
+        _fuse(bus, keys, node, 2)
         node._save(force=True)
         before = node.mapper.snapshot()
     assert path.is_file() and len(before.keys) > 0
@@ -153,13 +159,7 @@ def test_the_first_fusion_writes_the_resume_map_at_once(tmp_path):
     with Service("mapper", bus, keys, settings=cfg) as svc:
         node = MapperNode(svc, cfg)
         svc.start()
-        f, p, lab = messages(0, pose(rot_y(0.0), (0.0, 0, 0)))
-        for key, msg in (("semantics/labels", lab), ("camera/rgbd", f), ("slam/pose", p)):
-            bus.put(keys.topic(key), msg.encode())
-        deadline = time.monotonic() + 20
-        while node.mapper.stats.fused < 1 and time.monotonic() < deadline:
-            node.step(0.2)
-            time.sleep(0.02)
+        _fuse(bus, keys, node, 1)
         assert node.mapper.stats.fused >= 1
         assert path.is_file()
         first = path.stat().st_mtime_ns

@@ -160,6 +160,10 @@ def test_config_scales_with_the_voxel_and_rejects_bad_options():
         pin_config_for("d405", {"no_such_option": 1})
     with pytest.raises(ConfigError):
         pin_config_for("d405", {"map_every_frames": 0})
+    with pytest.raises(ConfigError, match="relocalise_residual_ratio"):
+        pin_config_for("d405", {"relocalise_residual_ratio": 0.8})
+    with pytest.raises(ConfigError, match="behind_samples"):
+        pin_config_for("d405", {"behind_samples": -1})
     with pytest.raises(ConfigError):
         pin_config_for("d405", {"knn": 40})
     with pytest.raises(ConfigError):

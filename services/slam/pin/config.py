@@ -73,7 +73,8 @@ class PinConfig:
     the depth, 18 % of the free samples of an Olea frame reached the loss against 90 % of those
     behind (95 % at 0.95: 80 %). The band was then pressed from behind only, and the learnt
     surface sat 0.2 mm in front of the true one (median SDF of the next frame's points at their
-    true pose, Olea, map built at the true poses: -0.22 mm at 0.3, 0.00 at 0.95). Each mapped
+    true pose, Olea, map built at the true poses: -0.22 mm at 0.3, 0.00 at 0.95, -0.02 with
+    every 5th frame mapped). Each mapped
     frame added that offset to the trajectory as a lag along the view. docs/slam-pin.md, round 4."""
     behind_samples: int = 1
     behind_m: float = 0.012
@@ -198,8 +199,8 @@ class PinConfig:
     relocalise_residual_ratio: float = 1.5
     """A relocalisation is trusted only when its robust RMS SDF is at most this times the median
     of the last tracked frames' (``max_residual_m`` alone is a ceiling for any view). After a
-    blackout with motion (the bench's Monstera climb: 29 frames with no points in range, 2 cm of
-    climbing) the search near the last pose found wrong poses at 1.2-1.4 mm against 0.75 mm
+    blackout with motion (the bench's Monstera climb: 26 frames with no or too few points in
+    range, 2 cm of climbing) the search near the last pose found wrong poses at 1.2-1.4 mm against 0.75 mm
     while tracking, and tracking went on from them (ATE 3-18 mm)."""
 
     # -- mesh --------------------------------------------------------------------------------
