@@ -411,6 +411,8 @@ def progress_line(log: MissionLog, mission, elapsed: float) -> str:
         pose = log.poses[-1] if log.poses else None
         steps = sum(1 for _, a in log.actions if a.primitive != "STOP")
         state = log.planner[-1][1].state if log.planner else "?"
+        if log.planner and state == "waiting":  # for what: a pose, a fresh pose, a map update
+            state += f" ({log.planner[-1][1].reason})"
     dist = ""
     if last_truth is not None and mission.goal_kind == "state":
         from sim.robot import default_T_body_camera
@@ -419,6 +421,8 @@ def progress_line(log: MissionLog, mission, elapsed: float) -> str:
     elif last_truth is not None:
         dist = f", target {np.linalg.norm(last_truth[:3, 3] - mission.goal) * 1000:.0f} mm from the camera"
     slam = f", slam {pose[3]}" if pose else ""
+    if pose and time.monotonic() - pose[5] > 2.0:  # poses stopped: say so, not the last state alone
+        slam += f" (last pose {time.monotonic() - pose[5]:.0f} s ago)"
     return f"{elapsed:5.0f} s: {steps} actions, planner {state}{slam}{dist}, moving {moving_fraction(log):.0%}"
 
 

@@ -135,6 +135,10 @@ class Service:
         self._closed = False
 
     # -- declaration -------------------------------------------------------------------------
+    def add_handle(self, handle: object) -> None:
+        """Something declared on the session (a listener) that ``close`` undeclares with the rest."""
+        self._handles.append(handle)
+
     def latest(self, topic: str, cls: type[M], *, key: str | None = None) -> LatestInput[M]:
         slot = latest_slot(self.bus, key or self.keys.topic(topic))
         inp: LatestInput[M] = LatestInput(self, topic, cls, slot)
@@ -336,7 +340,7 @@ def run_service(name: str, config_cls: type, build: Callable[[Service, Any], Opt
     from common.errors import ConfigError, Interrupted, StembotError
     from common.log import setup_logging
     from common.malloc import tune_for_large_payloads
-    from common.session import add_bus_arguments, bus_settings, open_session
+    from common.session import add_bus_arguments, bus_settings, open_session, watch_transports
 
     parser = argparse.ArgumentParser(prog=f"python -m services.{name}", description=description,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -375,7 +379,9 @@ def run_service(name: str, config_cls: type, build: Callable[[Service, Any], Opt
         log.error("%s", exc)
         return 2
     with session:
+        links = watch_transports(session, log)
         with Service(name, ZenohBus(session), bus_cfg.keys, settings=cfg) as svc:
+            svc.add_handle(links)
             early.append(svc)
             if stop.is_set():
                 return 0

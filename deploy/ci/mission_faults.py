@@ -170,6 +170,7 @@ class Faults:
                 self.go("done", log)
             elif now - self.t_phase > a.phase_timeout_s:
                 self.fail_phase("slam back: mission resumes", f"no actions within {a.phase_timeout_s:g} s", log, "done")
+                self.diagnose(log)
         elif self.phase == "net_wait":
             with log.lock:
                 recent = log.robot[-1] if log.robot else (0.0, False)
@@ -196,6 +197,28 @@ class Faults:
             elif now - self.t_phase > a.phase_timeout_s:
                 self.fail_phase("robot network back: mission resumes", f"no actions within {a.phase_timeout_s:g} s",
                                 log, "done")
+                self.diagnose(log)
+
+    def diagnose(self, log: MissionLog) -> None:
+        """After a failed check: what each service last received and sent (from its info), and the
+        tail of the logs of the services a resumed mission needs, so that the CI's output alone
+        says where the chain broke."""
+        now = time.time_ns()
+        with log.lock:
+            infos = dict(log.infos)
+        self.say("diagnosis: age of each service's last message per topic (s), from its last info")
+        for name, info in sorted(infos.items()):
+            flows = []
+            for way in ("inputs", "outputs"):
+                for topic, st in (info.stats.get(way) or {}).items():
+                    if isinstance(st, dict) and st.get("count"):
+                        age = (now - st["last_ns"]) / 1e9 if st.get("last_ns") else float("nan")
+                        flows.append(f"{'<' if way == 'inputs' else '>'}{topic} {age:.1f}")
+            self.say(f"  {name} (info {(now - info.stamp_ns) / 1e9:.1f} s old): " + ", ".join(flows))
+        for service in ("sim", "slam", "planner", "mapper"):
+            out = sh(*self.compose, "logs", "--no-color", "--tail", "15", service, check=False, timeout=60)
+            for line in (out.stdout or "").splitlines()[-15:]:
+                self.say(f"  | {line[:220]}")
 
     @staticmethod
     def info(log: MissionLog, service: str, what: str):
@@ -335,7 +358,8 @@ def main() -> int:
     p.add_argument("--min-seq", type=int, default=3, help="deltas of the restarted mapper before comparing")
     p.add_argument("--hold-s", type=float, default=6.0, help="how long each fault is held (s)")
     p.add_argument("--grace-s", type=float, default=1.5, help="an action already in flight may finish (s)")
-    p.add_argument("--phase-timeout-s", type=float, default=240.0)
+    p.add_argument("--phase-timeout-s", type=float, default=120.0,
+                   help="a fault phase fails when its condition has not come within this long (s)")
     p.add_argument("--max-stop-ms", type=float, default=500.0)
     p.add_argument("--max-seq-lag", type=int, default=10)
     p.add_argument("--no-faults", action="store_true", help="only the mission (it must reach its goal)")
@@ -357,6 +381,9 @@ def main() -> int:
         tof_sub = ZenohBus(tof_session).subscribe(attach.keys.topic("robot/tof"),  # noqa: F841 (kept alive)
                                                   lambda k, p: faults.tof_routed.append(time.time()))
         result = run_mission(cfg, on_running=None if a.no_faults else faults)
+    if not a.no_faults and faults.phase not in ("done", "warmup") and not any(c.ok is False for c in faults.checks.values()):
+        faults.say(f"the mission ended in phase {faults.phase}")
+        faults.diagnose(result.log)
     if faults.probe is not None and faults.probe.poll() is None:
         faults.probe.terminate()
     if not a.no_faults:

@@ -105,12 +105,21 @@ class SearchConfig:
     max_start_offset: float = 0.02
     """A start farther than this from every traversable centroid is off the map (an error, not a
     plan): the robot's contact point is on the stem, so a larger gap means a wrong pose or map."""
+    max_start_angle_deg: float = 45.0
+    """With the robot's normal known, only centroids whose normal is within this angle of it
+    count for the start (its offset and its node): the stem under the robot, not another side
+    of it. At the lower edge of the map (the camera sees the stem from ~12 cm ahead on) only the
+    stem's flanks may be mapped near the robot; the nearest of those, 50 degrees round the stem,
+    made the plan start from a state the robot was not in, and the robot cycled DOWN / UP
+    there. 180: position alone (the paper)."""
     max_expansions: int = 2_000_000
     """Hard stop for one search; a search that runs out reports unreachable, never loops."""
 
     def validate(self) -> None:
         for name in ("delta_l_voxels", "delta_a_voxels", "d_goal", "weight", "yaw_radius_fallback"):
             _positive(f"search.{name}", getattr(self, name))
+        if not (0 < self.max_start_angle_deg <= 180):
+            raise ConfigError(f"search.max_start_angle_deg must be within (0, 180], got {self.max_start_angle_deg}")
         if self.r_robot < 0 or self.w_theta < 0:
             raise ConfigError("search.r_robot and search.w_theta must be >= 0")
         if not (-1.0 <= self.gamma <= 1.0):

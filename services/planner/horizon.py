@@ -259,7 +259,7 @@ class RecedingHorizon:
             start: int | None = self.planner.locate(p, n, b)
         except PlannerInputError:
             start = None
-        ahead = self._mapped_stem_ahead(p, b) if start is None else self._still_approaching(p, b)
+        ahead = self._mapped_stem_ahead(p, b) if start is None else self._still_approaching(p, n, b)
         if start is None and ahead is None:
             return Output()  # the step after this one decides (and says why)
         if ahead is not None:
@@ -315,7 +315,7 @@ class RecedingHorizon:
             if ahead is None:
                 return self._stop("stopped", f"start not on the map: {exc}", send_stop=False)
             return self._send(now_ns, "UP", self._approach_step(ahead), f"approach: mapped stem {ahead * 1000:.0f} mm ahead")
-        ahead = self._still_approaching(p, b)
+        ahead = self._still_approaching(p, n, b)
         if ahead is not None:
             return self._send(now_ns, "UP", self._approach_step(ahead), f"approach: mapped stem {ahead * 1000:.0f} mm ahead")
         result = self.planner.plan(start, self.goal, near_to=p)
@@ -358,13 +358,14 @@ class RecedingHorizon:
         out.actions.append(action)
         return out
 
-    def _still_approaching(self, p: np.ndarray, b: np.ndarray) -> float | None:
+    def _still_approaching(self, p: np.ndarray, n: np.ndarray, b: np.ndarray) -> float | None:
         """Hysteresis of the approach: a start only just inside ``search.max_start_offset`` of
         mapped stem, with mapped stem straight ahead, goes on climbing towards it; planned from
         there, a first step DOWN took it off the map again and the approach back UP (a DOWN/UP
-        limit cycle). Returns the distance to the mapped stem ahead, or None to plan."""
+        limit cycle). The offset counts only stem facing the robot's normal ``n``. Returns the
+        distance to the mapped stem ahead, or None to plan."""
         h = self.config.horizon
-        if h.approach_max_m <= 0 or self.planner.start_offset(p) <= h.approach_on_map_m:
+        if h.approach_max_m <= 0 or self.planner.start_offset(p, n) <= h.approach_on_map_m:
             return None
         return self._mapped_stem_ahead(p, b)
 

@@ -122,25 +122,55 @@ class Planner:
         return self.graph
 
     # -- states -------------------------------------------------------------------------------
-    def start_offset(self, position) -> float:
-        """Distance [m] from ``position`` to the nearest traversable centroid (inf: no map)."""
+    def _nearest(self, p: np.ndarray, normal) -> tuple[float, int]:
+        """(distance, index) of the nearest traversable centroid to ``p`` whose normal is within
+        ``search.max_start_angle_deg`` of ``normal`` (canonical normals point out of the stem,
+        so the far side of a thin stem, as near as the robot's own, does not count); any centroid
+        when ``normal`` is None. (inf, -1) when none of the 64 nearest faces that way."""
+        m = self._require_map().manifold
+        angle = self.config.search.max_start_angle_deg
+        if normal is None or angle >= 180:
+            d, i = m.tree.query(p)
+            return float(d), int(i)
+        n = np.asarray(normal, dtype=float).reshape(-1)
+        if n.shape != (3,) or not np.isfinite(n).all() or np.linalg.norm(n) < 1e-9:
+            raise PlannerInputError(f"start normal must be 3 finite numbers, not all 0, got {normal!r}")
+        n = n / np.linalg.norm(n)
+        k = min(64, len(m.points))
+        d, i = m.tree.query(p, k=k)
+        d, i = np.atleast_1d(d), np.atleast_1d(i)
+        ok = m.normals[i] @ n >= np.cos(np.radians(angle)) - 1e-9
+        if not ok.any():
+            return float("inf"), -1
+        j = int(np.argmax(ok))  # the nearest that faces the robot's way (query sorts by distance)
+        return float(d[j]), int(i[j])
+
+    def start_offset(self, position, normal=None) -> float:
+        """Distance [m] from ``position`` to the nearest traversable centroid (with ``normal``:
+        the nearest that faces the same way, see ``search.max_start_angle_deg``); inf: no map."""
         if self.graph is None or len(self.graph) == 0:
             return float("inf")
-        return float(self.graph.manifold.tree.query(np.asarray(position, dtype=float).reshape(3))[0])
+        return self._nearest(np.asarray(position, dtype=float).reshape(3), normal)[0]
 
     def locate(self, position, normal=None, heading=None) -> int:
-        """The start node for a robot at ``position`` (nearest traversable centroid) whose normal
-        and heading, when known, pick the sign bits (default: canonical n outwards, b distal)."""
+        """The start node for a robot at ``position``: the nearest traversable centroid (with
+        ``normal``, the nearest whose normal is within ``search.max_start_angle_deg`` of it).
+        Its normal and heading, when known, pick the sign bits (default: canonical n outwards,
+        b distal)."""
         graph = self._require_map()
         m = graph.manifold
         p = np.asarray(position, dtype=float).reshape(-1)
         if p.shape != (3,) or not np.isfinite(p).all():
             raise PlannerInputError(f"start position must be 3 finite numbers, got {position!r}")
-        dist, i = m.tree.query(p)
+        dist, i = self._nearest(p, normal)
         limit = self.config.search.max_start_offset
         if dist > limit:
-            raise PlannerInputError(f"start {p.round(4).tolist()} is {dist * 1e3:.1f} mm from the nearest "
-                                    f"traversable voxel (limit {limit * 1e3:.0f} mm): not on the map")
+            facing = (f" facing within {self.config.search.max_start_angle_deg:g} deg of the robot's normal"
+                      if normal is not None and self.config.search.max_start_angle_deg < 180 else "")
+            raise PlannerInputError(f"start {p.round(4).tolist()} is "
+                                    + (f"{dist * 1e3:.1f} mm" if np.isfinite(dist) else "far")
+                                    + f" from the nearest traversable voxel{facing} (limit {limit * 1e3:.0f} mm): "
+                                    "not on the map")
         sn = 1 if normal is None or float(np.dot(normal, m.normals[i])) >= 0 else -1
         sb = 1 if heading is None or float(np.dot(heading, m.headings[i])) >= 0 else -1
         return node_id(int(i), sn, sb)

@@ -9,6 +9,7 @@ from planner_fixtures import gt_map
 from services.planner.config import PlannerConfig
 from services.planner.frames import state_camera, state_transform
 from services.planner.horizon import RecedingHorizon
+from services.planner.errors import PlannerInputError
 from services.planner.planner import Planner, StateGoal
 
 RES = 0.004
@@ -180,3 +181,39 @@ def test_a_gap_in_the_mapped_stem_is_explored_by_climbing_towards_the_stem_beyon
         h.on_map(t + 1)
         out = h.on_pose(t + 2, _pose_of(planner, node, cfg), "ok", t + 2)
     assert h.state == "unreachable" and "searched" in h.reason, h.reason
+
+
+def test_a_start_whose_own_side_of_the_stem_is_unmapped_approaches_instead_of_planning_from_a_flank():
+    """At the lower edge of the live map only the stem's flanks may be mapped beside the robot
+    (the camera sees its own side of the stem from ~12 cm ahead on). The nearest flank centroid,
+    60+ degrees round the stem, is not where the robot is: planning from it made the plan start
+    with a DOWN or a turn the robot was not in a state to make, and the robot cycled DOWN / UP
+    (a live mission in containers, 400 actions at 130 mm from its goal). The start counts only
+    stem facing the robot's normal: it climbs on towards its own side of the stem instead."""
+    _, trav, obs = gt_map("bench_16mm", RES)
+    r = np.linalg.norm(trav[:, :2], axis=1)
+    facing = -trav[:, 1] / np.maximum(r, 1e-9)  # cos of the angle from the -y side
+    keep = (trav[:, 2] > 0.20) | ((trav[:, 2] > 0.15) & (facing < np.cos(np.radians(60))))
+    cfg = PlannerConfig()
+    planner = Planner(cfg)
+    planner.set_map(trav[keep], obs, RES)
+    p, n, b = np.array([0.0, -0.008, 0.16]), np.array([0.0, -1.0, 0.0]), np.array([0.0, 0.0, 1.0])
+    assert planner.start_offset(p) < cfg.horizon.approach_on_map_m  # a flank is that near...
+    assert planner.start_offset(p, n) > 0.03  # ...its own side only 4 cm up
+    with pytest.raises(PlannerInputError, match="facing"):
+        planner.locate(p, n, b)
+    flank = planner.state(planner.locate(p))  # position alone (the paper's rule) takes the flank
+    assert abs(float(flank[1] @ n)) < np.cos(np.radians(45))
+    h = RecedingHorizon(planner, cfg)
+    h.on_map(0)
+    h.on_pose(0, state_transform(p, n, b) @ state_camera(cfg.camera), "ok", 0)
+    out = h.set_goal("g", StateGoal([0.0, -0.008, 0.26]), 0)
+    assert [a.primitive for a in out.actions] == ["UP"] and "approach" in h.reason, h.reason
+
+
+def test_max_start_angle_is_checked():
+    from common.errors import ConfigError
+    cfg = PlannerConfig()
+    cfg.search.max_start_angle_deg = 0.0
+    with pytest.raises(ConfigError, match="max_start_angle_deg"):
+        cfg.validate()
