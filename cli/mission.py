@@ -347,13 +347,16 @@ def run_mission(cfg: MissionConfig, *, on_running: Callable[[Launcher, MissionLo
             send_goal()
             t_goal = time.monotonic()
             resumes, retries, last_print, seen = 0, 0, 0.0, 0
+            handled: set[tuple[str, int, str]] = set()
             while True:
                 launcher.watch_once()
                 now = time.monotonic()
                 with log.lock:
-                    new = [s for _, s in log.planner[seen:] if s.goal_id == goal.id]
+                    new = [s for _, s in log.planner[seen:] if s.goal_id == goal.id
+                           and (s.goal_id, s.stamp_ns, s.state) not in handled]
                     seen = len(log.planner)
                     steps = sum(1 for _, a in log.actions if a.primitive != "STOP")
+                handled.update((s.goal_id, s.stamp_ns, s.state) for s in new)  # the planner repeats its status
                 for st in new:
                     if st.state == "reached":
                         reached, reason = True, st.reason or "goal reached"

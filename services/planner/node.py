@@ -40,6 +40,7 @@ OUTPUTS = {
     "planner/status": "idle / waiting / executing / reached / unreachable / stopped, with the reason",
 }
 MAP_REBUILD_MIN_S = 0.2  # coalesce bursts of deltas into one rebuild
+STATUS_REPEAT_S = 1.0  # the current planner/status again, with the stamp of its change (see _repeat_status)
 RESUME_TOUCH_S = 2.0  # the goal file's mtime is refreshed this often while the goal is active ...
 RESUME_MAX_AGE_S = 30.0  # ... so a file older than this is a dead run's goal, not this mission's
 
@@ -68,6 +69,8 @@ class PlannerNode:
         service.ordered("cmd/status", ActionStatus, self._on_status)
         service.spawn(self._pose_loop, name="pose")
         service.spawn(self._map_loop, name="map")
+        self._last_status: PlannerStatus | None = None
+        service.every(STATUS_REPEAT_S, self._repeat_status, name="status")
         service.extra_stats = self._stats
         self._resume_goal()
 
@@ -223,9 +226,21 @@ class PlannerNode:
             if s.state in ("reached", "unreachable") or (s.state == "stopped" and self.horizon.goal is None
                                                           and s.reason.startswith(("cancelled", "gave up"))):
                 self._drop_goal()
-            self.status.put(PlannerStatus(state=s.state, reason=s.reason, goal_id=s.goal_id, step=s.step,
-                                          stamp_ns=stamp))
+            msg = PlannerStatus(state=s.state, reason=s.reason, goal_id=s.goal_id, step=s.step, stamp_ns=stamp)
+            self._last_status = msg
+            self.status.put(msg)
             self.log.info("%s: %s", s.state, s.reason)
+
+    def _repeat_status(self) -> None:
+        """planner/status is published when the state changes, and a state topic may lose a sample
+        (congestion control DROP: a slow subscriber's queue at the router overflows). Lost, a
+        "stopped" left an operator's supervisor believing "waiting" for minutes (the container
+        CI, a loaded host, the robot network just back). Repeated every ``STATUS_REPEAT_S`` with
+        the stamp of the change, a subscriber converges within a second and tells a repeat from a
+        new status by ``(goal_id, stamp_ns)``."""
+        with self._lock:  # never a repeat of an older status after a newer one
+            if self._last_status is not None:
+                self.status.put(self._last_status)
 
     def _stats(self) -> dict:
         g = self.planner.graph

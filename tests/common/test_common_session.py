@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import time
 
 import pytest
 
@@ -244,3 +245,31 @@ def test_a_short_router_lease_makes_clients_notice_a_silent_router(tmp_path):
                 b.close()
             except Exception:
                 pass
+
+
+def test_a_lost_and_regained_router_is_logged(caplog):
+    """A service's log dates a cut link and its return: each router lost is a warning, each
+    router (re)connected an info line."""
+    import logging
+
+    from common.session import watch_transports
+    port = free_port()
+    router = BusSettings(mode="router", listen=[f"tcp/127.0.0.1:{port}"], multicast=False)
+    peer = BusSettings(mode="peer", connect=[f"tcp/127.0.0.1:{port}"], multicast=False)
+    log = logging.getLogger("test.links")
+    with caplog.at_level(logging.INFO, logger="test.links"):
+        r = open_session(router)
+        with open_session(peer) as s:
+            listener = watch_transports(s, log)
+            r.close()
+            deadline = time.monotonic() + 10
+            while not any("lost" in m for m in caplog.messages) and time.monotonic() < deadline:
+                time.sleep(0.05)
+            with open_session(router):
+                while sum("connected" in m for m in caplog.messages) < 2 and time.monotonic() < deadline + 10:
+                    time.sleep(0.05)
+                listener.undeclare()
+    connected = [r for r in caplog.records if "connected" in r.getMessage()]
+    lost = [r for r in caplog.records if "lost" in r.getMessage()]
+    assert len(connected) >= 2 and all(r.levelno == logging.INFO for r in connected), caplog.messages
+    assert lost and all(r.levelno == logging.WARNING for r in lost) and "zenoh: router" in lost[0].getMessage()

@@ -90,3 +90,32 @@ def test_node_runs_a_goal_to_reached_over_the_bus():
         assert handled > 5
         # exactly one action was sent per plan
         assert len(actions) == handled
+
+
+def test_the_status_is_repeated_with_the_stamp_of_its_change():
+    """planner/status goes out on every change and again every second: a subscriber that lost
+    the sample (congestion control DROP at a slow link) still learns the planner stopped, and
+    tells a repeat from a new status by (goal_id, stamp_ns)."""
+    keys = Keys("t2")
+    bus = MemoryBus()
+    got: list[PlannerStatus] = []
+    lock = threading.Lock()
+
+    def record(key, payload):
+        with lock:
+            got.append(PlannerStatus.decode(payload))
+    bus.subscribe(keys.topic("planner/status"), record)
+    cfg = PlannerConfig()
+    with Service("planner", bus, keys, settings=cfg) as svc:
+        PlannerNode(svc, cfg)
+        svc.start()
+        bus.put(keys.topic("planner/goal"), Goal(id="g1", kind="state", point=np.array([0.0, 0.0, 0.1])).encode())
+        assert _wait(lambda: len(got) >= 1, 5.0)
+        with lock:
+            first = got[0]
+        assert first.state == "waiting" and first.goal_id == "g1"  # no pose, no map yet
+        assert _wait(lambda: len(got) >= 3, 5.0), got
+        with lock:
+            repeats = list(got[1:3])
+    assert all((r.goal_id, r.stamp_ns, r.state, r.reason) == (first.goal_id, first.stamp_ns, first.state, first.reason)
+               for r in repeats), repeats
