@@ -326,20 +326,24 @@ class Faults:
             c.ok, c.detail = False, "the probe inside the bridge container saw no robot/state"
             return
         after = [s for s in samples if s["stamp_ns"] / 1e9 >= t_cut]
-        stop = next((s for s in after if not s["moving"]), None)
-        if stop is None:
+        # the stop is the start of the stretch that stays stopped to the end of the hold: an action
+        # that ends just after the cut pauses the motors for one sample before the queued one
+        # runs (the bridge does not know yet that the link went); that pause is not the stop
+        moving = [i for i, s in enumerate(after) if s["moving"]]
+        i_stop = moving[-1] + 1 if moving else 0
+        if i_stop >= len(after):
             c.ok, c.detail = False, f"still moving {self.args.hold_s:g} s after the cut"
             return
-        t_stop = stop["stamp_ns"] / 1e9
-        again = [s for s in after if s["stamp_ns"] / 1e9 > t_stop and s["moving"]]
+        t_stop = after[i_stop]["stamp_ns"] / 1e9
+        pauses = [s for s in after[:i_stop] if not s["moving"]]
+        ran_on = sorted({s["action_id"] for s in after[:i_stop] if s["moving"]})
         stop_ms = (t_stop - t_cut) * 1e3
-        c.figures.update(stop_ms=round(stop_ms), moving_again_samples=len(again),
-                         moving_again_actions=sorted({s["action_id"] for s in again}))
-        c.ok = stop_ms <= self.args.max_stop_ms and not again
+        c.figures.update(stop_ms=round(stop_ms), paused_samples=len(pauses), ran_on_actions=ran_on)
+        c.ok = stop_ms <= self.args.max_stop_ms
         c.detail = (f"motors stopped {stop_ms:.0f} ms after the link went (limit {self.args.max_stop_ms:g} ms; "
-                    f"docker took {(self.t_cut1 - self.t_cut0) * 1e3:.0f} ms to cut it), then "
-                    + (f"moved again for {len(again)} samples (actions {', '.join(c.figures['moving_again_actions'])})"
-                       if again else "stayed stopped"))
+                    f"docker took {(self.t_cut1 - self.t_cut0) * 1e3:.0f} ms to cut it) and stayed stopped for the "
+                    f"{self.args.hold_s:g} s hold" + (f"; before that, action {', '.join(ran_on)} ran on after a pause "
+                                                        f"between queued actions" if pauses else ""))
         self.say(c.detail)
 
 

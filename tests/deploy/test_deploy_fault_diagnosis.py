@@ -37,3 +37,36 @@ def test_the_diagnosis_names_each_services_stale_inputs_and_outputs(monkeypatch,
     assert "robot/state" not in line  # nothing ever came: no age to give
     assert "tracking ok at frame 12" in out
     assert [c[-1] for c in calls] == ["sim", "slam", "planner", "mapper"]
+
+
+# robot/state inside the bridge's container around a cut in the CI (36e391d+, s after the start of
+# `docker network disconnect`; the link went at 0.355 s): action 9 ended just after the cut, the
+# motors paused for one sample, the queued action 10 ran 200 ms, then the halt stopped them
+CI_PROBE = [(-0.149, True, "a-8"), (-0.044, True, "a-9"), (0.052, True, "a-9"), (0.219, True, "a-9"),
+            (0.271, True, "a-9"), (0.372, False, "a-10"), (0.473, True, "a-10"), (0.574, True, "a-10")] + \
+           [(0.676 + 0.1 * k, False, "") for k in range(58)]
+
+
+def _judge(probe, link_went_s=0.355):
+    faults = mission_faults.Faults(argparse.Namespace(project="stembot-test", hold_s=6.0, max_stop_ms=500.0))
+    t0 = time.time() - 10.0
+    faults.t_cut0, faults.t_cut1 = t0, t0 + 0.416
+    faults.tof_routed = [t0 + link_went_s]
+    faults.probe_lines = [{"stamp_ns": int((t0 + t) * 1e9), "moving": m, "action_id": a} for t, m, a in probe]
+    faults.judge_cut(MissionLog())
+    return faults.checks["robot network cut: motors stop"]
+
+
+def test_a_pause_between_queued_actions_is_not_the_stop():
+    c = _judge(CI_PROBE)
+    assert c.ok, c.detail
+    assert c.figures["stop_ms"] == round((0.676 - 0.355) * 1e3)  # the halt, not the pause at 0.372
+    assert c.figures["ran_on_actions"] == ["a-10"] and "ran on" in c.detail
+
+
+def test_motion_later_than_the_limit_or_at_the_end_of_the_hold_fails():
+    late = [(t, m or 0.9 < t < 1.0, a) for t, m, a in CI_PROBE]  # moves again 0.5 s after the stop
+    c = _judge(late)
+    assert not c.ok and c.figures["stop_ms"] > 500, c.detail
+    c = _judge(CI_PROBE[:-1] + [(6.5, True, "a-11")])
+    assert not c.ok and "still moving" in c.detail
