@@ -88,6 +88,7 @@ class SlamNode:
         self._saved_t = 0.0
         self._map_saved = False
         self._last_state = "ok"
+        self._blind, self._blind_reason = False, ""  # in a dead-reckoning stretch; its last reason
         self._told: dict[int, np.ndarray] = {}  # keyframe seq -> the pose consumers last got for it
         service.extra_stats = lambda: {"slam": {**self.stats.as_dict(), "backend": self.backend.name,
                                                 "keyframes": len(self.backend.keyframes()),
@@ -154,6 +155,15 @@ class SlamNode:
             self.service.log.info("tracking %s at frame %s%s", est.state.value, est.seq,
                                   f": {est.reason}" if est.reason else "")
             self._last_state = est.state.value
+        blind = est.state.value == "ok" and (est.reason or "").startswith("dead reckoning")
+        if blind != self._blind:  # an "ok" stretch carried by the commanded motion alone: worth a line
+            if blind:
+                self.service.log.info("dead reckoning from frame %s: %s", est.seq, est.reason)
+            elif est.state.value != "lost":
+                self.service.log.info("registered again at frame %s after %s", est.seq, self._blind_reason)
+            self._blind = blind
+        if blind:
+            self._blind_reason = est.reason
         self.stats.lost += est.state.value == "lost"
         self.stats.relocalised += est.state.value == "relocalised"
         self.pose_out.put(Pose(seq=est.seq, stamp_ns=est.stamp_ns, T_world_camera=est.T_world_camera,

@@ -142,3 +142,32 @@ def test_resume_file_round_trip_and_bad_files_are_ignored(tmp_path):
     assert np.allclose(np.array(load_resume_pose(path)).reshape(4, 4), T)
     (tmp_path / "resume.json").write_text("{not json")
     assert load_resume_pose(path) is None
+
+
+class _BlindBackend(_LoopingBackend):
+    """Frames 2-4 carried by the commanded motion alone (a view blocked by a branch), then
+    registered again; then blind once more and lost."""
+
+    def process(self, frame):
+        state, reason = TrackingState.OK, ""
+        if 2 <= frame.seq <= 4 or frame.seq >= 6:
+            reason = f"dead reckoning (too few inliers (0 < 40); {10 * frame.seq} mm since the last registered frame)"
+        if frame.seq == 8:
+            state, reason = TrackingState.LOST, "too few inliers (0 < 40)"
+        return PoseEstimate(frame.seq, frame.stamp_ns, np.eye(4), state, 0, 0.001, reason=reason)
+
+
+def test_a_dead_reckoning_stretch_is_logged_where_it_starts_and_ends(caplog):
+    import logging
+    bus, keys = MemoryBus(), Keys()
+    with caplog.at_level(logging.INFO, logger="slam"):
+        with Service("slam", bus, keys) as svc:
+            node = SlamNode(svc, SlamConfig(), backend=_BlindBackend())
+            for i in range(9):
+                node.handle(_frame(i, 1 + i))
+    lines = [m for m in caplog.messages if "dead reckoning from" in m or "registered again" in m or "lost" in m]
+    assert lines[0].startswith("dead reckoning from frame 2")
+    assert lines[1].startswith("registered again at frame 5 after dead reckoning") and "40 mm" in lines[1]
+    assert lines[2].startswith("dead reckoning from frame 6")
+    assert lines[3].startswith("tracking lost at frame 8")  # lost ends the stretch: no "registered again"
+    assert len(lines) == 4, lines
