@@ -424,8 +424,9 @@ def progress_line(log: MissionLog, mission, elapsed: float) -> str:
     elif last_truth is not None:
         dist = f", target {np.linalg.norm(last_truth[:3, 3] - mission.goal) * 1000:.0f} mm from the camera"
     slam = f", slam {pose[3]}" if pose else ""
-    if pose and time.monotonic() - pose[5] > 2.0:  # poses stopped: say so, not the last state alone
-        slam += f" (last pose {time.monotonic() - pose[5]:.0f} s ago)"
+    pose_age = time.monotonic() - pose[5] if pose else 0.0
+    if pose_age > 2.0:  # poses stopped: say so, not the last state alone
+        slam += f" (last pose {pose_age:.0f} s ago)"
     return f"{elapsed:5.0f} s: {steps} actions, planner {state}{slam}{dist}, moving {moving_fraction(log):.0%}"
 
 

@@ -281,36 +281,21 @@ def open_session(settings: BusSettings, stop: threading.Event | None = None) -> 
     return result["session"]
 
 
-_zenoh_log = threading.Lock()
-_zenoh_log_ready = False
-
-
-def _init_zenoh_log() -> None:
-    """Zenoh's own log (its link and transport events) goes to stderr when ``RUST_LOG`` asks for
-    it (``RUST_LOG=zenoh=debug``), never otherwise: it is how a lost link is diagnosed."""
-    global _zenoh_log_ready
-    with _zenoh_log:
-        if not _zenoh_log_ready:
-            _zenoh_log_ready = True
-            try:
-                zenoh.try_init_log_from_env()
-            except Exception:  # a logger already installed by the host program
-                pass
-
-
 def watch_transports(session: zenoh.Session, log: logging.Logger) -> Any:
     """Log each router or peer this session gains or loses (a service's line for "the link to
     the router went" and "is back"); returns the listener, to undeclare before closing."""
     def on_event(event: Any) -> None:
         t = event.transport
-        gained = str(event.kind).endswith("PUT")
+        gained = event.kind == zenoh.SampleKind.PUT
         log.log(logging.INFO if gained else logging.WARNING, "zenoh: %s %s %s", str(t.whatami).lower(),
                 str(t.zid)[:8], "connected" if gained else "lost")
     return session.info.declare_transport_events_listener(on_event, history=True)
 
 
 def _open(conf: zenoh.Config, settings: BusSettings) -> zenoh.Session:
-    _init_zenoh_log()
+    # Zenoh's own log (link and transport events) on stderr when RUST_LOG asks for it
+    # (RUST_LOG=zenoh=debug), never otherwise; idempotent, and a no-op once a logger is installed
+    zenoh.try_init_log_from_env()
     try:
         return zenoh.open(conf)
     except Exception as exc:

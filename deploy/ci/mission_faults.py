@@ -106,6 +106,7 @@ class Faults:
     def fail_phase(self, name: str, detail: str, log: MissionLog, next_phase: str) -> None:
         self.checks[name].ok, self.checks[name].detail = False, detail
         self.say(f"FAILED {name}: {detail}")
+        self.diagnose(log)
         self.go(next_phase, log)
 
     # -- network isolation (once, before the faults) ----------------------------------------------
@@ -170,7 +171,6 @@ class Faults:
                 self.go("done", log)
             elif now - self.t_phase > a.phase_timeout_s:
                 self.fail_phase("slam back: mission resumes", f"no actions within {a.phase_timeout_s:g} s", log, "done")
-                self.diagnose(log)
         elif self.phase == "net_wait":
             with log.lock:
                 recent = log.robot[-1] if log.robot else (0.0, False)
@@ -197,7 +197,6 @@ class Faults:
             elif now - self.t_phase > a.phase_timeout_s:
                 self.fail_phase("robot network back: mission resumes", f"no actions within {a.phase_timeout_s:g} s",
                                 log, "done")
-                self.diagnose(log)
 
     def diagnose(self, log: MissionLog) -> None:
         """After a failed check: what each service last received and sent (from its info), and the

@@ -56,6 +56,7 @@ class PlannerNode:
         # an id it accepted before): a token per process.
         self.horizon = RecedingHorizon(self.planner, config, id_prefix=f"plan-{uuid.uuid4().hex[:6]}")
         self.replica = MapReplica()
+        self._last_status: PlannerStatus | None = None  # repeated by _repeat_status
         self._lock = threading.Lock()
         self._map_dirty = threading.Event()
         self._need_snapshot = True
@@ -69,7 +70,6 @@ class PlannerNode:
         service.ordered("cmd/status", ActionStatus, self._on_status)
         service.spawn(self._pose_loop, name="pose")
         service.spawn(self._map_loop, name="map")
-        self._last_status: PlannerStatus | None = None
         service.every(STATUS_REPEAT_S, self._repeat_status, name="status")
         service.extra_stats = self._stats
         self._resume_goal()

@@ -69,6 +69,9 @@ def test_start_off_the_map_raises(two_stems):
         planner.locate([0.5, 0.5, 0.5])
     with pytest.raises(PlannerInputError):
         Planner().locate([0, 0, 0])  # no map yet
+    for bad in ([0.0, 0.0, 0.0], [np.nan, 1.0, 0.0], [1.0, 0.0]):  # a start normal is a direction
+        with pytest.raises(PlannerInputError, match="start normal"):
+            planner.locate([0.0, -0.008, 0.05], bad)
 
 
 def test_at_goal_already():
