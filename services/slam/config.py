@@ -9,6 +9,7 @@ scaled for 1-3 m indoor data (the living-room sequence, TUM RGB-D). Resolution o
 
 from __future__ import annotations
 
+import math
 import os
 from dataclasses import dataclass, field
 from typing import Any, Callable, Mapping
@@ -277,6 +278,11 @@ def validate(cfg: SlamConfig) -> None:
         raise ConfigError("keyframes.local_map_keyframes must be >= 1")
     if not cfg.relocalisation.max_correspondence_m:
         raise ConfigError("relocalisation.max_correspondence_m needs at least one gate")
+    o = cfg.odometry
+    if o.blind_max_m < 0 or o.slide_axis_min_m < 0 or not 0 < o.slide_axis_max_rad <= math.pi / 2:
+        raise ConfigError("odometry.blind_max_m and odometry.slide_axis_min_m must be >= 0, "
+                          f"odometry.slide_axis_max_rad in (0, pi/2], got {o.blind_max_m}, "
+                          f"{o.slide_axis_min_m}, {o.slide_axis_max_rad}")
     if cfg.anchor not in ("initial_pose", "sim_truth"):
         raise ConfigError(f"anchor must be 'initial_pose' or 'sim_truth', got {cfg.anchor!r}")
     if cfg.initial_pose and (len(cfg.initial_pose) != 16 or abs(cfg.initial_pose[15] - 1.0) > 1e-9):

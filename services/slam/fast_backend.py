@@ -29,9 +29,10 @@ from services.slam.backend import (
     check_next_frame,
 )
 from services.slam.config import SlamConfig, validate
-from services.slam.geometry import inv, orthonormalise, pose_distance, se3_exp, se3_log
+from services.slam.geometry import inv, orthonormalise, pose_distance, se3_exp, se3_log, transform_points
 from services.slam.keyframes import KeyframeStore
 from services.slam.loop_closure import LoopCloser
+from services.slam.odometry import SlideAxis
 from services.slam.preprocess import DepthProjector, voxel_downsample
 from services.slam.registration import RegistrationResult, register
 from services.slam.tracking import TrackingMonitor
@@ -58,6 +59,9 @@ class FastBackend:
         o = c.odometry
         self._odometry_registration = replace(c.registration, prior_sigma_translation_m=o.prior_sigma_translation_m,
                                               prior_sigma_rotation_rad=o.prior_sigma_rotation_rad)
+        # the camera's real slide direction (the body leans on the stem): a property of the
+        # robot, not of the map, so it outlives reset()
+        self.slide_axis = SlideAxis(c.odometry)
         self.reset()
 
     # -- SlamBackend -------------------------------------------------------------------------
@@ -142,9 +146,10 @@ class FastBackend:
 
         if len(self.store) == 0:
             return self._initialise(seq, stamp, points, source)
-        odo = None
+        commanded = odo = None
         if odometry is not None and self._last_tracked_stamp is not None:
-            odo = odometry(self._last_tracked_stamp, stamp)
+            commanded = odometry(self._last_tracked_stamp, stamp)
+            odo = self.slide_axis.correct(commanded)
         if self._lost and odo is not None and self._resume_left == 0:
             # Dead reckoning from the last trusted pose over the lost stretch: track from there
             # (a degenerate view lost before the commands arrived comes back at once).
@@ -178,17 +183,37 @@ class FastBackend:
                 self._T = orthonormalise(T_pred)
                 self._last_tracked_stamp = stamp
                 self._velocity = np.zeros(6)
+                new_view = self._unmapped(source, self._T) >= c.odometry.min_inliers
+                if new_view:
+                    # Geometry the map does not hold yet (the far side of the stem after a turn):
+                    # map it from the dead-reckoned pose, so the next frames register against it
+                    # instead of staying blind until the budget runs out.
+                    kf = self.store.add(seq, stamp, self._T, points, source)
+                    self.loops.add_odometry(self.store, self._ref, kf.id)
+                    self._ref = kf.id
                 assert self._ref is not None
                 ref = self.store[self._ref]
                 self._frames.append((seq, stamp, ref.id, inv(ref.T_world) @ self._T))
-                return self._estimate(seq, stamp, self._T, TrackingState.OK, result,
+                return self._estimate(seq, stamp, self._T, TrackingState.OK, result, keyframe=new_view,
                                       reason=f"dead reckoning ({verdict.reason}; "
-                                             f"{self._blind_m * 1e3:.0f} mm since the last registered frame)")
+                                             f"{self._blind_m * 1e3:.0f} mm since the last registered frame"
+                                             f"{'; new view mapped' if new_view else ''})")
         if not verdict.ok:
             self._lost = True
             self._velocity = np.zeros(6)
             return self._estimate(seq, stamp, self._T, TrackingState.LOST, result, reason=verdict.reason)
+        if commanded is not None and result.min_eigenvalue >= c.tracking.degeneracy_min_eigenvalue:
+            self.slide_axis.observe(commanded, inv(self._T) @ result.T)  # the geometry fixed every direction
         return self._accept(seq, stamp, points, source, result, TrackingState.OK)
+
+    def _unmapped(self, source: np.ndarray, T: np.ndarray) -> int:
+        """Source points with no local-map point within the registration's gate at pose ``T``:
+        what no registration from here could match."""
+        model = self.store.local_model()
+        if len(source) == 0 or model.tree is None:
+            return len(source)
+        _, ok = model.nearest(transform_points(T, source), self.config.registration.max_correspondence_m)
+        return int(len(source) - np.count_nonzero(ok))
 
     # -- command odometry ----------------------------------------------------------------------
 

@@ -89,6 +89,7 @@ class SlamNode:
         self._map_saved = False
         self._last_state = "ok"
         self._blind, self._blind_reason = False, ""  # in a dead-reckoning stretch; its last reason
+        self._axis_logged = 0.0  # the learnt slide axis's angle from body z when last logged
         self._told: dict[int, np.ndarray] = {}  # keyframe seq -> the pose consumers last got for it
         service.extra_stats = lambda: {"slam": {**self.stats.as_dict(), "backend": self.backend.name,
                                                 "keyframes": len(self.backend.keyframes()),
@@ -164,6 +165,10 @@ class SlamNode:
             self._blind = blind
         if blind:
             self._blind_reason = est.reason
+        axis = getattr(self.backend, "slide_axis", None)
+        if axis is not None and abs(axis.angle_rad - self._axis_logged) > 0.05:
+            self._axis_logged = axis.angle_rad
+            self.service.log.info("slide axis learnt: %.3f rad from body z (the body's lean)", axis.angle_rad)
         self.stats.lost += est.state.value == "lost"
         self.stats.relocalised += est.state.value == "relocalised"
         self.pose_out.put(Pose(seq=est.seq, stamp_ns=est.stamp_ns, T_world_camera=est.T_world_camera,

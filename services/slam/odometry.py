@@ -26,6 +26,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from services.slam.geometry import rotation_angle, so3_exp
+
 
 @dataclass(frozen=True)
 class OdometryConfig:
@@ -59,13 +61,18 @@ class OdometryConfig:
     own floor is 150, kept for views with structure): a 16 mm bare stem at 7-50 cm leaves
     100-200 registration points, and with the prior holding the unobserved directions the few
     it has still fix the observed ones."""
-    blind_max_m: float = 0.03
-    """A view with too few inliers to register (the D405 sees nothing beyond 7 cm, or only new
-    geometry the local map does not hold yet: a branch or
-    a leaf right in front of the lens) is carried by the commanded motion alone for up to this
-    much camera travel since the last registered frame, reported ``ok`` with the reason
-    "dead reckoning"; beyond it the frame is ``lost``. 3 cm is ~10 % of a climb's slip budget
-    (the robot's measured slide error is ~10 % of the commanded motion: ~3 mm)."""
+    blind_max_m: float = 0.08
+    """A view with too few inliers to register (everything nearer than the D405's 7 cm, or only
+    geometry the local map does not hold yet) is carried by the commanded motion alone for up to
+    this much camera travel since the last registered frame, reported ``ok`` with the reason
+    "dead reckoning"; beyond it the frame is ``lost``. A view with at least ``min_inliers``
+    points the map does not hold becomes a keyframe at the dead-reckoned pose (the far side of
+    a stem after a turn), so the next frames register against it. 8 cm: climbing to a goal
+    6 cm below a branch, the branch comes nearer than 7 cm to the lens ~5 cm before the goal
+    and fills the view (nothing left to register), and a turn there adds ~38 mm per radian
+    until the stem's far side is in view (the junction bench: 61 mm in all). With the learnt
+    slide axis the simulator's dead reckoning errs by ~2 mm over those 5 cm (3 cm, the old
+    value, ended such climbs ``lost`` under the branch)."""
     sync_wait_s: float = 0.3
     """A frame waits this long at most for the ``robot/state`` samples that cover its stamp. The
     frame and the motor state travel on separate keys; under load the frame can be processed
@@ -74,6 +81,18 @@ class OdometryConfig:
     max_gap_s: float = 0.5
     """No ``robot/state`` sample within this long of an interval's start: no prior (the link or
     the bridge is down), fall back to the constant-velocity model."""
+    learn_slide_axis: bool = True
+    """Learn the direction the camera really slides in from well-conditioned registered frames
+    (``SlideAxis``) and turn the commanded motion onto it. The body leans on the stem (the pitch
+    loop holds the ToF distance: about 0.2-0.3 rad in the simulator), so the stem axis is not
+    body z, and a slide along body z errs sideways by sin(lean) of the travel: ~28 % where a
+    view is degenerate or blind (measured on the junction bench's branch, seen end-on from
+    below). False: body z, as commanded."""
+    slide_axis_min_m: float = 0.01
+    """Registered slide (well-conditioned frames, no turn) before the learnt axis is used."""
+    slide_axis_max_rad: float = 0.6
+    """A learnt axis further than this from the commanded one is not used (a registration that
+    went wrong, not a lean): the commanded motion stays as it is."""
 
 
 class CommandOdometry:
@@ -150,6 +169,69 @@ class CommandOdometry:
         if got is None:
             return None
         return body_motion_in_camera(got[0], got[1], self.config.stem_radius_m, T_body_camera)
+
+
+class SlideAxis:
+    """The camera-frame direction of a slide along the stem, learnt from registration.
+
+    Each frame registered with a well-conditioned view (every direction seen: the geometry, not
+    the prior, fixed it) whose commanded motion is a pure slide adds its commanded and its
+    registered translation to two sums, signed so that up and down slides agree. Once
+    ``slide_axis_min_m`` of slide has been seen, ``correct`` turns every commanded motion by the
+    rotation that takes the commanded direction onto the registered one (a conjugation: a turn
+    about the stem becomes a turn about the leaning axis). Old frames fade (``decay`` per frame)
+    so a lean that changes (another stem, another ToF setpoint) is followed.
+    """
+
+    def __init__(self, config: OdometryConfig | None = None, decay: float = 0.99) -> None:
+        self.config = config or OdometryConfig()
+        self.decay = decay
+        self._ref: np.ndarray | None = None  # the first slide direction: the sign convention
+        self._cmd = np.zeros(3)
+        self._obs = np.zeros(3)
+        self._seen_m = 0.0
+        self._R = np.eye(3)
+
+    def observe(self, commanded: np.ndarray, registered: np.ndarray) -> None:
+        """``commanded``, ``registered``: the camera motion T_cam(t0)_cam(t1) the bridge
+        commanded and the one a well-conditioned registration found."""
+        t = np.asarray(commanded, float)[:3, 3]
+        n = float(np.linalg.norm(t))
+        if n < 2e-4 or rotation_angle(np.asarray(commanded)[:3, :3]) > 1e-3:
+            return  # no slide, or a turn (its chord is not the axis)
+        if self._ref is None:
+            self._ref = t / n
+        sign = 1.0 if float(t @ self._ref) >= 0 else -1.0
+        self._cmd = self.decay * self._cmd + sign * t
+        self._obs = self.decay * self._obs + sign * np.asarray(registered, float)[:3, 3]
+        self._seen_m = self.decay * self._seen_m + n
+        self._R = self._rotation()
+
+    @property
+    def angle_rad(self) -> float:
+        """Angle between the commanded and the learnt axis (0 before enough slide was seen)."""
+        return rotation_angle(self._R)
+
+    def correct(self, motion: np.ndarray | None) -> np.ndarray | None:
+        """The commanded camera motion turned onto the learnt axis."""
+        if motion is None or not self.config.learn_slide_axis:
+            return motion
+        out = np.eye(4)
+        out[:3, :3] = self._R @ motion[:3, :3] @ self._R.T
+        out[:3, 3] = self._R @ motion[:3, 3]
+        return out
+
+    def _rotation(self) -> np.ndarray:
+        a, b = np.linalg.norm(self._cmd), np.linalg.norm(self._obs)
+        if self._seen_m < self.config.slide_axis_min_m or a < 1e-9 or b < 1e-9:
+            return np.eye(3)
+        u, v = self._cmd / a, self._obs / b
+        axis = np.cross(u, v)
+        s = float(np.linalg.norm(axis))
+        angle = float(np.arctan2(s, float(u @ v)))
+        if angle > self.config.slide_axis_max_rad or s < 1e-12:
+            return np.eye(3)
+        return so3_exp(axis / s * angle)
 
 
 def body_motion_in_camera(slide: float, turn: float, radius: float, T_body_camera: np.ndarray) -> np.ndarray:

@@ -35,6 +35,8 @@ def test_file_env_and_overrides_in_order(tmp_path):
     {"preprocess.voxel_m": "-1"},
     {"nonsense": "1"},
     {"initial_pose": "1,0,0"},
+    {"odometry.blind_max_m": "-0.01"},
+    {"odometry.slide_axis_max_rad": "2"},
 ])
 def test_bad_settings_raise_config_error(overrides):
     with pytest.raises(ConfigError):

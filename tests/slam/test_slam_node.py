@@ -171,3 +171,31 @@ def test_a_dead_reckoning_stretch_is_logged_where_it_starts_and_ends(caplog):
     assert lines[2].startswith("dead reckoning from frame 6")
     assert lines[3].startswith("tracking lost at frame 8")  # lost ends the stretch: no "registered again"
     assert len(lines) == 4, lines
+
+
+class _LeaningBackend(_LoopingBackend):
+    """A backend whose learnt slide axis settles at 0.28 rad from body z over frames 3-6."""
+
+    class _Axis:
+        angle_rad = 0.0
+
+    def __init__(self):
+        super().__init__()
+        self.slide_axis = self._Axis()
+
+    def process(self, frame):
+        self.slide_axis.angle_rad = [0.0, 0.0, 0.0, 0.2, 0.27, 0.28, 0.29, 0.29][frame.seq]
+        return PoseEstimate(frame.seq, frame.stamp_ns, np.eye(4), TrackingState.OK, 200, 0.001)
+
+
+def test_the_learnt_slide_axis_is_logged_when_it_changes(caplog):
+    import logging
+    bus, keys = MemoryBus(), Keys()
+    with caplog.at_level(logging.INFO, logger="slam"):
+        with Service("slam", bus, keys) as svc:
+            node = SlamNode(svc, SlamConfig(), backend=_LeaningBackend())
+            for i in range(8):
+                node.handle(_frame(i, 1 + i))
+    lines = [m for m in caplog.messages if "slide axis" in m]
+    assert lines == ["slide axis learnt: 0.200 rad from body z (the body's lean)",
+                     "slide axis learnt: 0.270 rad from body z (the body's lean)"], lines

@@ -105,3 +105,89 @@ def test_the_turn_rate_the_bridge_reports_integrates_the_yaw():
     o2 = CommandOdometry()
     o2.add(0, 0.0, 1.0)             # no rate (an older bridge): the configured nominal
     assert o2.integrate(0, 1_000_000_000)[1] == pytest.approx(1.25)
+
+
+def _slide(d: np.ndarray, turn: float = 0.0) -> np.ndarray:
+    from services.slam.geometry import se3_exp
+
+    T = se3_exp(np.array([0.0, 0.0, 0.0, 0.0, 0.0, turn])) if turn else np.eye(4)
+    T[:3, 3] = d
+    return T
+
+
+def test_the_slide_axis_is_learnt_from_registered_slides_and_turns_the_commanded_motion():
+    from services.slam.odometry import SlideAxis
+
+    lean = 0.28  # the simulator's body leans ~0.2-0.3 rad on the stem
+    cmd_dir = np.array([0.0, 0.0, 1.0])
+    true_dir = np.array([np.sin(lean), 0.0, np.cos(lean)])
+    axis = SlideAxis()
+    probe = _slide(0.001 * cmd_dir)
+    assert np.allclose(axis.correct(probe), probe)  # nothing learnt yet: as commanded
+    rng = np.random.default_rng(0)
+    for i in range(40):  # up and down slides of ~1 mm, registration noise 0.05 mm
+        s = 0.001 if i % 3 else -0.0008
+        axis.observe(_slide(s * cmd_dir), _slide(s * true_dir + rng.normal(0, 5e-5, 3)))
+        axis.observe(_slide(0.0005 * cmd_dir, turn=0.1), _slide(np.array([0.01, 0.0, 0.0])))  # turns: ignored
+    assert axis.angle_rad == pytest.approx(lean, abs=0.02)
+    moved = axis.correct(_slide(0.05 * cmd_dir))[:3, 3]
+    assert np.linalg.norm(moved - 0.05 * true_dir) < 0.05 * 0.02  # 5 cm of dead reckoning: < 1 mm off
+    turned = axis.correct(_slide(np.zeros(3), turn=0.5))
+    assert np.allclose(turned[:3, :3] @ true_dir, true_dir, atol=0.02)  # a turn about the leaning axis
+    # a registration far off the commanded direction is no lean: the command stays as it is
+    wild = SlideAxis()
+    for _ in range(30):
+        wild.observe(_slide(0.001 * cmd_dir), _slide(np.array([0.001, 0.0, 0.0])))
+    assert wild.angle_rad == 0.0
+
+
+def test_a_climb_under_a_branch_is_carried_through_the_blind_stretch_and_maps_the_view_after_the_turn():
+    """The junction bench: climbing straight up to 6 cm below the branch, the branch comes
+    nearer than the D405's 7 cm ~5 cm before the top and fills the view, so the last stretch is
+    dead reckoning; the turn there then shows the stem's far side, which the map does not hold.
+    With the commanded slide along body z (the body leans ~0.28 rad) the blind stretch ended
+    ~20 mm off and, with a 3 cm budget, ``lost`` for good (the CI's junction mission)."""
+    t0 = sequence.T0_NS
+
+    class UpThenTurn(Recording):
+        phase, yawed = "up", 0.0
+
+        def command(self, robot, dt):
+            v, y, p = sequence.ClimbController.command(self, robot, dt)
+            if self.phase == "up":
+                v, y = 1.0, 0.0
+                self.phase = "turn" if robot.body_pose()[2, 3] >= 0.24 else "up"
+            elif self.phase == "turn":
+                v, y = 0.0, 1.0
+                self.yawed += 1.25 * dt
+                self.phase = "done" if self.yawed >= 0.9 else "turn"
+            else:
+                v, y = 0.0, 0.0
+            self.log.append((self.t0_ns + int(round(robot.time * 1e9)), v, y))
+            return v, y, p
+
+    ctl = UpThenTurn(setpoint_m=0.020, t0_ns=t0)
+    odo = CommandOdometry()
+    backend, fed, rows = None, 0, []
+    for f in sequence.climb_sequence("bench_junction90", n_frames=260, fps=15.0, controller=ctl, t0_ns=t0):
+        if backend is None:
+            backend = FastBackend(SlamConfig(initial_pose=tuple(f.T_world_camera.ravel())))
+        while fed < len(ctl.log) and ctl.log[fed][0] <= f.stamp_ns:
+            odo.add(*ctl.log[fed])
+            fed += 1
+        frame = DepthFrame(seq=f.seq, stamp_ns=f.stamp_ns, depth=f.depth, intrinsics=f.intrinsics,
+                           depth_scale=f.depth_scale)
+        e = backend.process(frame, odometry=lambda a, b, T=f.T_body_camera: odo.motion(a, b, T))
+        rows.append((ctl.phase, e, np.linalg.norm(e.T_world_camera[:3, 3] - f.T_world_camera[:3, 3])))
+        if ctl.phase == "done":
+            break
+    assert ctl.phase == "done"
+    states = [e.state.value for _, e, _ in rows]
+    assert "lost" not in states, [(e.seq, e.reason) for _, e, _ in rows if e.state.value == "lost"][:3]
+    blind = [(ph, err) for ph, e, err in rows if (e.reason or "").startswith("dead reckoning")]
+    assert sum(ph == "up" for ph, _ in blind) >= 20  # the stretch under the branch was blind
+    top = [err for ph, _, err in rows if ph == "up"][-1]
+    assert top < 0.005, top  # 5 cm of dead reckoning along the learnt axis
+    assert any("new view mapped" in (e.reason or "") for _, e, _ in rows)
+    assert rows[-1][1].inliers >= 40  # registering again against the view mapped after the turn
+    assert backend.slide_axis.angle_rad == pytest.approx(0.28, abs=0.08)
