@@ -16,7 +16,6 @@ Per frame (``FastBackend.process``):
 from __future__ import annotations
 
 from dataclasses import replace
-from typing import Callable
 
 import numpy as np
 
@@ -32,7 +31,7 @@ from services.slam.config import SlamConfig, validate
 from services.slam.geometry import inv, orthonormalise, pose_distance, se3_exp, se3_log, transform_points
 from services.slam.keyframes import KeyframeStore
 from services.slam.loop_closure import LoopCloser
-from services.slam.odometry import SlideAxis
+from services.slam.odometry import CommandMotion, SlideAxis
 from services.slam.preprocess import DepthProjector, voxel_downsample
 from services.slam.registration import RegistrationResult, register
 from services.slam.tracking import TrackingMonitor
@@ -128,11 +127,11 @@ class FastBackend:
     def trajectory(self) -> list[tuple[int, int, np.ndarray]]:
         return [(seq, stamp, self.store[kf].T_world @ T_rel) for seq, stamp, kf, T_rel in self._frames]
 
-    def process(self, frame: DepthFrameLike,
-                odometry: Callable[[int, int], np.ndarray | None] | None = None) -> PoseEstimate:
+    def process(self, frame: DepthFrameLike, odometry: CommandMotion | None = None) -> PoseEstimate:
         """``odometry(t0_ns, t1_ns)``: the commanded camera motion between two capture times
         (``services/slam/odometry.py``), or None; with it the prediction is the commanded motion
-        instead of constant velocity, and a degenerate view (bare stem) keeps tracking."""
+        (turned onto the learnt slide axis about ``odometry.pivot``) instead of constant
+        velocity, and a degenerate view (bare stem) keeps tracking."""
         stamp = check_next_frame(frame, self._last_stamp)
         c = self.config
         points = self.projector.points(frame)
@@ -149,7 +148,7 @@ class FastBackend:
         commanded = odo = None
         if odometry is not None and self._last_tracked_stamp is not None:
             commanded = odometry(self._last_tracked_stamp, stamp)
-            odo = self.slide_axis.correct(commanded)
+            odo = self.slide_axis.correct(commanded, odometry.pivot)
         if self._lost and odo is not None and self._resume_left == 0:
             # Dead reckoning from the last trusted pose over the lost stretch: track from there
             # (a degenerate view lost before the commands arrived comes back at once).

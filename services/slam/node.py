@@ -29,7 +29,7 @@ from common.runtime import Service
 from services.slam.backend import FrameError, PoseEstimate, SlamBackend, TrajectoryUpdate, make_backend
 from services.slam.config import SlamConfig
 from services.slam.geometry import pose_distance
-from services.slam.odometry import CommandOdometry
+from services.slam.odometry import CommandMotion, CommandOdometry
 
 INPUTS = {"camera/rgbd": "Frame: depth (uint16) + intrinsics + depth scale; newest only",
           "robot/state": "RobotState: commanded vertical / yaw, integrated into the motion prior (odometry)"}
@@ -118,7 +118,7 @@ class SlamNode:
             if self.odometry is not None and T_bc is not None:
                 odo = self.odometry
                 odo.wait_cover(int(frame.stamp_ns))  # the motor state up to this frame, or a short wait
-                est = self.backend.process(frame, odometry=lambda t0, t1: odo.motion(t0, t1, T_bc))
+                est = self.backend.process(frame, odometry=CommandMotion(odo, T_bc))
             else:
                 est = self.backend.process(frame)
         except FrameError as exc:

@@ -15,7 +15,9 @@ prior the degenerate directions follow the commanded motion (dead reckoning, wit
 motors really have) while every observed direction still comes from the geometry. No ground
 truth is involved: only the bridge's own motor commands.
 
-Pure code, no bus: ``CommandOdometry.add`` takes samples, ``motion`` answers for an interval.
+Pure code, no bus: ``CommandOdometry.add`` takes samples, ``motion`` answers for an interval;
+``CommandMotion`` hands a backend one frame's view of it, ``SlideAxis`` corrects it for the
+body's lean.
 """
 
 from __future__ import annotations
@@ -26,7 +28,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from services.slam.geometry import rotation_angle, so3_exp
+from services.slam.geometry import inv, rotation_angle, so3_exp
 
 
 @dataclass(frozen=True)
@@ -171,6 +173,20 @@ class CommandOdometry:
         return body_motion_in_camera(got[0], got[1], self.config.stem_radius_m, T_body_camera)
 
 
+class CommandMotion:
+    """What a backend gets as ``odometry``: ``motion(t0_ns, t1_ns)``, the commanded camera motion
+    over an interval (or None), and ``pivot``, the body origin in the camera frame (the point the
+    body leans about, ``SlideAxis.correct``)."""
+
+    def __init__(self, odometry: CommandOdometry, T_body_camera: np.ndarray) -> None:
+        self.odometry = odometry
+        self.T_body_camera = np.asarray(T_body_camera, float)
+        self.pivot = inv(self.T_body_camera)[:3, 3]
+
+    def __call__(self, t0_ns: int, t1_ns: int) -> np.ndarray | None:
+        return self.odometry.motion(t0_ns, t1_ns, self.T_body_camera)
+
+
 class SlideAxis:
     """The camera-frame direction of a slide along the stem, learnt from registration.
 
@@ -212,14 +228,18 @@ class SlideAxis:
         """Angle between the commanded and the learnt axis (0 before enough slide was seen)."""
         return rotation_angle(self._R)
 
-    def correct(self, motion: np.ndarray | None) -> np.ndarray | None:
-        """The commanded camera motion turned onto the learnt axis."""
+    def correct(self, motion: np.ndarray | None, pivot: np.ndarray | None = None) -> np.ndarray | None:
+        """The commanded camera motion turned onto the learnt axis, about ``pivot`` (camera
+        frame): the body origin, the contact point the body leans about. A turn about the stem
+        then keeps its axis where the stem is (about the camera origin instead, a 0.39 rad turn
+        in the simulator was 5 mm off; about the contact point 0.5 mm)."""
         if motion is None or not self.config.learn_slide_axis:
             return motion
-        out = np.eye(4)
-        out[:3, :3] = self._R @ motion[:3, :3] @ self._R.T
-        out[:3, 3] = self._R @ motion[:3, 3]
-        return out
+        C = np.eye(4)
+        C[:3, :3] = self._R
+        if pivot is not None:
+            C[:3, 3] = pivot - self._R @ pivot
+        return C @ motion @ inv(C)
 
     def _rotation(self) -> np.ndarray:
         a, b = np.linalg.norm(self._cmd), np.linalg.norm(self._obs)

@@ -14,7 +14,7 @@ from services.slam.backend import DepthFrame, TrackingState
 from services.slam.config import SlamConfig
 from services.slam.evaluation import evaluate
 from services.slam.fast_backend import FastBackend
-from services.slam.odometry import CommandOdometry, body_motion_in_camera
+from services.slam.odometry import CommandMotion, CommandOdometry, body_motion_in_camera
 
 sequence = pytest.importorskip("sim.sequence")
 
@@ -60,7 +60,7 @@ def test_bare_stem_is_tracked_with_the_commanded_motion(plant):
             fed += 1
         frame = DepthFrame(seq=f.seq, stamp_ns=f.stamp_ns, depth=f.depth, intrinsics=f.intrinsics,
                            depth_scale=f.depth_scale)
-        e = backend.process(frame, odometry=lambda a, b, T=f.T_body_camera: odo.motion(a, b, T))
+        e = backend.process(frame, odometry=CommandMotion(odo, f.T_body_camera))
         states.append((e.state.value, e.reason))
         est.append((f.stamp_ns, e.T_world_camera))
     assert all(s == "ok" for s, _ in states), states
@@ -177,7 +177,7 @@ def test_a_climb_under_a_branch_is_carried_through_the_blind_stretch_and_maps_th
             fed += 1
         frame = DepthFrame(seq=f.seq, stamp_ns=f.stamp_ns, depth=f.depth, intrinsics=f.intrinsics,
                            depth_scale=f.depth_scale)
-        e = backend.process(frame, odometry=lambda a, b, T=f.T_body_camera: odo.motion(a, b, T))
+        e = backend.process(frame, odometry=CommandMotion(odo, f.T_body_camera))
         rows.append((ctl.phase, e, np.linalg.norm(e.T_world_camera[:3, 3] - f.T_world_camera[:3, 3])))
         if ctl.phase == "done":
             break
@@ -191,3 +191,36 @@ def test_a_climb_under_a_branch_is_carried_through_the_blind_stretch_and_maps_th
     assert any("new view mapped" in (e.reason or "") for _, e, _ in rows)
     assert rows[-1][1].inliers >= 40  # registering again against the view mapped after the turn
     assert backend.slide_axis.angle_rad == pytest.approx(0.28, abs=0.08)
+
+
+def test_a_turn_is_corrected_about_the_body_origin_where_the_body_leans():
+    """The simulator's robot, leaning ~0.29 rad on the junction bench's stem: the commanded turn
+    turned onto the learnt axis about the body origin matches the camera's real motion; about
+    the camera origin the turn's axis lands ~5 mm away from the stem."""
+    from services.slam.geometry import inv
+    from services.slam.odometry import SlideAxis
+    from sim.plants import make_plant
+    from sim.robot import RobotState, SimRobot
+
+    robot = SimRobot(make_plant("bench_junction90", 0), start=RobotState(0, 0.10, 0.0, None), seed=0)
+    dt, Tbc = 1 / 90, robot.config.T_body_camera
+    for _ in range(200):
+        robot.step(dt, 0.0, 0.0, sequence.hold_pitch(robot))
+    assert robot.pitch > 0.2
+    camera = lambda: robot.body_pose() @ Tbc  # noqa: E731
+    T0, s0 = camera(), robot.s
+    for _ in range(60):
+        robot.step(dt, 1.0, 0.0, sequence.hold_pitch(robot))
+    axis = SlideAxis()
+    for _ in range(20):
+        axis.observe(body_motion_in_camera(robot.s - s0, 0.0, 0.008, Tbc), inv(T0) @ camera())
+    T0, a0 = camera(), robot.angle
+    for _ in range(30):
+        robot.step(dt, 0.0, 1.0, sequence.hold_pitch(robot))
+    real = inv(T0) @ camera()
+    commanded = body_motion_in_camera(0.0, robot.angle - a0, 0.008, Tbc)
+    about_body = axis.correct(commanded, inv(Tbc)[:3, 3])
+    about_camera = axis.correct(commanded)
+    assert np.linalg.norm(about_body[:3, 3] - real[:3, 3]) < 0.001
+    assert np.linalg.norm(about_camera[:3, 3] - real[:3, 3]) > 0.003
+    assert np.allclose(about_body[:3, :3], real[:3, :3], atol=0.01)
