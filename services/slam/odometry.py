@@ -204,8 +204,7 @@ class SlideAxis:
         self.decay = decay
         self._ref: np.ndarray | None = None  # the first slide direction: the sign convention
         self._cmd = np.zeros(3)
-        self._obs = np.zeros(3)
-        self._seen_m = 0.0
+        self._obs = np.zeros(3)  # _cmd's length is the (faded) slide seen: slides share one direction
         self._R = np.eye(3)
 
     def observe(self, commanded: np.ndarray, registered: np.ndarray) -> None:
@@ -220,7 +219,6 @@ class SlideAxis:
         sign = 1.0 if float(t @ self._ref) >= 0 else -1.0
         self._cmd = self.decay * self._cmd + sign * t
         self._obs = self.decay * self._obs + sign * np.asarray(registered, float)[:3, 3]
-        self._seen_m = self.decay * self._seen_m + n
         self._R = self._rotation()
 
     @property
@@ -243,7 +241,7 @@ class SlideAxis:
 
     def _rotation(self) -> np.ndarray:
         a, b = np.linalg.norm(self._cmd), np.linalg.norm(self._obs)
-        if self._seen_m < self.config.slide_axis_min_m or a < 1e-9 or b < 1e-9:
+        if a < max(self.config.slide_axis_min_m, 1e-9) or b < 1e-9:
             return np.eye(3)
         u, v = self._cmd / a, self._obs / b
         axis = np.cross(u, v)

@@ -157,15 +157,20 @@ class _BlindBackend(_LoopingBackend):
         return PoseEstimate(frame.seq, frame.stamp_ns, np.eye(4), state, 0, 0.001, reason=reason)
 
 
-def test_a_dead_reckoning_stretch_is_logged_where_it_starts_and_ends(caplog):
+def _logged(caplog, backend, frames: int) -> list[str]:
+    """The slam service's log messages while a node hands ``frames`` frames to ``backend``."""
     import logging
     bus, keys = MemoryBus(), Keys()
     with caplog.at_level(logging.INFO, logger="slam"):
         with Service("slam", bus, keys) as svc:
-            node = SlamNode(svc, SlamConfig(), backend=_BlindBackend())
-            for i in range(9):
+            node = SlamNode(svc, SlamConfig(), backend=backend)
+            for i in range(frames):
                 node.handle(_frame(i, 1 + i))
-    lines = [m for m in caplog.messages if "dead reckoning from" in m or "registered again" in m or "lost" in m]
+    return caplog.messages
+
+
+def test_a_dead_reckoning_stretch_is_logged_where_it_starts_and_ends(caplog):
+    lines = [m for m in _logged(caplog, _BlindBackend(), 9) if "dead reckoning from" in m or "registered again" in m or "lost" in m]
     assert lines[0].startswith("dead reckoning from frame 2")
     assert lines[1].startswith("registered again at frame 5 after dead reckoning") and "40 mm" in lines[1]
     assert lines[2].startswith("dead reckoning from frame 6")
@@ -189,13 +194,6 @@ class _LeaningBackend(_LoopingBackend):
 
 
 def test_the_learnt_slide_axis_is_logged_when_it_changes(caplog):
-    import logging
-    bus, keys = MemoryBus(), Keys()
-    with caplog.at_level(logging.INFO, logger="slam"):
-        with Service("slam", bus, keys) as svc:
-            node = SlamNode(svc, SlamConfig(), backend=_LeaningBackend())
-            for i in range(8):
-                node.handle(_frame(i, 1 + i))
-    lines = [m for m in caplog.messages if "slide axis" in m]
+    lines = [m for m in _logged(caplog, _LeaningBackend(), 8) if "slide axis" in m]
     assert lines == ["slide axis learnt: 0.200 rad from body z (the body's lean)",
                      "slide axis learnt: 0.270 rad from body z (the body's lean)"], lines

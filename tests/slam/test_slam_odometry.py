@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from services.slam.backend import DepthFrame, TrackingState
+from services.slam.backend import DepthFrame
 from services.slam.config import SlamConfig
 from services.slam.evaluation import evaluate
 from services.slam.fast_backend import FastBackend
@@ -20,16 +20,36 @@ sequence = pytest.importorskip("sim.sequence")
 
 
 class Recording(sequence.ClimbController):
-    """The climb controller, recording each (time, vertical, yaw) command it gives."""
+    """The climb controller, recording each (time, vertical, yaw) command it gives; ``steer``
+    may replace the climb's (vertical, yaw)."""
 
     def __init__(self, *a, t0_ns: int, **k) -> None:
         super().__init__(*a, **k)
         self.t0_ns, self.log = t0_ns, []
 
+    def steer(self, robot, dt, v, y):
+        return v, y
+
     def command(self, robot, dt):
         v, y, p = super().command(robot, dt)
+        v, y = self.steer(robot, dt, v, y)
         self.log.append((self.t0_ns + int(round(robot.time * 1e9)), v, y))
         return v, y, p
+
+
+def replay_with_commands(frames, ctl: Recording):
+    """Each simulated frame through a FastBackend (started at the first frame's pose) with the
+    commands ``ctl`` gave up to its stamp as the odometry: yields (frame, estimate, backend)."""
+    odo, backend, fed = CommandOdometry(), None, 0
+    for f in frames:
+        if backend is None:
+            backend = FastBackend(SlamConfig(initial_pose=tuple(f.T_world_camera.ravel())))
+        while fed < len(ctl.log) and ctl.log[fed][0] <= f.stamp_ns:
+            odo.add(*ctl.log[fed])
+            fed += 1
+        frame = DepthFrame(seq=f.seq, stamp_ns=f.stamp_ns, depth=f.depth, intrinsics=f.intrinsics,
+                           depth_scale=f.depth_scale)
+        yield f, backend.process(frame, odometry=CommandMotion(odo, f.T_body_camera)), backend
 
 
 def test_integration_is_sample_and_hold_and_says_none_without_samples():
@@ -50,17 +70,8 @@ def test_bare_stem_is_tracked_with_the_commanded_motion(plant):
     t0 = sequence.T0_NS
     ctl = Recording(setpoint_m=0.020, t0_ns=t0)
     frames = list(sequence.climb_sequence(plant, n_frames=30, fps=15.0, controller=ctl, t0_ns=t0))
-    odo = CommandOdometry()
-    backend = FastBackend(SlamConfig(initial_pose=tuple(frames[0].T_world_camera.ravel())))
     states, est = [], []
-    fed = 0
-    for f in frames:
-        while fed < len(ctl.log) and ctl.log[fed][0] <= f.stamp_ns:
-            odo.add(*ctl.log[fed])
-            fed += 1
-        frame = DepthFrame(seq=f.seq, stamp_ns=f.stamp_ns, depth=f.depth, intrinsics=f.intrinsics,
-                           depth_scale=f.depth_scale)
-        e = backend.process(frame, odometry=CommandMotion(odo, f.T_body_camera))
+    for f, e, _ in replay_with_commands(frames, ctl):
         states.append((e.state.value, e.reason))
         est.append((f.stamp_ns, e.T_world_camera))
     assert all(s == "ok" for s, _ in states), states
@@ -152,32 +163,20 @@ def test_a_climb_under_a_branch_is_carried_through_the_blind_stretch_and_maps_th
     class UpThenTurn(Recording):
         phase, yawed = "up", 0.0
 
-        def command(self, robot, dt):
-            v, y, p = sequence.ClimbController.command(self, robot, dt)
+        def steer(self, robot, dt, v, y):
             if self.phase == "up":
-                v, y = 1.0, 0.0
                 self.phase = "turn" if robot.body_pose()[2, 3] >= 0.24 else "up"
-            elif self.phase == "turn":
-                v, y = 0.0, 1.0
+                return 1.0, 0.0
+            if self.phase == "turn":
                 self.yawed += 1.25 * dt
                 self.phase = "done" if self.yawed >= 0.9 else "turn"
-            else:
-                v, y = 0.0, 0.0
-            self.log.append((self.t0_ns + int(round(robot.time * 1e9)), v, y))
-            return v, y, p
+                return 0.0, 1.0
+            return 0.0, 0.0
 
     ctl = UpThenTurn(setpoint_m=0.020, t0_ns=t0)
-    odo = CommandOdometry()
-    backend, fed, rows = None, 0, []
-    for f in sequence.climb_sequence("bench_junction90", n_frames=260, fps=15.0, controller=ctl, t0_ns=t0):
-        if backend is None:
-            backend = FastBackend(SlamConfig(initial_pose=tuple(f.T_world_camera.ravel())))
-        while fed < len(ctl.log) and ctl.log[fed][0] <= f.stamp_ns:
-            odo.add(*ctl.log[fed])
-            fed += 1
-        frame = DepthFrame(seq=f.seq, stamp_ns=f.stamp_ns, depth=f.depth, intrinsics=f.intrinsics,
-                           depth_scale=f.depth_scale)
-        e = backend.process(frame, odometry=CommandMotion(odo, f.T_body_camera))
+    rows = []
+    frames = sequence.climb_sequence("bench_junction90", n_frames=260, fps=15.0, controller=ctl, t0_ns=t0)
+    for f, e, backend in replay_with_commands(frames, ctl):
         rows.append((ctl.phase, e, np.linalg.norm(e.T_world_camera[:3, 3] - f.T_world_camera[:3, 3])))
         if ctl.phase == "done":
             break
