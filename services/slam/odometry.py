@@ -64,9 +64,9 @@ class OdometryConfig:
     100-200 registration points, and with the prior holding the unobserved directions the few
     it has still fix the observed ones."""
     blind_max_m: float = 0.08
-    """A view with too few inliers to register (everything nearer than the D405's 7 cm, or only
-    geometry the local map does not hold yet) is carried by the commanded motion alone for up to
-    this much camera travel since the last registered frame, reported ``ok`` with the reason
+    """A view with too few inliers to register (everything nearer than ``preprocess.min_range_m``,
+    7 cm, or only geometry the local map does not hold yet) is carried by the commanded motion
+    alone for up to this much camera travel since the last registered frame, reported ``ok`` with the reason
     "dead reckoning"; beyond it the frame is ``lost``. A view with at least ``min_inliers``
     points the map does not hold becomes a keyframe at the dead-reckoned pose (the far side of
     a stem after a turn), so the next frames register against it. 8 cm: climbing to a goal

@@ -154,7 +154,7 @@ def test_the_slide_axis_is_learnt_from_registered_slides_and_turns_the_commanded
 
 def test_a_climb_under_a_branch_is_carried_through_the_blind_stretch_and_maps_the_view_after_the_turn():
     """The junction bench: climbing straight up to 6 cm below the branch, the branch comes
-    nearer than the D405's 7 cm ~5 cm before the top and fills the view, so the last stretch is
+    nearer than SLAM's 7 cm depth floor ~5 cm before the top and fills the view, so the last stretch is
     dead reckoning; the turn there then shows the stem's far side, which the map does not hold.
     With the commanded slide along body z (the body leans ~0.28 rad) the blind stretch ended
     ~20 mm off and, with a 3 cm budget, ``lost`` for good (the CI's junction mission)."""
