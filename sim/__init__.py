@@ -15,6 +15,8 @@ _EXPORTS = {
     "D405Camera": "sim.camera", "RenderResult": "sim.camera", "Intrinsics": "sim.camera",
     "SimRobot": "sim.robot", "RobotConfig": "sim.robot", "RobotState": "sim.robot",
     "climb_sequence": "sim.sequence", "SimFrame": "sim.sequence",
+    "BACKGROUNDS": "sim.scene", "NOISE_PROFILES": "sim.depth_model",
+    "SceneSpec": "sim.splits", "scenes": "sim.splits",
 }
 
 __all__ = list(_EXPORTS)

@@ -13,6 +13,8 @@ EXAMPLES = """examples:
   stembot sim info --plant olea
   stembot sim render --plant olea --out out/olea
   stembot sim export --plant dracaena --frames 120 --out out/dracaena_tum
+  stembot sim export --scene pepper-s100-wall25-d405_harsh --frames 120 --out out/pepper_held_out
+  stembot sim export --plant cucumber --set support=post --background curtain_striped --noise d405_harsh --out out/c
   stembot sim list
 """
 
@@ -22,6 +24,8 @@ def _plant_args(p: argparse.ArgumentParser) -> None:
 
     p.add_argument("--plant", default="olea", help=f"preset: {', '.join(list_plants())}")
     p.add_argument("--seed", type=int, default=0, help="plant, noise and lighting seed (default 0)")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="preset override, repeatable (stem_colour=brown, stem_diameter_mm=6, support=post)")
 
 
 def _cam_args(p: argparse.ArgumentParser) -> None:
@@ -53,6 +57,11 @@ def add_arguments(subparsers) -> None:
                        formatter_class=argparse.RawDescriptionHelpFormatter)
     _plant_args(p)
     _cam_args(p)
+    from .depth_model import NOISE_PROFILES
+    from .scene import BACKGROUNDS
+
+    p.add_argument("--background", choices=list(BACKGROUNDS), default=None, help="scene background (default lab)")
+    p.add_argument("--noise", choices=list(NOISE_PROFILES), default="d405", help="D405 depth-noise profile")
     p.add_argument("--out", required=True, help="output folder")
     p.add_argument("--images", type=int, default=4, help="frames to write (default 4)")
     p.add_argument("--stride", type=int, default=90, help="frames of climbing between images")
@@ -66,6 +75,14 @@ def add_arguments(subparsers) -> None:
                        formatter_class=argparse.RawDescriptionHelpFormatter)
     _plant_args(p)
     _cam_args(p)
+    from .depth_model import NOISE_PROFILES
+    from .scene import BACKGROUNDS
+
+    p.add_argument("--background", choices=list(BACKGROUNDS), default=None,
+                   help="scene background (then the climb turns round the stem and gt_points.ply is written)")
+    p.add_argument("--noise", choices=list(NOISE_PROFILES), default=None, help="D405 depth-noise profile")
+    p.add_argument("--scene", default=None, help="a sim.splits scene name (docs/held-out.md): plant, seed, "
+                   "background, noise and overrides from it")
     p.add_argument("--frames", type=int, default=100, help="number of frames (default 100)")
     p.add_argument("--fps", type=float, default=30.0, help="frame rate (default 30)")
     p.add_argument("--depth-scale", type=float, default=5000.0,
@@ -77,6 +94,18 @@ def add_arguments(subparsers) -> None:
                        "examples:\n  stembot sim list", formatter_class=argparse.RawDescriptionHelpFormatter)
     p.set_defaults(func=cmd_list)
 
+    p = sub.add_parser("scenes", help="the tuning / held-out scenes (docs/held-out.md)",
+                       description="List the scenes of a split; with --frames, render that many frames of "
+                       "each and print what its depth looks like (valid share, flying pixels, stereo shadow)."
+                       "\n\nexamples:\n  stembot sim scenes --split held_out\n"
+                       "  stembot sim scenes --split tuning --crops pepper --frames 10",
+                       formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--split", default="held_out", choices=["tuning", "held_out", "paper"])
+    p.add_argument("--crops", nargs="*", default=None, help="only these plants")
+    p.add_argument("--frames", type=int, default=0, help="frames to render per scene for the depth figures")
+    p.add_argument("--json", action="store_true", help="print JSON")
+    p.set_defaults(func=cmd_scenes)
+
 
 def cmd_list(args) -> int:
     from .plants import list_plants
@@ -85,15 +114,70 @@ def cmd_list(args) -> int:
     return 0
 
 
-def cmd_info(args) -> int:
-    from .plants import make_plant
+def _overrides(items: list[str]) -> tuple:
+    """``KEY=VALUE`` strings as (key, value) pairs; numbers become floats, true/false bools."""
+    from .errors import PlantError
 
-    st = make_plant(args.plant, args.seed).stats()
+    out = []
+    for it in items:
+        key, sep, val = it.partition("=")
+        if not sep or not key:
+            raise PlantError(f"--set needs KEY=VALUE, got {it!r}")
+        v: object = val
+        if val.lower() in ("true", "false"):
+            v = val.lower() == "true"
+        else:
+            try:
+                v = float(val)
+            except ValueError:
+                pass
+        out.append((key, v))
+    return tuple(out)
+
+
+def cmd_scenes(args) -> int:
+    from dataclasses import asdict
+
+    from .depth_model import noise_profile
+    from .scene_stats import depth_stats
+    from .splits import scenes, sequence
+
+    rows = []
+    for spec in scenes(args.split, args.crops):
+        row = {"name": spec.name, "plant": spec.plant, "seed": spec.seed, "background": spec.background,
+               "noise": spec.noise, "overrides": dict(spec.overrides)}
+        if args.frames > 0:
+            row.update(asdict(depth_stats(sequence(spec, args.frames), noise_profile(spec.noise))))
+        rows.append(row)
     if args.json:
-        print(json.dumps(st, indent=2))
+        print(json.dumps(rows, indent=2))
+        return 0
+    if args.frames <= 0:
+        print("\n".join(r["name"] for r in rows))
+        return 0
+    print(f"{'scene':62s} {'valid':>6s} {'stem':>6s} {'flying':>7s} {'shadow':>7s} {'bg>0.2m':>8s}  "
+          f"(shares; {args.frames} frames each)")
+    for r in rows:
+        print(f"{r['name']:62s} {r['valid']:6.3f} {r['valid_stem']:6.3f} {r['flying']:7.3f} {r['shadow']:7.3f} "
+              f"{r['background_valid']:8.3f}")
+    return 0
+
+
+def cmd_info(args) -> int:
+    from .depth_model import NOISE_PROFILES
+    from .plants import list_plants, make_plant
+    from .scene import BACKGROUNDS
+
+    st = make_plant(args.plant, args.seed, **dict(_overrides(args.set))).stats()
+    avail = {"presets": list_plants(), "backgrounds": list(BACKGROUNDS), "noise_profiles": list(NOISE_PROFILES)}
+    if args.json:
+        print(json.dumps(dict(st, available=avail), indent=2))
         return 0
     for k, v in st.items():
         print(f"{k:26s} {v}")
+    print()
+    for k, v in avail.items():
+        print(f"{k:26s} {', '.join(v)}")
     return 0
 
 
@@ -113,11 +197,12 @@ def cmd_render(args) -> int:
 
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    plant = make_plant(args.plant, args.seed)
+    plant = make_plant(args.plant, args.seed, **dict(_overrides(args.set)))
     n = max(1, args.images) * max(1, args.stride)
     written = []
+    bg = args.background if args.background is not None else _background(args)
     for fr in climb_sequence(plant, n, args.width, args.height, args.seed, noise=not args.no_noise,
-                             background=_background(args)):
+                             background=bg, noise_profile=args.noise):
         if fr.seq % max(1, args.stride) == 0:
             written += write_frame_images(out, f"{fr.seq:04d}", fr)
     cv2.imwrite(str(out / "overview.png"), overview(plant))
@@ -127,21 +212,57 @@ def cmd_render(args) -> int:
     return 0
 
 
+def _export_spec(args):
+    """The ``SceneSpec`` an export asks for, or None for the plain climb of before issue 20."""
+    from .errors import SimError
+    from .splits import SceneSpec, find
+
+    if args.scene is not None:
+        if args.background or args.noise or args.set:
+            raise SimError("--scene names its own background, noise and overrides: drop --background/--noise/--set")
+        return find(args.scene)
+    if args.background is None and args.noise is None:
+        return None
+    if args.no_noise:
+        raise SimError("--noise and --no-noise contradict each other")
+    bg = args.background or ("none" if args.no_background else "lab")
+    noise = args.noise or "d405"
+    ov = _overrides(args.set)
+    name = f"{args.plant}-s{args.seed}-{bg}-{noise}" + "".join(f"-{k}={v}" for k, v in ov)
+    return SceneSpec(name, args.plant, args.seed, bg, noise, "custom", ov)
+
+
 def cmd_export(args) -> int:
-    from .export import export_ground_truth, write_tum_rgbd
+    from common.datasets import Progress
+
+    from .camera import D405Camera
+    from .export import export_ground_truth, write_ply_points, write_tum_rgbd
     from .plants import make_plant
     from .sequence import climb_sequence
 
-    plant = make_plant(args.plant, args.seed)
-    frames = climb_sequence(plant, args.frames, args.width, args.height, args.seed, fps=args.fps,
-                            noise=not args.no_noise, background=_background(args))
-    from common.datasets import Progress
+    spec = _export_spec(args)
+    if spec is None:
+        plant = make_plant(args.plant, args.seed, **dict(_overrides(args.set)))
+        frames = climb_sequence(plant, args.frames, args.width, args.height, args.seed, fps=args.fps,
+                                noise=not args.no_noise, background=_background(args))
+        cam = D405Camera(args.width, args.height)
+    else:
+        from .splits import gt_points, sequence
 
+        plant = spec.make_plant()
+        frames = sequence(spec, args.frames, args.width, args.height, plant=plant)
+        cam = spec.camera(args.width, args.height)
     bar = Progress("rendering", args.frames)
-    n = write_tum_rgbd(args.out, frames, depth_scale=args.depth_scale, progress=bar.step)
+    n = write_tum_rgbd(args.out, frames, depth_scale=args.depth_scale, progress=bar.step,
+                       depth_range_m=(cam.min_z, cam.max_z))
     bar.done()
     export_ground_truth(plant, args.out)
-    print(f"wrote {n} frames to {args.out} (TUM RGB-D, depth {args.depth_scale:g} units/m)")
+    extra = ""
+    if spec is not None:
+        pts, lab = gt_points(spec, plant=plant)
+        write_ply_points(Path(args.out) / "gt_points.ply", pts, lab)
+        extra = f", scene {spec.name}, gt_points.ply ({len(pts)} points, in-range background included)"
+    print(f"wrote {n} frames to {args.out} (TUM RGB-D, depth {args.depth_scale:g} units/m{extra})")
     return 0
 
 

@@ -118,11 +118,16 @@ def read_tum_trajectory(path):
 
 
 def write_tum_rgbd(out_dir, frames: Iterable, depth_scale: float = 5000.0,
-                   progress: Callable[[], None] | None = None) -> int:
+                   progress: Callable[[], None] | None = None,
+                   depth_range_m: tuple[float, float] | None = None) -> int:
     """Write frames (``SimFrame``-like: stamp_ns, rgb, depth, depth_scale, labels,
     T_world_camera, intrinsics) as a data-set folder in the project's one format
     (``common.datasets``, ``docs/datasets.md``): exactly what ``stembot segment`` and
-    ``stembot map build --source tum:DIR`` read. Returns the number of frames."""
+    ``stembot map build --source tum:DIR`` read. ``depth_range_m`` (the camera's valid depth)
+    goes into ``intrinsics.json``, so a reader can pick its settings from the data. Returns the
+    number of frames."""
+    import json
+
     from common.datasets import FolderWriter
 
     writer = FolderWriter(out_dir, depth_scale)
@@ -132,4 +137,10 @@ def write_tum_rgbd(out_dir, frames: Iterable, depth_scale: float = 5000.0,
                    T_world_camera=fr.T_world_camera)
         if progress is not None:
             progress()
-    return writer.close()
+    n = writer.close()
+    info = writer.root / "intrinsics.json"
+    if depth_range_m is not None and info.is_file():
+        d = json.loads(info.read_text())
+        d["depth_range_m"] = [round(float(depth_range_m[0]), 4), round(float(depth_range_m[1]), 4)]
+        info.write_text(json.dumps(d, indent=2) + "\n")
+    return n

@@ -15,7 +15,7 @@ import numpy as np
 @dataclass(frozen=True)
 class Material:
     rgb: tuple[float, float, float]  # linear albedo 0..1
-    texture: str = "noise"  # noise | bark | rings | leaf | fabric | plain
+    texture: str = "noise"  # noise | bark | rings | leaf | fabric | stripes | plain
     scale: tuple[float, float] = (0.02, 0.02)  # texture tile size (u, v) in metres
     contrast: float = 0.25  # texture amplitude (relative)
     tint: float = 0.12  # per-organ colour variation (relative, applied per triangle tint)
@@ -54,7 +54,30 @@ MATERIALS: dict[str, Material] = {
     "grate": Material((0.30, 0.31, 0.33), "plain", contrast=0.0, specular=0.4, shininess=15, segment_class="grate"),
     "floor": Material((0.42, 0.40, 0.37), "noise", (0.2, 0.2), 0.15, 0.0),
     "light": Material((1.0, 0.98, 0.92), "plain", contrast=0.0, emissive=1.6, segment_class="light"),
+    # crops (issue 20), appended so the ids above stay what they were
+    "leaf_tomato": Material((0.14, 0.32, 0.09), "leaf", (0.02, 0.02), 0.25, 0.18, 0.15, 20, segment_class="leaves"),
+    "leaf_pepper": Material((0.10, 0.30, 0.07), "leaf", (0.03, 0.03), 0.22, 0.15, 0.40, 35, segment_class="leaves"),
+    "leaf_cucumber": Material((0.15, 0.34, 0.10), "leaf", (0.04, 0.04), 0.28, 0.15, 0.10, 15, segment_class="leaves"),
+    "petiole_crop": Material((0.22, 0.38, 0.14), "noise", (0.02, 0.02), 0.15, 0.10, 0.1, 20, segment_class="leaves"),
+    "tendril": Material((0.30, 0.42, 0.16), "plain", contrast=0.0, tint=0.1, specular=0.1, segment_class="leaves"),
+    "bamboo": Material((0.62, 0.52, 0.30), "rings", (0.02, 0.25), 0.25, 0.08, 0.25, 25, segment_class="stake"),
+    "twine": Material((0.66, 0.58, 0.42), "fabric", (0.004, 0.004), 0.3, 0.05, segment_class="tie"),
+    "string": Material((0.80, 0.78, 0.72), "noise", (0.005, 0.005), 0.1, 0.0, segment_class="string"),
+    "post_wood": Material((0.46, 0.35, 0.22), "bark", (0.03, 0.10), 0.35, 0.08, 0.05, 10, segment_class="post"),
+    "pot_terracotta": Material((0.55, 0.28, 0.16), "noise", (0.05, 0.05), 0.12, 0.0, 0.1, 20),
+    "wall_plain": Material((0.78, 0.77, 0.74), "noise", (0.4, 0.4), 0.04, 0.0, segment_class="wall"),
+    "curtain_striped": Material((0.45, 0.42, 0.40), "stripes", (0.06, 0.6), 0.75, 0.0, 0.05, 8,
+                                segment_class="curtain"),
 }
+
+# Crop stems from green to brown: ``stem_colour`` in [0, 1] picks one of these levels (a stem's
+# colour says little about what it is; the presets span the range so that nothing can rely on it).
+STEM_GREEN, STEM_BROWN = (0.20, 0.40, 0.12), (0.40, 0.29, 0.17)
+STEM_LEVELS = 5
+for _k in range(STEM_LEVELS):
+    _w = _k / (STEM_LEVELS - 1)
+    MATERIALS[f"stem_crop_{_k}"] = Material(tuple(g + _w * (b - g) for g, b in zip(STEM_GREEN, STEM_BROWN)),
+                                            "bark", (0.02, 0.06), 0.20, 0.08, 0.15, 20, segment_class="trunk")
 
 MATERIAL_NAMES: list[str] = ["none"] + list(MATERIALS)
 MATERIAL_ID: dict[str, int] = {n: i for i, n in enumerate(MATERIAL_NAMES)}
@@ -112,6 +135,9 @@ class TextureBank:
             t = 0.8 * mid + 0.35 * lat + 0.4 * self.sample(self.fine, a, v / sv)
         elif kind == "fabric":
             t = 0.6 * np.sin(2 * np.pi * a) + 0.4 * self.sample(self.fine, a * 4, b * 4)
+        elif kind == "stripes":
+            # Printed stripes across the width (u): a square wave plus a little weave noise.
+            t = np.where(np.sin(2 * np.pi * a) > 0, 1.0, -1.0) + 0.15 * self.sample(self.fine, a * 4, b * 4)
         else:
             raise ValueError(f"unknown texture kind {kind!r}")
         base = np.asarray(mat.rgb, np.float32)

@@ -101,7 +101,7 @@ def sphere(center, radius: float, material: str, label: int, tint: float = 0.0,
     return MeshPart(material, label, V, tris, tex.astype(np.float32), np.full(len(tris), tint, np.float32))
 
 
-LEAF_SHAPES = ("lanceolate", "strap", "heart", "fiddle")
+LEAF_SHAPES = ("lanceolate", "strap", "heart", "fiddle", "ovate", "palmate")
 
 
 def leaf_outline(shape: str, t: np.ndarray) -> np.ndarray:
@@ -115,6 +115,10 @@ def leaf_outline(shape: str, t: np.ndarray) -> np.ndarray:
         return np.sin(np.pi * (0.12 + 0.88 * t)) ** 0.6 * (1 - 0.15 * t)
     if shape == "fiddle":  # ficus lyrata: obovate, widest near the tip
         return np.sin(np.pi * t ** 0.75) ** 0.7 * (0.6 + 0.4 * t)
+    if shape == "ovate":  # tomato leaflets, pepper: widest below the middle, pointed tip
+        return np.sin(np.pi * t ** 1.25) ** 0.8
+    if shape == "palmate":  # cucumber: broad, cordate base, three to five shallow lobes
+        return (np.sin(np.pi * (0.08 + 0.92 * t)) ** 0.5) * (0.82 + 0.18 * np.cos(5 * np.pi * t)) * (1 - 0.5 * t ** 3)
     raise ValueError(f"unknown leaf shape {shape!r}; known: {LEAF_SHAPES}")
 
 

@@ -16,6 +16,14 @@ table's parameters, and the one-way Chamfer distances (mean, std, median per cat
 text's averages, 3.85 mm artificial, 13.36 mm live, 37.56 mm live traversable, agree with them
 to 0.06 mm). The paper reports no steps, times or SLAM error per trial.
 
+The traversal bench's presets get a mission that exercises their feature (``TRAVERSAL_FEATURES``,
+``traversal_mission``): each straight stem climbed 30 cm, the 90-degree junction crossed onto the
+branch (goal 10 cm along it), the 50 mm curve followed to where its bend ends. Those goals come
+from the skeleton's geometry (the junction's direction, the tangent's cumulative turning), and
+the start faces the way the feature needs (towards the branch; inside the bend). Any other
+plant (the crops) gets a point 30 cm up the main stem (less if a branch leaves lower: the goal
+stays 6 cm below it), a quarter turn round.
+
 ``custom_mission`` places a lab's own goal on any plant (an imported scan): a point goal must lie
 on the stem (it is moved onto the nearest stem surface point), a visibility target within the
 camera's range of the plant; anything else is a ``MissionError`` saying how far off it is.
@@ -177,11 +185,104 @@ def _visibility_target(plant: Plant, start_s: float, yaw_rad: float) -> tuple[np
     return best
 
 
+TRAVERSAL_FEATURES = {"bench_7mm": "straight", "bench_16mm": "straight", "bench_20mm": "straight",
+                      "bench_33mm": "straight", "bench_junction90": "junction", "bench_curve50": "curve"}
+"""The traversal bench: which feature each preset's mission exercises (``traversal_mission``)."""
+TRAVERSAL_CLIMB_M = 0.30
+"""Each straight stem is climbed this far (issue 21: "each straight stem climbed 30 cm")."""
+BRANCH_GOAL_M = 0.10
+"""A junction mission's goal lies this far along the branch: the whole 60 mm body is past the joint."""
+BODY_MARGIN_M = 0.06
+"""Goals stay this far below a stem tip: the robot's body must fit on the stem above its wheels."""
+
+
+def _angle_of(seg, s: float, direction: np.ndarray) -> float:
+    """The robot angle at arc length ``s`` whose outward normal points most along ``direction``."""
+    _, t, n, b, _ = seg.frame_at(s)
+    d = np.asarray(direction, float) - float(np.dot(direction, t)) * t
+    return float(np.arctan2(np.dot(d, b), np.dot(d, n)))
+
+
+def _straight_mission(plant: Plant, d_tof: float, start_s: float) -> Mission:
+    seg = plant.skeleton[0]
+    s_goal = start_s + TRAVERSAL_CLIMB_M
+    if s_goal > seg.length - BODY_MARGIN_M:
+        raise MissionError(f"{plant.name}: the stem is {seg.length:.2f} m long, too short for a "
+                           f"{TRAVERSAL_CLIMB_M * 100:.0f} cm climb from s={start_s:.2f} m")
+    goal = _surface_point(plant, 0, s_goal, 0.0)
+    return Mission(plant.name, "state", goal, 0, start_s, 0.0, d_tof, TRAVERSAL_CLIMB_M, None,
+                   f"straight climb of {TRAVERSAL_CLIMB_M * 100:.0f} cm on the robot's own face",
+                   {"feature": "straight", "goal_segment": 0, "goal_s": s_goal})
+
+
+def _junction_mission(plant: Plant, d_tof: float, start_s: float) -> Mission:
+    """Start facing the branch (so the robot pivots onto it through the inner corner, sim/robot.py),
+    goal on the face it lands on (the one turned back towards the parent's base), past the joint."""
+    skel = plant.skeleton
+    side = [j for j in skel.junctions_on(0) if not j.parent_ends and j.s > start_s + BODY_MARGIN_M]
+    if not side:
+        raise MissionError(f"{plant.name}: no branch leaves the main stem above the start: no junction to cross")
+    j = min(side, key=lambda j_: j_.s)
+    from sim.docking import radial_direction
+
+    angle = _angle_of(skel[0], start_s, radial_direction(j.parent_tangent, j.direction))
+    child = skel[j.child]
+    s_goal = min(BRANCH_GOAL_M, child.length - BODY_MARGIN_M)
+    if s_goal < 0.5 * BRANCH_GOAL_M:
+        raise MissionError(f"{plant.name}: the branch is {child.length:.2f} m long, too short to stand on past the junction")
+    goal_angle = _angle_of(child, s_goal, -np.asarray(j.parent_tangent, float))
+    goal = _surface_point(plant, j.child, s_goal, goal_angle)
+    return Mission(plant.name, "state", goal, 0, start_s, angle, d_tof, (j.s - start_s) + s_goal, None,
+                   f"cross the {np.degrees(j.angle):.0f}-degree junction at s={j.s:.2f} m onto the branch, "
+                   f"goal {s_goal * 100:.0f} cm along it on the face turned to the stem's base",
+                   {"feature": "junction", "goal_segment": j.child, "goal_s": s_goal, "junction_s": j.s})
+
+
+def turning(seg) -> np.ndarray:
+    """Cumulative turning angle (rad) of the segment's tangent, per centre-line point."""
+    c = np.clip(np.einsum("ij,ij->i", seg.T[:-1], seg.T[1:]), -1.0, 1.0)
+    return np.concatenate([[0.0], np.cumsum(np.arccos(c))])
+
+
+def _curve_mission(plant: Plant, d_tof: float, start_s: float) -> Mission:
+    """Goal where the bend ends (the tangent has made its whole turn), on the face inside the bend:
+    the camera, tilted towards the stem, keeps a stem that bends towards it in view; on the outer
+    face the stem beyond the crest bends away behind the body."""
+    seg = plant.skeleton[0]
+    th = turning(seg)
+    if th[-1] < np.radians(60):
+        raise MissionError(f"{plant.name}: the main stem turns {np.degrees(th[-1]):.0f} degrees: no curve to follow")
+    s_end = float(seg.s[int(np.argmax(th >= th[-1] - np.radians(1.0)))])
+    if s_end > seg.length - BODY_MARGIN_M:
+        raise MissionError(f"{plant.name}: the curve ends {seg.length - s_end:.2f} m from the tip: no room for the body")
+    # the inside of the bend faces where the tangent turns to: the mid-bend tangent across the start's
+    s_mid = float(seg.s[int(np.argmax(th >= 0.5 * th[-1]))])
+    angle = _angle_of(seg, start_s, seg.frame_at(s_mid)[1])
+    goal = _surface_point(plant, 0, s_end, angle)
+    return Mission(plant.name, "state", goal, 0, start_s, angle, d_tof, s_end - start_s, None,
+                   f"follow the {np.degrees(th[-1]):.0f}-degree curve to its end (s={s_end:.2f} m) on the face inside the bend",
+                   {"feature": "curve", "goal_segment": 0, "goal_s": s_end, "turn_deg": float(np.degrees(th[-1]))})
+
+
+def traversal_mission(plant: Plant, feature: str, *, d_tof_m: float = 0.020, start_s: float = 0.04) -> Mission:
+    """The traversal bench's mission for ``feature`` ("straight", "junction", "curve") on ``plant``;
+    a ``MissionError`` when the plant does not have that feature where the robot can use it."""
+    if plant.skeleton is None:
+        raise MissionError(f"plant {plant.name!r} has no skeleton: a mission needs stem axes")
+    build = {"straight": _straight_mission, "junction": _junction_mission, "curve": _curve_mission}.get(feature)
+    if build is None:
+        raise MissionError(f"unknown traversal feature {feature!r}; known: straight, junction, curve")
+    return build(plant, d_tof_m, start_s)
+
+
 def mission_for(plant: Plant, *, climb_m: float | None = None, yaw_rad: float = np.pi / 2) -> Mission:
-    """The paper's mission for a preset (or a plain climb on any other plant)."""
+    """The paper's mission for a preset, the traversal bench's for a bench preset (unless
+    ``climb_m`` asks for a plain climb), or a plain climb on any other plant."""
     if plant.skeleton is None:
         raise MissionError(f"plant {plant.name!r} has no skeleton: a mission needs stem axes")
     name = plant.name
+    if name in TRAVERSAL_FEATURES and climb_m is None:
+        return traversal_mission(plant, TRAVERSAL_FEATURES[name])
     paper = PAPER.get(name)
     d_tof = (paper.d_tof_mm / 1000.0) if paper else 0.020
     start_s = 0.04

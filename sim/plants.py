@@ -375,7 +375,17 @@ PRESETS: dict[str, Callable[..., Plant]] = {
     "bench_33mm": lambda seed=0, **kw: bench_straight(33, seed, **kw),
     "bench_junction90": bench_junction90,
     "bench_curve50": bench_curve50,
+    # the crops the robot is for (issue 20), in sim.crops (which builds on this module)
+    "tomato": lambda seed=0, **kw: _crop("tomato")(seed=seed, **kw),
+    "pepper": lambda seed=0, **kw: _crop("pepper")(seed=seed, **kw),
+    "cucumber": lambda seed=0, **kw: _crop("cucumber")(seed=seed, **kw),
 }
+
+
+def _crop(name: str) -> Callable[..., Plant]:
+    from .crops import CROPS
+
+    return CROPS[name]
 
 
 def list_plants() -> list[str]:

@@ -31,10 +31,59 @@ class Background:
     floor: bool = True
     distance: float = 1.1  # from the plant axis to the walls (m)
     ceiling: float = 2.4  # ceiling height above the pot top (m)
+    # A backdrop close behind the plant, inside the D405's range (issue 20): "" none, "wall" a
+    # plain wall, "curtain" a striped curtain in vertical folds.
+    near: str = ""
+    near_distance: float = 0.4  # plant axis to the backdrop (m); a curtain's folds reach +-near_fold
+    near_fold: float = 0.0  # fold amplitude (m), curtain only
+    near_azimuth: float = np.pi  # direction from the plant axis (rad from +x; pi: behind the start side)
+    near_width: float = 2.0  # m
 
     @classmethod
     def none(cls) -> "Background":
         return cls(False, False, False, False, False)
+
+
+BACKGROUNDS: dict[str, Background] = {
+    "lab": Background(),  # the paper's lab, every surface beyond the D405's range
+    "none": Background.none(),
+    "wall40": Background(near="wall", near_distance=0.40),
+    "wall30": Background(near="wall", near_distance=0.30),
+    "wall25": Background(near="wall", near_distance=0.25),
+    # folds between 0.30 and 0.45 m from the plant axis
+    "curtain_striped": Background(near="curtain", near_distance=0.375, near_fold=0.075),
+}
+
+
+def background(name: str) -> Background:
+    """The named background, or one ``SimError`` listing the known names."""
+    from .errors import SimError
+
+    if name not in BACKGROUNDS:
+        raise SimError(f"unknown background {name!r}; known: {', '.join(BACKGROUNDS)}")
+    return BACKGROUNDS[name]
+
+
+def near_parts(plant: Plant, bg: Background) -> list[MeshPart]:
+    """The in-range backdrop: a vertical plane (or folded curtain) facing the plant axis."""
+    if not bg.near:
+        return []
+    if bg.near not in ("wall", "curtain"):
+        from .errors import SimError
+
+        raise SimError(f"unknown backdrop {bg.near!r}; known: wall, curtain")
+    az = bg.near_azimuth
+    out = np.array([np.cos(az), np.sin(az), 0.0])  # from the plant axis to the backdrop
+    side = np.array([-np.sin(az), np.cos(az), 0.0])
+    zf, h = plant.base_z, bg.ceiling - plant.base_z
+    corner = out * bg.near_distance - side * bg.near_width / 2 + np.array([0.0, 0.0, zf])
+    if bg.near == "wall":
+        return [quad(corner, side * bg.near_width, [0, 0, h], 2, 2, "wall_plain", LABEL_OTHER)]
+    fold_w = 0.35  # m per fold
+    nu = int(np.ceil(bg.near_width / fold_w * 16)) + 1
+    folds = bg.near_width / fold_w
+    return [quad(corner, side * bg.near_width, [0, 0, h], nu, 2, "curtain_striped", LABEL_OTHER,
+                 offset_fn=lambda a, b: bg.near_fold * np.sin(2 * np.pi * a * folds), normal=out)]
 
 
 @dataclass
@@ -153,14 +202,37 @@ class Scene:
 _ROOM = Background()
 
 
-def make_scene(plant: Plant, background: Background | None = _ROOM, seed: int = 0) -> Scene:
+def kelvin_rgb(kelvin: float) -> tuple[float, float, float]:
+    """Relative RGB of a black body at ``kelvin`` (Planck's law over three narrow bands at
+    610/550/465 nm), normalised so the brightest channel is 1."""
+    lam = np.array([610e-9, 550e-9, 465e-9])
+    h, c, k = 6.626e-34, 2.998e8, 1.381e-23
+    b = 1.0 / (lam ** 5 * (np.exp(h * c / (lam * k * kelvin)) - 1.0))
+    b = b / b.max()
+    return float(b[0]), float(b[1]), float(b[2])
+
+
+def make_scene(plant: Plant, background: Background | None = _ROOM, seed: int = 0,
+               vary_lighting: bool = False) -> Scene:
     """Build the ray-casting scene for ``plant``: the default room, ``background=None`` for none.
 
-    ``seed`` picks the lighting and the texture tiles (not the plant: that is the plant's seed)."""
+    ``seed`` picks the lighting and the texture tiles (not the plant: that is the plant's seed).
+    ``vary_lighting`` also draws the light's strength (x0.55-1.45), colour temperature (2700-
+    6500 K) and a key light anywhere above the horizon (the crops' scenes; off for the paper's)."""
     bg = background if background is not None else Background.none()
     rng = np.random.default_rng(seed + 7919)
     key = normalize(np.array([rng.uniform(-0.6, 0.6), rng.uniform(-0.6, 0.6), 1.0]))
     fill = normalize(np.array([-key[0], -key[1], 0.3]))
     lighting = Lighting(key, fill, key=float(rng.uniform(0.6, 0.85)), fill=float(rng.uniform(0.15, 0.3)),
                         ambient=float(rng.uniform(0.22, 0.32)))
-    return Scene(plant, list(plant.parts) + room_parts(plant, bg), lighting, seed)
+    if vary_lighting:  # drawn after the fixed lighting's numbers: those stay what they were
+        gain = float(rng.uniform(0.55, 1.45))
+        az, el = rng.uniform(0, 2 * np.pi), rng.uniform(np.radians(10), np.radians(85))
+        lighting.key_dir = np.array([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)])
+        lighting.fill_dir = normalize(np.array([-lighting.key_dir[0], -lighting.key_dir[1], 0.3]))
+        lighting.key *= gain
+        lighting.fill *= gain
+        lighting.ambient *= float(np.sqrt(gain))
+        # the camera's auto white balance takes out about half of the cast (in log terms)
+        lighting.color = tuple(float(np.sqrt(c)) for c in kelvin_rgb(float(rng.uniform(2700, 6500))))
+    return Scene(plant, list(plant.parts) + room_parts(plant, bg) + near_parts(plant, bg), lighting, seed)

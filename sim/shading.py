@@ -20,7 +20,7 @@ except ImportError:  # pragma: no cover - depends on the environment
     numba = None
     HAVE_NUMBA = False
 
-KINDS = {"plain": 0, "noise": 1, "bark": 2, "rings": 3, "leaf": 4, "fabric": 5}
+KINDS = {"plain": 0, "noise": 1, "bark": 2, "rings": 3, "leaf": 4, "fabric": 5, "stripes": 6}
 
 
 def material_table():
@@ -91,8 +91,11 @@ if HAVE_NUMBA:
                 q = (tu - 1.3 * abs(tv)) / 0.012
                 lat = 0.35 if (q - np.floor(q) < 0.1 and abs(tv) > 0.002) else 0.0
                 tex = 0.8 * mid + lat + 0.4 * _tile(fine, a, tv / mat_f[m, 1])
-            else:
+            elif kind == 5:
                 tex = 0.6 * np.sin(2 * np.pi * a) + 0.4 * _tile(fine, a * 4, b * 4)
+            else:
+                sq = 1.0 if np.sin(2 * np.pi * a) > 0 else -1.0
+                tex = sq + 0.15 * _tile(fine, a * 4, b * 4)
             tint = tri_tint[t]
             g = 1.0 + mat_f[m, 2] * tex + mat_f[m, 3] * tint
             kd = nx * key_dir[0] + ny * key_dir[1] + nz * key_dir[2]
@@ -143,7 +146,7 @@ if HAVE_NUMBA:
 
     @numba.njit(cache=True, fastmath=True)
     def degrade_pixels(zf, zmax, zmin, cos, white, low, u, mix, drop_u, k_sigma, a_white, a_low,
-                       edge_rel, p_fly, p_edge_drop, p_drop, grazing, zlo, zhi, out):
+                       edge_rel, p_fly, p_edge_drop, p_drop, grazing, zlo, zhi, zfly, out):
         """Element-wise part of ``depth_model.degrade`` (same model, one pass)."""
         H, W = zf.shape
         for i in range(H):
@@ -156,8 +159,8 @@ if HAVE_NUMBA:
                 edge = abs(mx + mn - 2 * z) > edge_rel * mn or (mx - mn) > 4 * edge_rel * mn
                 val = z + z * z * k_sigma * (a_white * white[i, j] + a_low * low[i, j])
                 uu = u[i, j]
-                if edge and uu < p_fly:  # mixed pixel, unless the far side is out of range
-                    if mx <= zhi:
+                if edge and uu < p_fly:  # mixed pixel, unless the far side is not matched
+                    if mx <= zfly:
                         val = mn + mix[i, j] * (mx - mn)
                 elif edge and uu < p_fly + p_edge_drop:
                     val = 0.0
