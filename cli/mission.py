@@ -7,10 +7,11 @@ the bus until the planner reports the goal reached or gives up. While it runs it
 at the end it fetches the map snapshot and returns a ``MissionResult`` with everything the
 report and ``stembot bench paper`` need.
 
-Like an operator, the supervisor re-sends the goal when the planner stopped for a reason that
+Like an operator, the supervisor re-sends the goal when the planner stopped for a cause that
 goes away (a service restarted, tracking recovered), and a few times when the planner found no
-goal state on the map yet (the live map grows); it gives up on "unreachable" otherwise or when the
-time limit passes.
+goal state on the map yet (the live map grows); it gives up otherwise or when the time limit
+passes. It decides on the status's typed cause only (``cli/mission_policy.py``), and the
+``MissionResult`` carries the cause it ended on.
 
 With ``MissionConfig.attach`` (``stembot demo --attach -e tcp/HOST:7447``) it starts nothing and
 supervises a stack that already runs, e.g. the compose ``sim`` profile, whose services took this
@@ -31,19 +32,13 @@ import numpy as np
 
 from cli.launcher import Launcher, ServiceSpec, default_services
 from cli.live_feed import feed_mission_state
+from cli.mission_policy import Decision, Limits, decide
 from cli.mission_state import MissionStateTracker
 from common.bus import ZenohBus
 from common.errors import DecodeError, StembotError
-from common.messages import (Action, ActionStatus, Goal, MapDelta, MapSnapshot, Plan, PlannerStatus, Pose, RobotState,
-                             ServiceInfo, now_ns)
+from common.messages import (Action, ActionStatus, Goal, MapDelta, MapSnapshot, Plan, PlannerCause, PlannerStatus, Pose,
+                             RobotState, ServiceInfo, now_ns)
 from common.session import BusSettings, free_port, open_session
-
-RECOVERABLE = ("map stale", "tracking lost", "action failed", "start not on the map")
-NOT_YET_MAPPED = ("no traversable state within d_goal", "no goal state", "none is a goal")
-"""Reasons for "unreachable" that a growing live map can take back: the goal's stem (or a stem point
-that sees the target) is not on the map yet, or not yet joined to the robot's stem by mapped
-voxels (a visibility goal's states change with every map version). The goal is re-sent after a
-few fusions, a few times."""
 
 
 @dataclass
@@ -109,6 +104,8 @@ class MissionResult:
     events: list[str]
     out_dir: str
     plant: Any = None                     # the sim.plant.Plant the mission ran on (ground truth for the report)
+    cause: PlannerCause = PlannerCause.NONE  # why it ended: GOAL_REACHED, the planner's final cause, or
+                                             # BUDGET_EXHAUSTED for the supervisor's time limit (``reason``: text)
 
     @property
     def duration_s(self) -> float:
@@ -310,7 +307,7 @@ def run_mission(cfg: MissionConfig, *, on_running: Callable[[Launcher, MissionLo
     log = MissionLog()
     events: list[str] = []
     snapshot: MapSnapshot | None = None
-    reached, reason, steps = False, "", 0
+    reached, reason, steps, cause = False, "", 0, PlannerCause.NONE
     t_goal = t_end = time.monotonic()
     with launcher:
         launcher.start_all()
@@ -360,34 +357,35 @@ def run_mission(cfg: MissionConfig, *, on_running: Callable[[Launcher, MissionLo
                     seen = len(log.planner)
                     steps = sum(1 for _, a in log.actions if a.primitive != "STOP")
                 handled.update((s.goal_id, s.stamp_ns, s.state) for s in new)  # the planner repeats its status
+                limits = Limits(cfg.max_resumes, cfg.unmapped_retries)
                 for st in new:
-                    if st.state == "reached":
-                        reached, reason = True, st.reason or "goal reached"
-                    elif st.state == "unreachable":
-                        if any(r in st.reason for r in NOT_YET_MAPPED) and retries < cfg.unmapped_retries:
-                            retries += 1
-                            events.append(f"{now - t_goal:6.1f} s planner: {st.reason}; goal re-sent in "
-                                          f"{cfg.unmapped_wait_s:g} s, when the map has grown ({retries}/{cfg.unmapped_retries})")
-                            _say(cfg, events[-1].strip())
-                            time.sleep(cfg.unmapped_wait_s)
-                            goal.stamp_ns = now_ns()
-                            send_goal()
-                        else:
-                            reason = f"unreachable: {st.reason}" + (f" (after {retries} re-sends)" if retries else "")
-                    elif st.state == "stopped":
-                        if any(r in st.reason for r in RECOVERABLE) and resumes < cfg.max_resumes:
-                            resumes += 1
-                            events.append(f"{now - t_goal:6.1f} s planner stopped ({st.reason}); goal re-sent")
-                            _say(cfg, events[-1].strip())
-                            time.sleep(1.0)
-                            goal.stamp_ns = now_ns()
-                            send_goal()
-                        else:
-                            reason = f"stopped: {st.reason}"
+                    decision = decide(st, resumes, retries, limits)
+                    if decision == Decision.REACHED:
+                        reached, reason, cause = True, st.reason or "goal reached", PlannerCause.GOAL_REACHED
+                    elif decision == Decision.RESEND_WHEN_MAPPED:
+                        retries += 1
+                        events.append(f"{now - t_goal:6.1f} s planner: {st.cause}: {st.reason}; goal re-sent in "
+                                      f"{cfg.unmapped_wait_s:g} s, when the map has grown ({retries}/{cfg.unmapped_retries})")
+                        _say(cfg, events[-1].strip())
+                        time.sleep(cfg.unmapped_wait_s)
+                        goal.stamp_ns = now_ns()
+                        send_goal()
+                    elif decision == Decision.RESEND:
+                        resumes += 1
+                        events.append(f"{now - t_goal:6.1f} s planner stopped ({st.cause}: {st.reason}); goal re-sent")
+                        _say(cfg, events[-1].strip())
+                        time.sleep(1.0)
+                        goal.stamp_ns = now_ns()
+                        send_goal()
+                    elif decision == Decision.GIVE_UP:
+                        cause = PlannerCause(st.cause)
+                        again = f" (after {retries} re-sends)" if st.state == "unreachable" and retries else ""
+                        reason = f"{st.state}: {st.reason}{again}"
                 if reached or reason:
                     break
                 if now - t_goal > cfg.timeout_s:
                     reason = f"timeout: goal not reached within {cfg.timeout_s:.0f} s"
+                    cause = PlannerCause.BUDGET_EXHAUSTED
                     break
                 if on_running is not None:
                     on_running(launcher, log)
@@ -408,7 +406,8 @@ def run_mission(cfg: MissionConfig, *, on_running: Callable[[Launcher, MissionLo
                 events.append("no map snapshot from the mapper within 30 s: no Chamfer figures")
             for s in subs:
                 s.undeclare()  # type: ignore[attr-defined]
-    return MissionResult(reached, reason, mission, log, snapshot, t_goal, t_end, steps, events, cfg.out_dir, plant)
+    return MissionResult(reached, reason, mission, log, snapshot, t_goal, t_end, steps, events, cfg.out_dir, plant,
+                         cause=cause)
 
 
 def progress_line(log: MissionLog, mission, elapsed: float) -> str:

@@ -82,7 +82,8 @@ class MissionStateTracker:
             elif isinstance(msg, Pose):
                 self._pose = Seen(msg, now)
             elif isinstance(msg, ServiceInfo) and msg.name == "planner" and "state" in msg.stats:
-                self._planner_info = {"state": msg.stats.get("state"), "reason": msg.stats.get("reason", "")}
+                self._planner_info = {"state": msg.stats.get("state"), "reason": msg.stats.get("reason", ""),
+                                      "cause": msg.stats.get("cause", "none")}
 
     def snapshot(self) -> MissionState:
         with self._lock:
@@ -101,13 +102,19 @@ def _ago(seconds: float) -> str:
 def _planner_part(s: MissionState, cfg: MissionStateConfig) -> str:
     if s.planner is not None:
         st: PlannerStatus = s.planner.msg  # type: ignore[assignment]
-        text = f"planner {st.state}" + (f" ({st.reason})" if st.reason else "")
+        text = f"planner {st.state}" + _cause_part(st.cause) + (f" ({st.reason})" if st.reason else "")
         age = s.now - s.planner.at
         return text + (f" (last status {_ago(age)})" if age > cfg.status_stale_s else "")
     if s.planner_info and s.planner_info.get("state"):
         reason = s.planner_info.get("reason") or ""
-        return f"planner {s.planner_info['state']}" + (f" ({reason})" if reason else "")
+        return (f"planner {s.planner_info['state']}" + _cause_part(str(s.planner_info.get("cause") or "none"))
+                + (f" ({reason})" if reason else ""))
     return "planner ?"
+
+
+def _cause_part(cause: str) -> str:
+    """The planner's typed cause after its state (nothing for "none", as before a goal)."""
+    return "" if cause in ("", "none") else f" [{cause}]"
 
 
 def _goal_part(s: MissionState) -> str:

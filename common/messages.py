@@ -27,6 +27,7 @@ import time
 import types
 import typing
 from dataclasses import dataclass, field
+from enum import StrEnum
 from typing import Any, Callable, ClassVar, Optional
 
 import numpy as np
@@ -845,12 +846,35 @@ class Plan(Message):
 PLANNER_STATES = ("idle", "planning", "executing", "waiting", "reached", "unreachable", "stopped")
 
 
+class PlannerCause(StrEnum):
+    """Why the planner is in its state, from a fixed set: consumers (the mission supervisor, the
+    bench, the report, the viewer) decide on this, never on the free-text ``reason``."""
+
+    NONE = "none"                     # no goal yet / idle
+    PLANNING = "planning"
+    EXECUTING = "executing"
+    EXPLORING = "exploring"           # moving along the mapped manifold to find goal states / map the goal
+    GOAL_REACHED = "goal_reached"
+    NOT_YET_MAPPED = "not_yet_mapped" # the goal's stem / a stem point that sees the target is not mapped yet
+    NO_GOAL_STATE = "no_goal_state"   # the mapped manifold holds no goal state (and exploring found none)
+    START_OFF_MAP = "start_off_map"
+    NO_PATH = "no_path"               # goal states exist, none reachable over the mapped manifold
+    TRACKING_LOST = "tracking_lost"
+    MAP_STALE = "map_stale"
+    ACTION_FAILED = "action_failed"
+    ESTOP = "estop"
+    CANCELLED = "cancelled"
+    BUDGET_EXHAUSTED = "budget_exhausted"   # exploration/time budget spent without a goal state
+
+
 @dataclass
 class PlannerStatus(Message):
-    """Planner state (``planner/status``) and why it is in it."""
+    """Planner state (``planner/status``) and why it is in it: ``cause`` (a ``PlannerCause``
+    value) is what to act on; ``reason`` is human text for logs only."""
 
     state: str = choice(*PLANNER_STATES)
     reason: str = ""
+    cause: str = choice(*(c.value for c in PlannerCause), default="none")
     goal_id: str = ""
     step: int = count(default=0)
     stamp_ns: int = stamp(default=0)

@@ -358,11 +358,12 @@ class Scene:
                 text(LOG_PLANNER, f"{g.kind} goal {g.id} at ({where}) m")]
 
     def _planner_status(self, s: PlannerStatus, t_ns: int) -> list[Entity]:
-        now = (s.state, s.reason, s.goal_id)
+        now = (s.state, s.cause, s.reason, s.goal_id)
         if now == self._planner_state:
             return []  # the planner repeats its status; the log shows changes
         self._planner_state = now
-        return [text(LOG_PLANNER, f"{s.state}: {s.reason} (goal {s.goal_id or '-'}, step {s.step})",
+        cause = "" if s.cause == "none" else f" [{s.cause}]"
+        return [text(LOG_PLANNER, f"{s.state}{cause}: {s.reason} (goal {s.goal_id or '-'}, step {s.step})",
                      "WARN" if s.state in _BAD_PLANNER_STATES else "INFO")]
 
     def _action(self, a: Action, t_ns: int) -> list[Entity]:

@@ -22,6 +22,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from common.messages import PlannerCause
 from services.planner.graph import StateGraph
 
 try:  # optional accelerator: identical algorithm, compiled
@@ -32,7 +33,8 @@ except ImportError:  # pragma: no cover - exercised where numba is absent
 
 @dataclass
 class SearchResult:
-    """Nodes from start to goal and the primitive index (0..3 = UP, DOWN, LEFT, RIGHT) between them."""
+    """Nodes from start to goal and the primitive index (0..3 = UP, DOWN, LEFT, RIGHT) between them.
+    ``cause``: EXECUTING when found, NO_PATH when not (``reason`` says which way it ended)."""
 
     found: bool
     nodes: list[int] = field(default_factory=list)
@@ -40,6 +42,7 @@ class SearchResult:
     expansions: int = 0
     reason: str = ""
     engine: str = "python"
+    cause: PlannerCause = PlannerCause.EXECUTING
 
 
 def have_compiled() -> bool:
@@ -48,22 +51,26 @@ def have_compiled() -> bool:
 
 
 def astar(graph: StateGraph, start: int, is_goal: np.ndarray, h: np.ndarray, weight: float = 1.0,
-          max_expansions: int = 2_000_000, engine: str = "auto") -> SearchResult:
+          max_expansions: int = 2_000_000, engine: str = "auto", succ: np.ndarray | None = None) -> SearchResult:
     """Search from node ``start`` for any node with ``is_goal[node]`` (``h``: heuristic per node).
 
-    ``engine``: "auto" (compiled when available), "compiled" or "python".
+    ``engine``: "auto" (compiled when available), "compiled" or "python". ``succ``: a successor
+    table to use instead of the graph's (the graph's with some edges removed, -1: the robot was
+    seen not to move with that primitive there); None: the graph's own.
     """
     if math.isinf(h[start]):
-        return SearchResult(False, reason="no goal state is reachable from the start")
+        return SearchResult(False, reason="no goal state is reachable from the start", cause=PlannerCause.NO_PATH)
     use_compiled = engine == "compiled" or (engine == "auto" and numba is not None)
+    table = graph.node_succ if succ is None else succ
     if use_compiled:
         if numba is None:
             raise RuntimeError("engine='compiled' needs numba, which is not installed")
-        status, path, prims, expansions = _kernel()(graph.node_succ, graph.node_cost, is_goal, h,
+        status, path, prims, expansions = _kernel()(table, graph.node_cost, is_goal, h,
                                                     int(start), float(weight), int(max_expansions))
         nodes, primitives, name = path.tolist(), prims.tolist(), "compiled"
     else:
-        status, nodes, primitives, expansions = _astar_python(graph, start, is_goal, h, weight, max_expansions)
+        lists = graph.lists() if succ is None else (succ.tolist(), graph.lists()[1])
+        status, nodes, primitives, expansions = _astar_python(lists, start, is_goal, h, weight, max_expansions)
         name = "python"
     if status == 0:
         return SearchResult(True, nodes, primitives, expansions, engine=name)
@@ -71,12 +78,12 @@ def astar(graph: StateGraph, start: int, is_goal: np.ndarray, h: np.ndarray, wei
         reason = f"no goal within {max_expansions} expansions"
     else:
         reason = f"every state reachable from the start was searched ({expansions}); none is a goal"
-    return SearchResult(False, expansions=expansions, reason=reason, engine=name)
+    return SearchResult(False, expansions=expansions, reason=reason, engine=name, cause=PlannerCause.NO_PATH)
 
 
-def _astar_python(graph: StateGraph, start: int, is_goal: np.ndarray, h: np.ndarray, weight: float,
+def _astar_python(lists: tuple[list, list], start: int, is_goal: np.ndarray, h: np.ndarray, weight: float,
                   max_expansions: int):
-    succ, cost = graph.lists()
+    succ, cost = lists
     goal = bytes(np.asarray(is_goal, dtype=np.uint8))
     hl = h.tolist() if isinstance(h, np.ndarray) else h
     closed = bytearray(len(succ))

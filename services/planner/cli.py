@@ -125,7 +125,8 @@ def run(args) -> int:
         print(f"stembot plan: {exc}", file=sys.stderr)
         return 2
     if args.json:
-        print(json.dumps({"status": result.status, "reason": result.reason, "actions": len(result.primitives),
+        print(json.dumps({"status": result.status, "cause": result.cause.value, "reason": result.reason,
+                          "actions": len(result.primitives),
                           "primitives": result.primitives, "magnitudes": [round(m, 6) for m in result.magnitudes],
                           "path": np.round(result.points, 5).tolist(), "expansions": result.expansions,
                           "planning_ms": round(result.planning_ms, 3), "goal_states": result.goal_count,

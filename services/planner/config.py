@@ -184,12 +184,6 @@ class VisibilityConfig:
     """Ignore the first voxels around the target (the target may sit on the leaf it inspects)."""
     max_goals: int = 400
     """Keep at most this many goal states (nearest to the start first when one is known)."""
-    approach_target: bool = True
-    """While no mapped stem point sees the target and the robot is farther than ``max_range``
-    from it (it starts beyond the D405's range), plan to the mapped stem point nearest to it
-    instead of stopping: the camera maps what lies
-    beyond on the way and the goal states appear. Unreachable only once the robot stands
-    there (within d_goal) and still no stem point sees it. False: the paper's stop."""
 
     def validate(self) -> None:
         if self.n_rays < 1 or self.max_goals < 1:
@@ -198,6 +192,61 @@ class VisibilityConfig:
             _positive(f"visibility.{name}", getattr(self, name))
         if self.skip_voxels < 0:
             raise ConfigError("visibility.skip_voxels must be >= 0")
+
+
+@dataclass
+class ExploreConfig:
+    """Exploring the mapped manifold while it holds no goal state, or none the robot can reach
+    (beyond the paper, which stops): the robot moves to the reachable mapped state that scores
+    best on a geometric proxy of the goal (``services/planner/explore.py``), so the camera maps
+    what it needs. Replanned every step; it ends when a plan to a goal state exists."""
+
+    max_steps: int = 600
+    """Exploration budget per goal (actions); spent without a goal state: ``budget_exhausted``.
+    0: off (the paper's stop)."""
+    unmapped_point_goals: bool = True
+    """Explore also for a point goal whose stem is not mapped yet (``not_yet_mapped``), by the
+    contact point's distance to it. Measured on the dracaena mission (goal a quarter turn round
+    the stem, 2 cores at load 10-12), one run each: exploring so stood 6 mm from the goal (by the
+    simulator's truth), exploring to look at the goal stood 11 cm below it, standing and
+    re-sending (False, as before) 18 cm; all three ended not reached, the live map's nearest stem
+    voxel 10-14 mm from the goal (d_goal 10 mm): the map lacks the goal's side of the stem."""
+    patience: int = 40
+    """Explore actions in a row without the robot's own score improving by ``progress_m``:
+    ``budget_exhausted`` (it does not wander about on a map that stopped growing)."""
+    progress_m: float = 0.002
+    """An improvement of the robot's score below this is not progress (SLAM jitter)."""
+    radius_m: float = 0.6
+    """Path length over the mapped manifold within which states are candidates (bounds the
+    Dijkstra; the camera's 0.5 m range is as far as one new view reaches)."""
+    margin_m: float = 0.004
+    """A candidate must beat the robot's own score by this much to be worth moving to, and the
+    previous step's target is kept unless a new one beats it by this much (hysteresis: two
+    near-equal candidates cannot make the robot turn back and forth)."""
+    view_near_m: float = 0.12
+    """The viewing band: a camera nearer than this to the point it should look at scores the
+    difference (the D405 sees from 7 cm, and at its near limit a stem patch beside the axis is
+    at a grazing angle and out of the image's middle)."""
+    view_far_m: float = 0.30
+    """... and farther than this scores the excess (depth noise grows with range; the D405's
+    useful range ends at 0.5 m). Inside the band only facing and occlusion count."""
+    angle_weight_m: float = 0.05
+    """Visibility goals: metres of score per radian between the camera's optical axis and the
+    ray to the target (facing it is worth as much as 5 cm nearer per radian)."""
+    occluded_m: float = 0.10
+    """Visibility goals: score added where the segment from the camera to the target crosses
+    mapped voxels (a leaf between them)."""
+
+    def validate(self) -> None:
+        if self.max_steps < 0 or self.patience < 1:
+            raise ConfigError("explore.max_steps must be >= 0 and explore.patience >= 1")
+        for name in ("radius_m",):
+            _positive(f"explore.{name}", getattr(self, name))
+        if not (0 <= self.view_near_m < self.view_far_m):
+            raise ConfigError("explore.view_near_m must be >= 0 and below explore.view_far_m")
+        for name in ("progress_m", "margin_m", "angle_weight_m", "occluded_m"):
+            if not (getattr(self, name) >= 0 and math.isfinite(getattr(self, name))):
+                raise ConfigError(f"explore.{name} must be a finite number >= 0")
 
 
 @dataclass
@@ -220,19 +269,27 @@ class HorizonConfig:
     has not mapped. When the start is off the map but mapped stem lies straight ahead along the
     body's heading within this distance, the robot climbs towards it (UP) instead of stopping.
     0 switches this off (the paper's behaviour: stop)."""
-    explore_max_steps: int = 0
-    """When no plan exists (the start's patch of mapped stem is cut off from the goal states) but
-    mapped stem lies ahead beyond one step, climb towards it, at most this many times in a row,
-    so the camera maps what lies beyond; then report ``unreachable``. Off (0, the paper's
-    behaviour: no plan, stop) by default: in live missions it climbed past point goals whose
-    states were mapped but cut off on the far side."""
     approach_on_map_m: float = 0.01
     """... and it goes on until the contact point is this close to mapped stem (a hysteresis
     below ``search.max_start_offset``, where planning starts), so that the plan's first step
-    does not leave the map again at once."""
+    does not leave the map again at once. Once on the map the robot plans until it is off the
+    map again (beyond ``search.max_start_offset``): a Schmitt trigger, no DOWN/UP limit cycle."""
     approach_radius_m: float = 0.04
-    """Mapped stem counts as "straight ahead" within this distance of the body's axis line (the body
-    is pitched back by the ToF setpoint, ~10 deg, which moves the line off the stem as it goes)."""
+    """Mapped stem ahead counts as the robot's own stem when its axis (the manifold's heading
+    there), extended back, passes within this distance of the contact point, or it lies this
+    near the body's axis line (the body is pitched back by the ToF setpoint, ~10 deg, and a real
+    stem leans and bends, which move the body's line off the stem as it goes)."""
+    approach_patience: int = 8
+    """Approach actions in a row without getting nearer the mapped stem (by 1 mm): the robot is
+    not climbing (stalled, or the stem ahead is another one): stop, ``start_off_map``."""
+    stuck_window: int = 3
+    """No-progress detection: this many completed actions in a row with the same primitive that
+    together moved the robot less than ``stuck_fraction`` of what they commanded make that
+    primitive banned around where the robot stands (the planner tries another way)."""
+    stuck_fraction: float = 0.25
+    """... the fraction of the commanded travel (metres UP/DOWN, radians of the normal LEFT/RIGHT)."""
+    stuck_max_bans: int = 4
+    """After this many bans without the robot getting anywhere: ``action_failed``."""
     ahead_s: float = 0.3
     """Send the next action ahead (docs/planner.md, "Continuous motion"): when the running action's
     expected end is at most this far away, the newest pose captured during it is moved to the
@@ -246,8 +303,10 @@ class HorizonConfig:
     since): the deadline_ns of the Action. Covers the bridge's done margin and link latency."""
 
     def validate(self) -> None:
-        if self.explore_max_steps < 0:
-            raise ConfigError("horizon.explore_max_steps must be >= 0")
+        if self.stuck_window < 1 or self.stuck_max_bans < 1 or self.approach_patience < 1:
+            raise ConfigError("horizon.stuck_window, stuck_max_bans and approach_patience must be >= 1")
+        if not (0 <= self.stuck_fraction < 1):
+            raise ConfigError(f"horizon.stuck_fraction must be within [0, 1), got {self.stuck_fraction}")
         if self.approach_on_map_m < 0:
             raise ConfigError("horizon.approach_on_map_m must be >= 0")
         if self.approach_max_m < 0 or self.approach_radius_m <= 0:
@@ -269,6 +328,7 @@ class PlannerConfig:
     camera: CameraConfig = field(default_factory=CameraConfig)
     visibility: VisibilityConfig = field(default_factory=VisibilityConfig)
     horizon: HorizonConfig = field(default_factory=HorizonConfig)
+    explore: ExploreConfig = field(default_factory=ExploreConfig)
     resume_file: str = ""
     """Crash recovery (empty: off). The active goal is written here when it arrives and removed
     when it ends (reached, unreachable, cancelled); a planner that starts and finds the file
@@ -276,5 +336,5 @@ class PlannerConfig:
     killed mid-mission and restarted by the launcher carries on without the operator."""
 
     def validate(self) -> None:
-        for part in (self.manifold, self.search, self.camera, self.visibility, self.horizon):
+        for part in (self.manifold, self.search, self.camera, self.visibility, self.horizon, self.explore):
             part.validate()

@@ -5,14 +5,19 @@ waits for that action's status ``done`` and for a pose newer than that, and plan
 the new pose, so drift and slip are corrected at every step. It stops, and says why, when:
 
 * the goal is reached (the start state already satisfies the goal test): ``reached``;
-* no plan exists (no goal state, or every reachable state searched): ``unreachable``, reported
-  once and not retried until a new goal arrives;
+* no plan exists (no goal state, or every reachable state searched) and exploring the mapped
+  manifold (``Planner.explore``, budget ``explore.*``) has nothing better to offer or is spent:
+  ``unreachable``, reported once and not retried until a new goal arrives;
 * the map is older than ``map_stale_s`` while a goal is active: ``stopped`` / "map stale";
 * SLAM reports tracking ``lost``, or no newer pose arrives within ``pose_stale_s`` after an
   action: ``stopped`` / "tracking lost";
 * the action is ``failed`` or ``rejected``, or no ``done`` comes within ``action_timeout_s``:
   ``stopped`` / "action failed";
-* the goal is cancelled, or ``max_steps`` actions were sent: ``stopped``.
+* the goal is cancelled, or ``max_steps`` actions were sent: ``stopped``;
+* actions end ``done`` but do not move the robot (``progress.StuckMonitor``): the primitive is
+  banned there and the planner takes another way; after ``stuck_max_bans``: ``stopped``.
+
+Every status carries a typed ``PlannerCause``; the text ``reason`` is for logs only.
 
 A goal (new or re-sent) waits (``waiting``, nothing sent) while the newest pose is older than
 ``pose_stale_s``, no map with traversable stem has arrived, or the map is older than
@@ -48,12 +53,13 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from common.messages import CLOCK_OFFSET_S, stamp_is_fresh
+from common.messages import CLOCK_OFFSET_S, PlannerCause, stamp_is_fresh
 from services.planner.config import PlannerConfig
 from services.planner.errors import PlannerInputError
 from services.planner.frames import state_camera, state_from_camera_pose, state_transform
 from services.planner.goals import StateGoal, VisibilityGoal
-from services.planner.planner import Planner, PlanResult
+from services.planner.planner import Planner, PlanResult, PlanStatus
+from services.planner.progress import ApproachLatch, Ban, Patience, StuckMonitor
 
 ACTIVE = ("planning", "executing", "waiting")
 
@@ -73,12 +79,13 @@ class ActionCommand:
 
 @dataclass
 class StatusReport:
-    """The planner's state for ``planner/status``."""
+    """The planner's state for ``planner/status``: ``cause`` is what consumers act on."""
 
     state: str
     reason: str
     goal_id: str
     step: int
+    cause: PlannerCause = PlannerCause.NONE
 
 
 @dataclass
@@ -98,10 +105,11 @@ class RecedingHorizon:
         self.config = config or planner.config
         self.state = "idle"
         self.reason = ""
+        self.cause = PlannerCause.NONE
         self.goal_id = ""
         self.goal: StateGoal | VisibilityGoal | None = None
         self.step = 0
-        self._explores = 0  # explore steps in a row (no plan, mapped stem ahead)
+        self._new_goal_progress()
         self._ids = itertools.count(1)
         self._prefix = id_prefix
         self._pose: tuple[int, np.ndarray] | None = None  # (stamp_ns, T_world_camera)
@@ -123,17 +131,21 @@ class RecedingHorizon:
     # -- inputs -------------------------------------------------------------------------------
     def set_goal(self, goal_id: str, goal: StateGoal | VisibilityGoal, now_ns: int) -> Output:
         """A new goal replaces the old one; any action in flight is allowed to finish first."""
-        self.goal_id, self.goal, self.step, self._explores = goal_id, goal, 0, 0
+        self.goal_id, self.goal, self.step = goal_id, goal, 0
+        self._new_goal_progress()
+        if self._pose is not None:  # where the first action starts from: the no-progress baseline
+            p, n, _ = state_from_camera_pose(self._pose[1], self.config.camera)
+            self._stuck.pose(self._pose[0], p, n)
         self._goal_ns = now_ns
         if self._action is not None and self._done_ns is None:
-            return self._set("executing", "new goal; waiting for the action in flight")
+            return self._set("executing", "new goal; waiting for the action in flight", PlannerCause.EXECUTING)
         self._action = None
         self._done_ns = None
         return self._try_plan(now_ns)
 
     def cancel(self, now_ns: int, reason: str = "cancelled") -> Output:
         """Drop the goal and stop the robot."""
-        out = self._stop("stopped", reason, send_stop=self.state in ACTIVE)
+        out = self._stop("stopped", reason, PlannerCause.CANCELLED, send_stop=self.state in ACTIVE)
         self.goal = None
         return out
 
@@ -152,9 +164,14 @@ class RecedingHorizon:
         if tracking == "lost":
             self._pose = None
             if self.state in ACTIVE:
-                return self._stop("stopped", "tracking lost: SLAM reports the pose as lost", send_stop=True)
+                return self._stop("stopped", "tracking lost: SLAM reports the pose as lost",
+                                  PlannerCause.TRACKING_LOST, send_stop=True)
             return Output()
         self._pose = (int(stamp_ns), np.asarray(T_world_camera, float))
+        if self.goal is not None and self.state == "executing":
+            stuck = self._check_stuck(int(stamp_ns))
+            if stuck is not None:
+                return stuck
         if self.state == "waiting" and self._action is None:
             return self._try_plan(now_ns)
         if self._done_ns is not None and stamp_ns > self._done_ns:
@@ -182,19 +199,22 @@ class RecedingHorizon:
                 self._action.duration_s = float(duration_s)
             return Output()
         if state in ("failed", "rejected"):
-            if self._action.ahead and "deadline" in reason and self._next is None:
-                # Sent ahead but the robot reached its start too late: it never moved. Replan
-                # from a pose newer than now, like after a done.
+            if self._action.ahead and self._run_ns is None and self._next is None:
+                # Sent ahead and failed before it ever ran (the robot reached its start after the
+                # deadline): it never moved. Replan from a pose newer than now, like after a done.
                 self._done_ns = max(int(stamp_ns), self._sent_ns) if stamp_ns else max(now_ns, self._sent_ns)
-                return self._set("executing", f"{action_id} missed its deadline; waiting for a newer pose")
+                return self._set("executing", f"{action_id} failed before it ran ({reason or state}); "
+                                 "waiting for a newer pose", PlannerCause.EXECUTING)
             self._action = None
             if self.goal is None:
                 return Output()
             return self._stop("stopped", f"action failed: {action_id} {state}" + (f" ({reason})" if reason else ""),
-                              send_stop=False)
+                              PlannerCause.ACTION_FAILED, send_stop=False)
+        if state == "done":
+            self._stuck.done(self._action.primitive, self._action.magnitude, int(stamp_ns) if stamp_ns else now_ns)
         if state == "done" and self._next is not None:
             self._promote(stamp_ns)
-            return self._set("executing", f"{action_id} done; {self._action.id}, sent ahead, runs")
+            return self._set("executing", f"{action_id} done; {self._action.id}, sent ahead, runs", self.cause)
         if state == "done":
             self._done_ns = max(int(stamp_ns), self._sent_ns) if stamp_ns else max(now_ns, self._sent_ns)
             if self.goal is None:
@@ -202,7 +222,7 @@ class RecedingHorizon:
                 return Output()
             if self._pose is not None and self._pose[0] > self._done_ns:
                 return self._try_plan(now_ns)
-            return self._set("executing", "action done; waiting for a newer pose")
+            return self._set("executing", "action done; waiting for a newer pose", self.cause)
         return Output()
 
     def tick(self, now_ns: int) -> Output:
@@ -214,17 +234,19 @@ class RecedingHorizon:
         if since_map > h.map_stale_s * 1e9:
             what = "no map received" if self._map_ns is None else "no map update"
             if self.state == "waiting" and self._action is None:  # nothing moves: wait for the mapper
-                return self._wait("waiting for a map" if self._map_ns is None else "waiting for a map update")
-            return self._stop("stopped", f"map stale: {what} for {since_map / 1e9:.1f} s", send_stop=True)
+                return self._wait("waiting for a map" if self._map_ns is None else "waiting for a map update",
+                                  PlannerCause.MAP_STALE)
+            return self._stop("stopped", f"map stale: {what} for {since_map / 1e9:.1f} s", PlannerCause.MAP_STALE,
+                              send_stop=True)
         if self._action is not None and self._done_ns is None and now_ns - self._sent_ns > h.action_timeout_s * 1e9:
             return self._stop("stopped", f"action failed: no 'done' for {self._action.id} within "
-                              f"{h.action_timeout_s:g} s", send_stop=True)
+                              f"{h.action_timeout_s:g} s", PlannerCause.ACTION_FAILED, send_stop=True)
         if self._done_ns is not None and now_ns - max(self._done_ns, self._sent_ns) > h.pose_stale_s * 1e9:
             return self._stop("stopped", f"tracking lost: no pose newer than the action within {h.pose_stale_s:g} s",
-                              send_stop=False)
+                              PlannerCause.TRACKING_LOST, send_stop=False)
         if self.state == "waiting" and self._pose is None and now_ns - self._goal_ns > h.pose_stale_s * 1e9:
             return self._stop("stopped", f"tracking lost: no pose within {h.pose_stale_s:g} s of the goal",
-                              send_stop=False)
+                              PlannerCause.TRACKING_LOST, send_stop=False)
         return Output()
 
     # -- sending ahead ------------------------------------------------------------------------
@@ -262,41 +284,25 @@ class RecedingHorizon:
         p, n, b = state_from_camera_pose(T_pred, self.config.camera)
         if self.step >= h.max_steps:
             return Output()
-        deadline = end_ns + int(h.ahead_deadline_s * 1e9)
-        try:
-            start: int | None = self.planner.locate(p, n, b)
-        except PlannerInputError:
-            start = None
-        ahead = self._mapped_stem_ahead(p, b) if start is None else self._still_approaching(p, n, b)
-        if start is None and ahead is None:
+        step = self._decide(p, n, b, ahead=True)
+        if step is None or isinstance(step, _Stop):
             return Output()  # the step after this one decides (and says why)
-        if ahead is not None:
-            action = ActionCommand(f"{self._prefix}-{self.goal_id}-{next(self._ids)}", "UP",
-                                   self._approach_step(ahead), h.action_duration_s, deadline_ns=deadline, ahead=True)
-            return self._queue_ahead(action, None, now_ns, f"approach: mapped stem {ahead * 1000:.0f} mm ahead")
-        result = self.planner.plan(start, self.goal, near_to=p)
-        if result.status != "found":
-            return Output()  # at the goal (or no plan) once this action ends: decided after it
-        if _OPPOSITE.get(result.primitives[0]) == self._action.primitive:
+        if _OPPOSITE.get(step.primitive) == self._action.primitive:
             # A reversal planned from a *predicted* pose: the prediction overshot (or the goal is
             # one step away). Sent ahead, RIGHT then LEFT then RIGHT... is a limit cycle that
             # never reaches the goal; decided from the measured pose after this action instead.
             return Output()
-        self.last_plan = result
-        action = ActionCommand(f"{self._prefix}-{self.goal_id}-{next(self._ids)}", result.primitives[0],
-                               float(result.magnitudes[0]), h.action_duration_s, deadline_ns=deadline, ahead=True,
-                               radius_m=_radius(result))
-        out = self._queue_ahead(action, _plan_motion(result), now_ns,
-                                f"{len(result.primitives)} actions to go, {result.planning_ms:.1f} ms")
-        out.plan = result
-        return out
-
-    def _queue_ahead(self, action: ActionCommand, motion: np.ndarray | None, now_ns: int, why: str) -> Output:
-        self._next, self._next_motion, self._next_sent_ns = action, motion, now_ns
+        self._commit(step)
+        action = ActionCommand(f"{self._prefix}-{self.goal_id}-{next(self._ids)}", step.primitive, step.magnitude,
+                               h.action_duration_s, deadline_ns=end_ns + int(h.ahead_deadline_s * 1e9), ahead=True,
+                               radius_m=step.radius_m)
+        self._next, self._next_motion, self._next_sent_ns = action, step.motion, now_ns
         self.step += 1
         self.sent_ahead += 1
-        out = self._set("executing", f"step {self.step}: {action.primitive} {action.magnitude:.4f} (sent ahead; {why})")
+        out = self._set("executing", f"step {self.step}: {action.primitive} {action.magnitude:.4f} "
+                        f"(sent ahead; {step.why})", step.cause)
         out.actions.append(action)
+        out.plan = step.plan
         return out
 
     # -- internals ----------------------------------------------------------------------------
@@ -305,77 +311,159 @@ class RecedingHorizon:
             return Output()
         h = self.config.horizon
         if self._pose is None:
-            return self._wait("waiting for a pose")
+            return self._wait("waiting for a pose", PlannerCause.TRACKING_LOST)
         if not stamp_is_fresh(self._pose[0], now_ns, h.pose_stale_s):
             # Never act on an old pose (SLAM down or restarting): wait for a fresh one.
-            return self._wait("waiting for a fresh pose")
+            return self._wait("waiting for a fresh pose", PlannerCause.TRACKING_LOST)
         if self.planner.graph is None or self._map_ns is None or len(self.planner.graph) == 0:
-            return self._wait("waiting for a map")
+            return self._wait("waiting for a map", PlannerCause.MAP_STALE)
         if now_ns - self._map_ns > h.map_stale_s * 1e9:
-            return self._wait("waiting for a map update")
+            return self._wait("waiting for a map update", PlannerCause.MAP_STALE)
         if self.step >= self.config.horizon.max_steps:
-            return self._stop("stopped", f"gave up after {self.step} actions", send_stop=False)
+            return self._stop("stopped", f"gave up after {self.step} actions", PlannerCause.BUDGET_EXHAUSTED,
+                              send_stop=False)
         p, n, b = state_from_camera_pose(self._pose[1], self.config.camera)
-        try:
-            start = self.planner.locate(p, n, b)
-        except PlannerInputError as exc:
-            ahead = self._mapped_stem_ahead(p, b)
-            if ahead is None:
-                return self._stop("stopped", f"start not on the map: {exc}", send_stop=False)
-            return self._send(now_ns, "UP", self._approach_step(ahead), f"approach: mapped stem {ahead * 1000:.0f} mm ahead")
-        ahead = self._still_approaching(p, n, b)
-        if ahead is not None:
-            return self._send(now_ns, "UP", self._approach_step(ahead), f"approach: mapped stem {ahead * 1000:.0f} mm ahead")
-        result = self.planner.plan(start, self.goal, near_to=p)
-        self.last_plan = result
+        step = self._decide(p, n, b, ahead=False)
         self._done_ns = None
-        if result.status == "at_goal":
-            out = self._stop("reached", f"goal reached after {self.step} actions", send_stop=False)
-            out.plan = result
+        if isinstance(step, _Stop):
+            out = self._stop(step.state, step.reason, step.cause, send_stop=False)
+            out.plan = step.plan
             return out
-        if result.status != "found":
-            # The map ends where the camera has looked: goal states exist but the start's patch
-            # of mapped stem is cut off from them (a gap the camera has not filled yet). While
-            # mapped stem lies ahead, climb towards it (the camera then maps what is between)
-            # instead of giving up for good. No goal state at all stays unreachable.
-            ahead = (self._mapped_stem_ahead(p, b, beyond=self._max_step())
-                     if result.goal_count > 0 and result.expansions > 0 else None)
-            if ahead is not None and self._explores < h.explore_max_steps:
-                self._explores += 1
-                out = self._send(now_ns, "UP", self._approach_step(ahead),
-                                 f"explore: {result.reason}; mapped stem {ahead * 1000:.0f} mm ahead")
-                out.plan = result
-                return out
-            out = self._stop("unreachable", result.reason, send_stop=False)
-            out.plan = result
-            return out
-        self._explores = 0
-        out = self._send(now_ns, result.primitives[0], float(result.magnitudes[0]),
-                         f"{len(result.primitives)} actions to go, {result.planning_ms:.1f} ms", _radius(result))
-        self._motion = _plan_motion(result)
-        out.plan = result
+        assert step is not None
+        self._commit(step)
+        out = self._send(now_ns, step.primitive, step.magnitude, step.why, step.cause, step.radius_m)
+        self._motion = step.motion
+        out.plan = step.plan
         return out
 
-    def _send(self, now_ns: int, primitive: str, magnitude: float, why: str, radius_m: float = 0.0) -> Output:
+    def _decide(self, p: np.ndarray, n: np.ndarray, b: np.ndarray, ahead: bool) -> "_Step | _Stop | None":
+        """What to do from state (p, n, b): the approach, a plan, exploring, or a stop. Nothing
+        here changes the horizon's counters (``_commit`` does, for the step actually sent), so a
+        step planned ahead and then declined leaves no trace. ``ahead``: from a predicted state."""
+        assert self.goal is not None
+        hc = self.config.horizon
+        offset = self.planner.start_offset(p, n)
+        approach = self._latch.active if ahead else self._latch.update(offset)
+        try:
+            start: int | None = self.planner.locate(p, n, b)
+            error = ""
+        except PlannerInputError as exc:
+            start, error = None, str(exc)
+        if start is None or approach:
+            ahead_m = self._mapped_stem_ahead(p, b)
+            if ahead_m is not None:
+                if not ahead and self._approach_progress.best - ahead_m <= self._approach_progress.eps \
+                        and self._approach_progress.since + 1 > hc.approach_patience:
+                    return _Stop("stopped", f"start not on the map: {hc.approach_patience} approach actions got "
+                                 f"no nearer the mapped stem {ahead_m * 1000:.0f} mm ahead ({error or 'at its edge'})",
+                                 PlannerCause.START_OFF_MAP)
+                return _Step("UP", self._approach_step(ahead_m), f"approach: mapped stem {ahead_m * 1000:.0f} mm ahead",
+                             PlannerCause.EXPLORING, approach_m=ahead_m)
+            if start is None:
+                return None if ahead else _Stop("stopped", f"start not on the map: {error}", PlannerCause.START_OFF_MAP)
+        assert start is not None
+        result = self.planner.plan(start, self.goal, near_to=p, bans=self._bans)
+        if not ahead:
+            self.last_plan = result
+        if result.status == PlanStatus.AT_GOAL:
+            return None if ahead else _Stop("reached", f"goal reached after {self.step} actions",
+                                            PlannerCause.GOAL_REACHED, plan=result)
+        if result.status == PlanStatus.FOUND:
+            return _Step(result.primitives[0], float(result.magnitudes[0]),
+                         f"{len(result.primitives)} actions to go, {result.planning_ms:.1f} ms", PlannerCause.EXECUTING,
+                         radius_m=_radius(result), motion=_plan_motion(result), plan=result)
+        return self._explore(start, result, ahead)
+
+    def _explore(self, start: int, failed: PlanResult, ahead: bool) -> "_Step | _Stop | None":
+        """No plan to a goal state: move along the mapped manifold to where one may appear
+        (``Planner.explore``), within the budget and while it makes progress; else stop."""
+        assert self.goal is not None
+        ec = self.config.explore
+        point_unmapped = isinstance(self.goal, StateGoal) and failed.cause == PlannerCause.NOT_YET_MAPPED
+        if ec.max_steps <= 0 or (point_unmapped and not ec.unmapped_point_goals):  # the paper's stop
+            return None if ahead else _Stop("unreachable", failed.reason, failed.cause, plan=failed)
+        if self._explore_steps >= ec.max_steps:
+            return None if ahead else _Stop("unreachable", f"exploring spent its budget of {ec.max_steps} actions "
+                                            f"without a plan to a goal state ({failed.reason})",
+                                            PlannerCause.BUDGET_EXHAUSTED, plan=failed)
+        result = self.planner.explore(start, self.goal, failed, bans=self._bans, keep=self._explore_keep)
+        if result is None:
+            cause = PlannerCause.NO_PATH if failed.cause == PlannerCause.NO_PATH else PlannerCause.NO_GOAL_STATE
+            return None if ahead else _Stop("unreachable", f"{failed.reason}; no reachable mapped state is nearer "
+                                            "to it than the robot's", cause, plan=failed)
+        assert result.explored is not None
+        score = result.explored.start_score
+        if not ahead and self._explore_progress.best - score <= self._explore_progress.eps \
+                and self._explore_progress.since + 1 > ec.patience:
+            return _Stop("unreachable", f"exploring made no progress for {ec.patience} actions (score "
+                         f"{self._explore_progress.best * 1e3:.0f} mm; {failed.reason})",
+                         PlannerCause.BUDGET_EXHAUSTED, plan=failed)
+        return _Step(result.primitives[0], float(result.magnitudes[0]), result.reason, PlannerCause.EXPLORING,
+                     radius_m=_radius(result), motion=_plan_motion(result), plan=result,
+                     explore_score=score, explore_target=result.explored.target_point)
+
+    def _commit(self, step: "_Step") -> None:
+        """Count a step that is being sent against the approach's and the exploration's budgets."""
+        if step.approach_m is not None:
+            self._approach_progress.step(step.approach_m)
+        else:
+            self._approach_progress = Patience(0.001)
+        if step.explore_score is not None:
+            self._explore_steps += 1
+            self._explore_progress.step(step.explore_score)
+            self._explore_keep = step.explore_target
+        elif step.approach_m is None:  # a plan to a goal state: exploring is over
+            self._explore_keep = None
+            self._explore_progress = Patience(self.config.explore.progress_m)
+
+    def _new_goal_progress(self) -> None:
+        """Fresh budgets and monitors for a new (or re-sent) goal."""
+        h, e = self.config.horizon, self.config.explore
+        self._latch = ApproachLatch(h.approach_on_map_m, self.config.search.max_start_offset)
+        self._approach_progress = Patience(0.001)
+        self._explore_progress = Patience(e.progress_m)
+        self._explore_steps = 0
+        self._explore_keep: np.ndarray | None = None
+        self._stuck = StuckMonitor(h.stuck_window, h.stuck_fraction)
+        self._bans: list[Ban] = []
+        self._bans_since_progress = 0
+        self._ban_origin: np.ndarray | None = None
+
+    def _check_stuck(self, stamp_ns: int) -> Output | None:
+        """Feed the measured state to the no-progress monitor; a primitive that does not move the
+        robot is banned around here (the next plan takes another way); too many: action_failed."""
+        assert self._pose is not None
+        h = self.config.horizon
+        p, n, _ = state_from_camera_pose(self._pose[1], self.config.camera)
+        if self._ban_origin is not None and np.linalg.norm(p - self._ban_origin) > 2 * self._ban_radius():
+            self._bans_since_progress, self._ban_origin = 0, None  # it got somewhere since
+        stuck = self._stuck.pose(stamp_ns, p, n)
+        if stuck is None:
+            return None
+        self._bans.append(Ban(tuple(float(v) for v in p), stuck, self._ban_radius()))
+        self._bans_since_progress += 1
+        if self._ban_origin is None:
+            self._ban_origin = p
+        if self._bans_since_progress >= h.stuck_max_bans:
+            return self._stop("stopped", f"action failed: {self._bans_since_progress} primitives in a row did not "
+                              f"move the robot (the last: {stuck} x {h.stuck_window})",
+                              PlannerCause.ACTION_FAILED, send_stop=True)
+        return self._set(self.state, f"{stuck} x {h.stuck_window} did not move the robot: not planned within "
+                         f"{self._ban_radius() * 1e3:.0f} mm of here any more", self.cause)
+
+    def _ban_radius(self) -> float:
+        return 2.0 * self._max_step()
+
+    def _send(self, now_ns: int, primitive: str, magnitude: float, why: str, cause: PlannerCause,
+              radius_m: float = 0.0) -> Output:
         action = ActionCommand(f"{self._prefix}-{self.goal_id}-{next(self._ids)}", primitive, magnitude,
                                self.config.horizon.action_duration_s, radius_m=radius_m)
         self._action, self._sent_ns, self._done_ns = action, now_ns, None
         self._motion, self._run_ns, self._no_ahead = None, None, False
         self.step += 1
-        out = self._set("executing", f"step {self.step}: {primitive} {magnitude:.4f} ({why})")
+        out = self._set("executing", f"step {self.step}: {primitive} {magnitude:.4f} ({why})", cause)
         out.actions.append(action)
         return out
-
-    def _still_approaching(self, p: np.ndarray, n: np.ndarray, b: np.ndarray) -> float | None:
-        """Hysteresis of the approach: a start only just inside ``search.max_start_offset`` of
-        mapped stem, with mapped stem straight ahead, goes on climbing towards it; planned from
-        there, a first step DOWN took it off the map again and the approach back UP (a DOWN/UP
-        limit cycle). The offset counts only stem facing the robot's normal ``n``. Returns the
-        distance to the mapped stem ahead, or None to plan."""
-        h = self.config.horizon
-        if h.approach_max_m <= 0 or self.planner.start_offset(p, n) <= h.approach_on_map_m:
-            return None
-        return self._mapped_stem_ahead(p, b)
 
     def _approach_step(self, ahead: float) -> float:
         """UP towards mapped stem ``ahead`` m away: one step, not less than half of one (a
@@ -389,31 +477,42 @@ class RecedingHorizon:
         return self.config.search.delta_l_voxels * self.planner.resolution
 
     def _mapped_stem_ahead(self, p: np.ndarray, b: np.ndarray, beyond: float = 0.0) -> float | None:
-        """Distance along the body heading ``b`` to the first traversable centroid near its axis
-        line, more than ``beyond`` and within ``approach_max_m``; None when there is none (or the
-        feature is off)."""
+        """Distance along the body heading ``b`` to the nearest mapped stem that the robot stands
+        on the continuation of: a traversable centroid ahead (more than ``beyond``, within
+        ``approach_max_m``, within 45 degrees of ``b``) whose stem axis, the manifold's heading
+        there, extended back passes within ``approach_radius_m`` of the contact point; or one
+        within that distance of the body's own axis line. The stem's own axis holds where the
+        body is pitched or the stem leans or bends away from the body's line (an imported scan's
+        wavy stem, 13 cm of unmapped stem under the robot); None when there is none (or off)."""
         h = self.config.horizon
-        points = self.planner.traversable_points()
-        if h.approach_max_m <= 0 or points is None or not len(points):
+        m = self.planner.manifold
+        if h.approach_max_m <= 0 or m is None or not len(m.points):
             return None
-        rel = points - p
+        rel = m.points - p
         t = rel @ b
-        lateral = np.linalg.norm(rel - t[:, None] * b, axis=1)
-        ok = (t > max(beyond, 0.0)) & (t <= h.approach_max_m) & (lateral <= h.approach_radius_m)
-        return float(t[ok].min()) if ok.any() else None
+        dist = np.linalg.norm(rel, axis=1)
+        ahead = (t > max(beyond, 0.0)) & (t <= h.approach_max_m) & (t >= dist * np.cos(np.radians(45)))
+        if not ahead.any():
+            return None
+        idx = np.flatnonzero(ahead)
+        r, hb = rel[idx], m.headings[idx]
+        along_axis = np.linalg.norm(r - np.einsum("ij,ij->i", r, hb)[:, None] * hb, axis=1)
+        along_body = np.linalg.norm(r - t[idx, None] * b, axis=1)
+        ok = (along_axis <= h.approach_radius_m) | (along_body <= h.approach_radius_m)
+        return float(t[idx][ok].min()) if ok.any() else None
 
-    def _wait(self, reason: str) -> Output:
+    def _wait(self, reason: str, cause: PlannerCause) -> Output:
         """``waiting`` for ``reason``; reported once, not at every pose."""
         if self.state == "waiting" and self.reason == reason:
             return Output()
-        return self._set("waiting", reason)
+        return self._set("waiting", reason, cause)
 
-    def _set(self, state: str, reason: str) -> Output:
-        self.state, self.reason = state, reason
-        return Output(status=StatusReport(state, reason, self.goal_id, self.step))
+    def _set(self, state: str, reason: str, cause: PlannerCause) -> Output:
+        self.state, self.reason, self.cause = state, reason, PlannerCause(cause)
+        return Output(status=StatusReport(state, reason, self.goal_id, self.step, self.cause))
 
-    def _stop(self, state: str, reason: str, send_stop: bool) -> Output:
-        out = self._set(state, reason)
+    def _stop(self, state: str, reason: str, cause: PlannerCause, send_stop: bool) -> Output:
+        out = self._set(state, reason, cause)
         send_stop = send_stop or self._next is not None  # STOP also clears the bridge's queue
         self._next, self._next_motion, self._run_ns = None, None, None
         if send_stop:
@@ -424,6 +523,31 @@ class RecedingHorizon:
             self.goal = None if state in ("reached", "unreachable", "stopped") else self.goal
         return out
 
+
+@dataclass
+class _Step:
+    """One action to send, and why (``_decide``)."""
+
+    primitive: str
+    magnitude: float
+    why: str
+    cause: PlannerCause
+    radius_m: float = 0.0
+    motion: np.ndarray | None = None
+    plan: PlanResult | None = None
+    approach_m: float | None = None         # an approach step: the mapped stem's distance ahead
+    explore_score: float | None = None      # an exploring step: the robot's score ...
+    explore_target: np.ndarray | None = None  # ... and where it is going
+
+
+@dataclass
+class _Stop:
+    """The goal ends here: final state, typed cause, text (``_decide``)."""
+
+    state: str
+    reason: str
+    cause: PlannerCause
+    plan: PlanResult | None = None
 
 _OPPOSITE = {"UP": "DOWN", "DOWN": "UP", "LEFT": "RIGHT", "RIGHT": "LEFT"}
 

@@ -18,7 +18,8 @@ import uuid
 import numpy as np
 
 from common.durable import write_atomic
-from common.messages import Action, ActionStatus, Goal, MapDelta, MapSnapshot, Plan, PlannerStatus, Pose, now_ns
+from common.messages import (Action, ActionStatus, Goal, MapDelta, MapSnapshot, Plan, PlannerCause, PlannerStatus, Pose,
+                             now_ns)
 from common.runtime import Service
 from services.planner.config import PlannerConfig
 from services.planner.errors import PlannerInputError
@@ -38,12 +39,13 @@ INPUTS = {
 OUTPUTS = {
     "cmd/action": "one action primitive per replan (magnitude: metres UP/DOWN, radians LEFT/RIGHT)",
     "planner/plan": "path, normals, headings, primitives, expansions, planning time",
-    "planner/status": "idle / waiting / executing / reached / unreachable / stopped, with the reason",
+    "planner/status": "idle / waiting / executing / reached / unreachable / stopped, with a typed cause and the reason",
 }
 MAP_REBUILD_MIN_S = 0.2  # coalesce bursts of deltas into one rebuild
 STATUS_REPEAT_S = 1.0  # the current planner/status again, with the stamp of its change (see _repeat_status)
 RESUME_TOUCH_S = 2.0  # the goal file's mtime is refreshed this often while the goal is active ...
 RESUME_MAX_AGE_S = 30.0  # ... so a file older than this is a dead run's goal, not this mission's
+FINAL_STOPS = (PlannerCause.CANCELLED, PlannerCause.BUDGET_EXHAUSTED)  # a "stopped" that ends the goal for good
 
 
 class PlannerNode:
@@ -222,9 +224,10 @@ class PlannerNode:
         if out.status is not None:
             s = out.status
             if s.state in ("reached", "unreachable") or (s.state == "stopped" and self.horizon.goal is None
-                                                          and s.reason.startswith(("cancelled", "gave up"))):
+                                                          and s.cause in FINAL_STOPS):
                 self._drop_goal()
-            msg = PlannerStatus(state=s.state, reason=s.reason, goal_id=s.goal_id, step=s.step, stamp_ns=stamp)
+            msg = PlannerStatus(state=s.state, reason=s.reason, cause=s.cause.value, goal_id=s.goal_id, step=s.step,
+                                stamp_ns=stamp)
             self._last_status = msg
             self.status.put(msg)
             self.log.info("%s: %s", s.state, s.reason)
@@ -242,7 +245,8 @@ class PlannerNode:
 
     def _stats(self) -> dict:
         g = self.planner.graph
-        return {"state": self.horizon.state, "reason": self.horizon.reason, "map": list(self._installed),
+        return {"state": self.horizon.state, "reason": self.horizon.reason, "cause": self.horizon.cause.value,
+                "map": list(self._installed),
                 "sent_ahead": self.horizon.sent_ahead, "future_poses": self.horizon.future_poses,
                 "centroids": 0 if g is None else len(g.manifold), "build_ms": round(self.planner.last_build_ms, 1),
                 "last_plan_ms": round(self.horizon.last_plan.planning_ms, 2) if self.horizon.last_plan else None}

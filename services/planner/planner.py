@@ -4,30 +4,47 @@
 the manifold (n, b) where the map changed and rebuilds the successor tables. ``Planner.plan``
 runs A* from a start state to a ``StateGoal`` or ``VisibilityGoal``; the goal set, goal mask and
 heuristic are cached per (goal, map version), so a receding-horizon replan is one graph search.
+``Planner.explore`` answers a failed plan with a path towards where goal states may appear
+(``explore.py``). Outcomes are typed: ``PlanStatus`` and a ``PlannerCause``.
 """
 
 from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
+from enum import StrEnum
 
 import numpy as np
 
+from common.messages import PlannerCause
 from services.planner.astar import astar, have_compiled, warm_up
 from services.planner.config import PlannerConfig
 from services.planner.errors import PlannerInputError
+from services.planner.explore import ExploreChoice, explore, forward_matrix, point_score, visibility_score
 from services.planner.goals import GoalStates, StateGoal, VisibilityGoal, goal_mask, graph_heuristic, paper_heuristic
 from services.planner.graph import PRIMITIVES, StateGraph, node_id, node_parts
 from services.planner.manifold import Manifold, UpdateStats
+from services.planner.progress import Ban
 from services.planner.visibility import VoxelIndex, visibility_goals
+
+
+class PlanStatus(StrEnum):
+    """What a plan call found (a ``str``, so ``status == "found"`` reads as before)."""
+
+    FOUND = "found"
+    AT_GOAL = "at_goal"
+    UNREACHABLE = "unreachable"
 
 
 @dataclass
 class PlanResult:
-    """What a plan call found. ``status``: "found", "at_goal" or "unreachable"."""
+    """What a plan call found: ``status`` and the typed ``cause`` (EXECUTING for a plan to a goal
+    state, EXPLORING for one towards where goal states may appear, GOAL_REACHED, or why not:
+    NOT_YET_MAPPED, NO_PATH). ``reason`` is text for logs."""
 
-    status: str
+    status: PlanStatus
     reason: str = ""
+    cause: PlannerCause = PlannerCause.NONE
     nodes: list[int] = field(default_factory=list)
     points: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
     normals: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
@@ -40,10 +57,11 @@ class PlanResult:
     goal_count: int = 0
     engine: str = ""
     goals: GoalStates | None = None
+    explored: ExploreChoice | None = None  # set when the plan explores (cause EXPLORING)
 
     @property
     def ok(self) -> bool:
-        return self.status in ("found", "at_goal")
+        return self.status in (PlanStatus.FOUND, PlanStatus.AT_GOAL)
 
 
 @dataclass
@@ -204,59 +222,101 @@ class Planner:
         return entry
 
     # -- planning -----------------------------------------------------------------------------
-    def _towards_target(self, start: int, goal: VisibilityGoal) -> PlanResult | None:
-        """A plan to the mapped stem point nearest to a target beyond the camera's range from the
-        robot, or None: the target is in range (and no stem point sees it: occluded), the robot
-        already stands at that point, or it cannot get there on this map."""
+    def succ_table(self, bans: tuple[Ban, ...] | list[Ban] = ()) -> np.ndarray | None:
+        """The successor table with the banned primitives removed near their points (None: no
+        ban touches this map, use the graph's own)."""
         graph = self._require_map()
-        points = graph.manifold.points
-        target = np.asarray(goal.target, float)
-        here = graph.state(start)[0]
-        if np.linalg.norm(target - here) <= self.config.visibility.max_range:
-            return None  # the robot is in range and no stem point sees it: occluded, not far
-        nearest = points[int(np.argmin(np.linalg.norm(points - target, axis=1)))]
-        if np.linalg.norm(nearest - here) <= self.config.search.d_goal:
+        if not bans:
             return None
-        result = self.plan(start, StateGoal(tuple(float(v) for v in nearest)))
-        if result.status != "found":
-            return None
-        result.reason = "no stem point sees the target yet: towards the mapped stem nearest to it"
-        return result
+        succ = graph.node_succ.copy()
+        tree = graph.manifold.tree
+        touched = False
+        for ban in bans:
+            idx = np.asarray(tree.query_ball_point(np.asarray(ban.point, float), ban.radius_m), dtype=np.int64)
+            if len(idx):
+                a = PRIMITIVES.index(ban.primitive)
+                for bits in range(4):
+                    succ[4 * idx + bits, a] = -1
+                touched = True
+        return succ if touched else None
 
-    def plan(self, start: int, goal: StateGoal | VisibilityGoal, near_to=None) -> PlanResult:
-        """A* from node ``start`` to ``goal``. Never raises for an unreachable goal: says so."""
+    def plan(self, start: int, goal: StateGoal | VisibilityGoal, near_to=None,
+             bans: tuple[Ban, ...] | list[Ban] = ()) -> PlanResult:
+        """A* from node ``start`` to ``goal``. Never raises for an unreachable goal: says so.
+        ``bans``: primitives the robot was seen not to move with, near where it was."""
         t0 = time.perf_counter()
         graph = self._require_map()
         if not (0 <= start < len(graph)):
             raise PlannerInputError(f"start node {start} is not a node of the current map")
         goals, mask, h = self.goal_set(goal, near_to=near_to)
-        if len(goals) == 0 and isinstance(goal, VisibilityGoal) and self.config.visibility.approach_target:
-            approach = self._towards_target(start, goal)
-            if approach is not None:
-                return approach
         if len(goals) == 0:
-            return PlanResult("unreachable", reason="no goal state: no stem point sees the target"
-                              if isinstance(goal, VisibilityGoal) else "empty goal set",
+            return PlanResult(PlanStatus.UNREACHABLE, cause=PlannerCause.NOT_YET_MAPPED,
+                              reason="no goal state: no stem point sees the target",
                               planning_ms=(time.perf_counter() - t0) * 1e3, goals=goals)
         if not mask.any():
-            return PlanResult("unreachable", reason=f"no traversable state within d_goal of any of the "
-                              f"{len(goals)} goal state(s)", goal_count=len(goals),
-                              planning_ms=(time.perf_counter() - t0) * 1e3, goals=goals)
+            return PlanResult(PlanStatus.UNREACHABLE, cause=PlannerCause.NOT_YET_MAPPED,
+                              reason=f"no traversable state within d_goal of any of the {len(goals)} goal state(s)",
+                              goal_count=len(goals), planning_ms=(time.perf_counter() - t0) * 1e3, goals=goals)
         s = self.config.search
-        res = astar(graph, start, mask, h, s.weight, s.max_expansions, s.engine)
+        res = astar(graph, start, mask, h, s.weight, s.max_expansions, s.engine, succ=self.succ_table(bans))
         ms = (time.perf_counter() - t0) * 1e3
         if not res.found:
-            return PlanResult("unreachable", reason=res.reason, expansions=res.expansions, planning_ms=ms,
-                              goal_count=len(goals), goals=goals)
-        states = [graph.state(v) for v in res.nodes]
-        mags = [graph.magnitude_of(u, a) for u, a in zip(res.nodes[:-1], res.primitives)]
-        radii = [graph.radius_of(u, a) for u, a in zip(res.nodes[:-1], res.primitives)]
-        return PlanResult("found" if res.primitives else "at_goal", nodes=res.nodes,
-                          points=np.array([s_[0] for s_ in states]), normals=np.array([s_[1] for s_ in states]),
-                          headings=np.array([s_[2] for s_ in states]),
-                          primitives=[PRIMITIVES[a] for a in res.primitives], magnitudes=mags, radii=radii,
-                          expansions=res.expansions, planning_ms=ms, goal_count=len(goals), goals=goals,
-                          engine=res.engine)
+            return PlanResult(PlanStatus.UNREACHABLE, reason=res.reason, cause=res.cause, expansions=res.expansions,
+                              planning_ms=ms, goal_count=len(goals), goals=goals)
+        out = self._result(res.nodes, res.primitives, PlanStatus.FOUND if res.primitives else PlanStatus.AT_GOAL,
+                           PlannerCause.EXECUTING if res.primitives else PlannerCause.GOAL_REACHED)
+        out.expansions, out.planning_ms, out.goal_count, out.goals, out.engine = (res.expansions, ms, len(goals),
+                                                                                 goals, res.engine)
+        return out
+
+    def explore(self, start: int, goal: StateGoal | VisibilityGoal, failed: PlanResult,
+                bans: tuple[Ban, ...] | list[Ban] = (), keep=None) -> PlanResult | None:
+        """After ``failed`` (no goal state on the map, or none reachable): a plan to the reachable
+        mapped state that scores best for ``goal`` (``services/planner/explore.py``), cause
+        EXPLORING; None when no reachable state beats the robot's own. ``keep``: the previous
+        exploring target (hysteresis)."""
+        t0 = time.perf_counter()
+        graph = self._require_map()
+        cfg = self.config
+        cut_off = failed.cause == PlannerCause.NO_PATH and failed.goals is not None and len(failed.goals) > 0
+        # The camera maps what it looks at, 7-50 cm ahead: the robot goes where its camera sees
+        # the place the map lacks, not onto it (standing on an unmapped point, nothing maps it).
+        m = graph.manifold
+        if cut_off:
+            assert failed.goals is not None
+            here = graph.state(start)[0]
+            look_at = failed.goals.points[int(np.argmin(np.linalg.norm(failed.goals.points - here, axis=1)))]
+            surface: np.ndarray | None = m.normals[int(m.tree.query(look_at)[1])]
+            what = f"to look at the nearest of the {len(failed.goals)} goal states cut off"
+        elif isinstance(goal, VisibilityGoal):
+            look_at, surface, what = np.asarray(goal.target, float), None, "towards a view of the target"
+        else:
+            look_at, surface, what = None, None, "towards the goal's unmapped stem"
+        scorer = (point_score(goal.point) if look_at is None else
+                  visibility_score(look_at, cfg.camera, cfg.explore, self.voxels, cfg.visibility, surface))
+        key = ("explore", self.version, tuple(bans))
+        if key not in self._goal_cache:  # per map version and bans: the graph as a sparse matrix
+            succ = self.succ_table(bans)
+            self._goal_cache[key] = (succ, forward_matrix(graph, succ))
+        succ, matrix = self._goal_cache[key]
+        choice = explore(graph, start, scorer, cfg.explore, succ=succ, keep=keep, matrix=matrix)
+        if choice is None:
+            return None
+        out = self._result(choice.nodes, choice.primitives, PlanStatus.FOUND, PlannerCause.EXPLORING)
+        out.planning_ms = (time.perf_counter() - t0) * 1e3
+        out.reason = (f"explore {what} ({failed.reason}): score {choice.start_score * 1e3:.0f} -> "
+                      f"{choice.score * 1e3:.0f} mm over {len(choice.primitives)} actions")
+        out.explored, out.goals, out.goal_count = choice, failed.goals, failed.goal_count
+        return out
+
+    def _result(self, nodes: list[int], prims: list[int], status: PlanStatus, cause: PlannerCause) -> PlanResult:
+        graph = self._require_map()
+        states = [graph.state(v) for v in nodes]
+        mags = [graph.magnitude_of(u, a) for u, a in zip(nodes[:-1], prims)]
+        radii = [graph.radius_of(u, a) for u, a in zip(nodes[:-1], prims)]
+        return PlanResult(status, cause=cause, nodes=list(nodes), points=np.array([s_[0] for s_ in states]),
+                          normals=np.array([s_[1] for s_ in states]), headings=np.array([s_[2] for s_ in states]),
+                          primitives=[PRIMITIVES[a] for a in prims], magnitudes=mags, radii=radii)
 
 
-__all__ = ["Planner", "PlanResult", "StateGoal", "VisibilityGoal", "node_parts"]
+__all__ = ["Planner", "PlanResult", "PlanStatus", "StateGoal", "VisibilityGoal", "node_parts"]

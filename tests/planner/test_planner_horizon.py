@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from common.messages import PlannerCause
 from planner_fixtures import gt_map
 from services.planner.config import PlannerConfig
 from services.planner.frames import state_camera, state_transform
@@ -55,15 +56,35 @@ def test_closed_loop_reaches_the_goal_one_action_at_a_time(setup):
         steps += 1
         assert steps < 200
     assert h.state == "reached", h.reason
-    assert steps > 10 and out.status.state == "reached"
+    assert steps > 10 and out.status.state == "reached" and out.status.cause == PlannerCause.GOAL_REACHED
+
+
+def test_a_point_goal_off_the_map_is_explored_towards(setup):
+    """A point goal whose stem is not mapped: the robot climbs towards it over the mapped stem
+    (``explore.unmapped_point_goals``); off, it is not yet mapped at once (the supervisor
+    re-sends it while the map grows)."""
+    planner, h, cfg, node = setup
+    h.on_map(0)
+    h.on_pose(0, _pose_of(planner, node, cfg), "ok", 0)
+    out = h.set_goal("far", StateGoal([0.03, -0.008, 0.45]), 0)
+    assert h.state == "executing" and out.status.cause == PlannerCause.EXPLORING, h.reason
+    assert out.plan.explored.target_point[2] > 0.4
+    cfg.explore.unmapped_point_goals = False
+    h2 = RecedingHorizon(planner, cfg)
+    h2.on_map(0)
+    h2.on_pose(0, _pose_of(planner, node, cfg), "ok", 0)
+    assert h2.set_goal("far", StateGoal([0.03, -0.008, 0.45]), 0).status.cause == PlannerCause.NOT_YET_MAPPED
 
 
 def test_unreachable_is_reported_once_and_not_retried(setup):
-    planner, h, cfg, node = setup
+    planner, _, cfg, node = setup
+    cfg.explore.unmapped_point_goals = False  # the paper's stop for the unmapped goal
+    h = RecedingHorizon(planner, cfg)
     h.on_map(0)
     h.on_pose(0, _pose_of(planner, node, cfg), "ok", 0)
     out = h.set_goal("far", StateGoal([1.0, 1.0, 1.0]), 0)
     assert h.state == "unreachable" and out.actions == [] and out.status.state == "unreachable"
+    assert out.status.cause == PlannerCause.NOT_YET_MAPPED
     calls = []
     original = planner.plan
     planner.plan = lambda *a, **k: calls.append(1) or original(*a, **k)
@@ -73,11 +94,12 @@ def test_unreachable_is_reported_once_and_not_retried(setup):
     assert calls == [] and h.state == "unreachable"
 
 
-@pytest.mark.parametrize("event, reason", [
-    ("lost", "tracking lost"), ("failed", "action failed"), ("rejected", "action failed"),
-    ("timeout", "action failed"), ("stale_map", "map stale"), ("no_pose", "tracking lost"),
+@pytest.mark.parametrize("event, reason, cause", [
+    ("lost", "tracking lost", PlannerCause.TRACKING_LOST), ("failed", "action failed", PlannerCause.ACTION_FAILED),
+    ("rejected", "action failed", PlannerCause.ACTION_FAILED), ("timeout", "action failed", PlannerCause.ACTION_FAILED),
+    ("stale_map", "map stale", PlannerCause.MAP_STALE), ("no_pose", "tracking lost", PlannerCause.TRACKING_LOST),
 ])
-def test_stops_and_says_why(setup, event, reason):
+def test_stops_and_says_why(setup, event, reason, cause):
     planner, h, cfg, node = setup
     h.on_map(0)
     h.on_pose(0, _pose_of(planner, node, cfg), "ok", 0)
@@ -97,6 +119,7 @@ def test_stops_and_says_why(setup, event, reason):
         out = h.tick(S + int(cfg.horizon.pose_stale_s * S) + 1)
     assert h.state == "stopped" and reason in h.reason
     assert out.status.state == "stopped" and reason in out.status.reason
+    assert out.status.cause == cause and h.cause == cause
     if event in ("lost", "timeout"):
         assert [a.primitive for a in out.actions] == ["STOP"]
     # stopped is final for this goal: nothing more is sent
@@ -112,17 +135,18 @@ def test_statuses_of_other_actions_are_ignored_and_cancel_stops(setup):
     assert h.state == "executing"
     out = h.cancel(2)
     assert h.state == "stopped" and [a.primitive for a in out.actions] == ["STOP"]
+    assert out.status.cause == PlannerCause.CANCELLED
 
 
 def test_waits_for_pose_and_map(setup):
     planner, _, cfg, node = setup
     h = RecedingHorizon(planner, cfg)
     out = h.set_goal("g", StateGoal([0.0, -0.008, 0.4]), 0)
-    assert h.state == "waiting" and "pose" in h.reason and out.actions == []
+    assert h.state == "waiting" and h.cause == PlannerCause.TRACKING_LOST and out.actions == []
     out = h.on_pose(1, _pose_of(planner, node, cfg), "ok", 1)
-    assert h.state == "waiting" and "map" in h.reason
+    assert h.state == "waiting" and h.cause == PlannerCause.MAP_STALE
     out = h.on_map(2)
-    assert h.state == "executing" and len(out.actions) == 1
+    assert h.state == "executing" and len(out.actions) == 1 and out.status.cause == PlannerCause.EXECUTING
 
 
 def test_a_start_below_the_mapped_stem_approaches_it_and_a_start_beside_it_stops():
@@ -147,6 +171,7 @@ def test_a_start_below_the_mapped_stem_approaches_it_and_a_start_beside_it_stops
         out = (h if expect else h2).set_goal("g", StateGoal(p + [0, 0, 0.05]), 0)
         if expect:
             assert [a.primitive for a in out.actions] == ["UP"] and h.state == "executing", h.reason
+            assert out.status.cause == PlannerCause.EXPLORING
             assert 0 < out.actions[0].magnitude <= cfg.search.delta_l_voxels * RES + 1e-9
             # like any action: the next one only after 'done' and a newer pose
             newer = h.on_pose(5, state_transform(below, n, [0.0, 0.0, 1.0]) @ state_camera(cfg.camera), "ok", 5)
@@ -155,32 +180,50 @@ def test_a_start_below_the_mapped_stem_approaches_it_and_a_start_beside_it_stops
             again = h.on_pose(7, state_transform(below + [0, 0, 0.004], n, [0.0, 0.0, 1.0]) @ state_camera(cfg.camera), "ok", 7)
             assert [a.primitive for a in again.actions] == ["UP"]
         else:
-            assert out.actions == [] and h2.state == "stopped" and "not on the map" in h2.reason
+            assert out.actions == [] and h2.state == "stopped" and h2.cause == PlannerCause.START_OFF_MAP
 
 
-def test_a_gap_in_the_mapped_stem_is_explored_by_climbing_towards_the_stem_beyond():
+def test_a_gap_in_the_mapped_stem_is_explored_to_look_at_it_and_the_plan_takes_over_once_mapped():
     """Live, the camera maps the stem ahead in patches: a goal whose states are mapped but cut
-    off from the start by an unmapped band is not given up; the robot climbs towards the mapped
-    stem beyond (and the gap would fill in), for at most ``explore_max_steps`` in a row."""
+    off from the start by an unmapped band is not given up; the robot explores its patch to
+    where its camera looks at the nearest goal state across the gap (the camera maps 7-50 cm
+    ahead, so that is where the gap fills in). With nothing better left and the gap still
+    unmapped it is "no path", said as such; once the gap is mapped the plan takes over."""
+    from services.planner.frames import in_frustum
+
     _, trav, obs = gt_map("bench_16mm", RES)
     keep = (trav[:, 2] < 0.09) | (trav[:, 2] > 0.13)  # a 4 cm band the camera has not seen
     cfg = PlannerConfig()
-    cfg.horizon.explore_max_steps = 3
     planner = Planner(cfg)
     planner.set_map(trav[keep], obs, RES)
     h = RecedingHorizon(planner, cfg)
-    node = planner.locate([0.0, -0.008, 0.07])
-    h.on_map(0)
-    h.on_pose(0, _pose_of(planner, node, cfg), "ok", 0)
-    out = h.set_goal("gap", StateGoal([0.0, -0.008, 0.16]), 0)
-    assert [a.primitive for a in out.actions] == ["UP"] and "explore" in h.reason, h.reason
+    node = planner.locate([0.0, -0.008, 0.03])
     t = 0
-    for _ in range(3):  # the robot does not move here: after explore_max_steps it is unreachable
+    h.on_map(t)
+    h.on_pose(t, _pose_of(planner, node, cfg), "ok", t)
+    goal = StateGoal([0.0, -0.008, 0.16])
+    out = h.set_goal("gap", goal, t)
+    scores = []  # (the robot's score, its target's)
+    while out.actions and out.status.cause == PlannerCause.EXPLORING:
+        scores.append((out.plan.explored.start_score, out.plan.explored.score))
+        node = out.plan.nodes[1]  # perfect execution
         t += S
-        h.on_action_status(out.actions[0].id, "done", "", t, t) if out.actions else None
+        h.on_action_status(out.actions[0].id, "done", "", t, t)
         h.on_map(t + 1)
         out = h.on_pose(t + 2, _pose_of(planner, node, cfg), "ok", t + 2)
-    assert h.state == "unreachable" and "searched" in h.reason, h.reason
+        assert len(scores) < 100
+    assert scores and scores[-1][1] < scores[0][0] - cfg.explore.margin_m  # it went somewhere better
+    assert h.state == "unreachable" and h.cause == PlannerCause.NO_PATH, h.reason
+    cut_off = h.last_plan.goals.points
+    assert in_frustum(_pose_of(planner, node, cfg)[None], cut_off[0], cfg.camera)[0]  # it looks at the gap's far side
+    # the camera maps the gap: the re-sent goal plans through to the goal
+    p, n, b = planner.state(node)
+    planner.set_map(trav, obs, RES)
+    node = planner.locate(p, n, b)  # the same state in the new map version
+    h.on_map(t + 3)
+    h.on_pose(t + 4, _pose_of(planner, node, cfg), "ok", t + 4)
+    out = h.set_goal("gap", goal, t + 4)
+    assert out.status.cause == PlannerCause.EXECUTING and out.plan.points[-1][2] > 0.15
 
 
 def test_a_start_whose_own_side_of_the_stem_is_unmapped_approaches_instead_of_planning_from_a_flank():
@@ -209,6 +252,7 @@ def test_a_start_whose_own_side_of_the_stem_is_unmapped_approaches_instead_of_pl
     h.on_pose(0, state_transform(p, n, b) @ state_camera(cfg.camera), "ok", 0)
     out = h.set_goal("g", StateGoal([0.0, -0.008, 0.26]), 0)
     assert [a.primitive for a in out.actions] == ["UP"] and "approach" in h.reason, h.reason
+    assert h.cause == PlannerCause.EXPLORING
 
 
 def test_max_start_angle_is_checked():
@@ -232,3 +276,27 @@ def test_a_pose_stamped_in_the_future_is_never_fresh(setup):
     assert out.actions == [] and h.state == "waiting" and h.future_poses == 1
     out = h.on_pose(t + int(0.8 * CLOCK_OFFSET_S * S), _pose_of(planner, node, cfg), "ok", t)
     assert h.state == "executing" and len(out.actions) == 1
+
+
+def test_a_start_far_below_the_mapped_stem_approaches_it_when_the_body_leans_off_the_stem_line():
+    """An imported tomato never started: the map held the stem from 19 cm up, the robot sat at
+    6 cm, and the body's axis line (pitched on the stem, the stem wavy) passed more than
+    ``approach_radius_m`` beside the mapped stem 13 cm ahead: "start not on the map". The stem's
+    own axis, extended back from the mapped stem, runs through the robot: it approaches."""
+    _, trav, obs = gt_map("bench_16mm", RES)
+    cfg = PlannerConfig()
+    planner = Planner(cfg)
+    planner.set_map(trav[trav[:, 2] > 0.19], obs, RES)
+    p = np.array([0.0, -0.008, 0.06])
+    lean = np.radians(25)
+    n = np.array([0.0, -np.cos(lean), np.sin(lean)])
+    b = np.array([0.0, np.sin(lean), np.cos(lean)])  # heading tilted 25 deg off the stem
+    rel = planner.traversable_points() - p
+    t = rel @ b
+    off_line = np.linalg.norm(rel - t[:, None] * b, axis=1)
+    assert off_line[(t > 0) & (t < cfg.horizon.approach_max_m)].min() > cfg.horizon.approach_radius_m
+    h = RecedingHorizon(planner, cfg)
+    h.on_map(0)
+    h.on_pose(0, state_transform(p, n, b) @ state_camera(cfg.camera), "ok", 0)
+    out = h.set_goal("g", StateGoal([0.0, -0.008, 0.30]), 0)
+    assert [a.primitive for a in out.actions] == ["UP"] and h.cause == PlannerCause.EXPLORING, h.reason

@@ -9,8 +9,8 @@ import numpy as np
 
 from common.bus import MemoryBus
 from common.keys import Keys
-from common.messages import (ActionStatus, Goal, MapDelta, MapSnapshot, Plan, PlannerStatus, Pose, decode_any,
-                             now_ns)
+from common.messages import (ActionStatus, Goal, MapDelta, MapSnapshot, Plan, PlannerCause, PlannerStatus, Pose,
+                             decode_any, now_ns)
 from common.runtime import Service
 from services.planner.config import PlannerConfig
 from services.planner.frames import state_camera, state_transform
@@ -87,6 +87,7 @@ def test_node_runs_a_goal_to_reached_over_the_bus():
             time.sleep(0.002)
             pose(now_ns(), nxt)
         assert final and final[0].state == "reached", final
+        assert final[0].cause == PlannerCause.GOAL_REACHED  # the typed cause travels with the status
         assert handled > 5
         # exactly one action was sent per plan
         assert len(actions) == handled

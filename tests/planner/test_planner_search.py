@@ -146,14 +146,12 @@ def test_turns_carry_the_stem_radius_and_a_steady_angle(plant, radius):
     assert g.radius_of(node, 0) == 0.0  # UP
 
 
-def test_a_target_no_stem_point_sees_yet_is_approached_along_the_mapped_stem():
+def test_a_target_no_stem_point_sees_yet_is_explored_towards_along_the_mapped_stem():
     """A visibility target beyond the camera's range from all of the mapped stem (the paper's
-    Olea and Monstera targets start 0.56 m away): the plan climbs to the mapped stem nearest to
-    it, so the camera maps what lies beyond; standing there, with still no goal state, it is
-    unreachable. Off (``visibility.approach_target = False``): unreachable at once."""
-    import dataclasses
-
-    from services.planner.config import VisibilityConfig
+    Olea and Monstera targets start 0.56 m away): the plan says not yet mapped, and exploring
+    climbs the mapped stem towards it (so the camera maps what lies beyond); standing at the
+    top of the mapped stem, nothing reachable is nearer to a view, and exploring says so."""
+    from common.messages import PlannerCause
     from services.planner.goals import VisibilityGoal
 
     _, trav, obs = gt_map("bench_16mm", RES)
@@ -163,10 +161,10 @@ def test_a_target_no_stem_point_sees_yet_is_approached_along_the_mapped_stem():
     target = VisibilityGoal((0.03, 0.0, 0.75))  # > 0.5 m from every mapped stem point
     start = planner.locate([0.0, -0.008, 0.03])
     result = planner.plan(start, target)
-    assert result.status == "found" and "towards the mapped stem nearest" in result.reason
-    assert result.points[-1][2] > 0.1 and "UP" in result.primitives
-    top = planner.locate(result.points[-1])
-    assert planner.plan(top, target).status == "unreachable"
-    off = Planner(dataclasses.replace(PlannerConfig(), visibility=VisibilityConfig(approach_target=False)))
-    off.set_map(low, obs[obs[:, 2] < 0.12], RES)
-    assert off.plan(off.locate([0.0, -0.008, 0.03]), target).status == "unreachable"
+    assert result.status == "unreachable" and result.cause == PlannerCause.NOT_YET_MAPPED
+    explored = planner.explore(start, target, result)
+    assert explored is not None and explored.status == "found" and explored.cause == PlannerCause.EXPLORING
+    assert explored.points[-1][2] > 0.1 and "UP" in explored.primitives
+    assert explored.explored.score < explored.explored.start_score
+    top = planner.locate(explored.points[-1], explored.normals[-1], explored.headings[-1])
+    assert planner.explore(top, target, planner.plan(top, target)) is None
