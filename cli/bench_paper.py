@@ -1,24 +1,29 @@
-"""``stembot bench paper``: the paper's four experiments in the simulator, and its figures beside ours.
+"""``stembot bench paper``: the paper's four experiments and the traversal bench in the simulator,
+over several seeds, with the paper's figures beside ours.
 
-Each plant runs as one full mission (``cli/mission.py run_mission``: every service its own
-process on a router, the bridge hosting the simulated plant), one after another, with the
-paper's goal specification (point goal on Dracaena and Ficus, visibility goal on Olea and
-Monstera; ``sim/missions.py``) and its per-plant parameters: d_ToF becomes the bridge's
-``pid.setpoint_m``, the linear step delta_l the planner's UP/DOWN step (in voxels, scaled by the
-plant's delta_l over the paper's usual 0.1 mm: Ficus steps twice as far; docs/planner.md).
+Each plant runs as full missions (``cli/mission.py run_mission``: every service its own process
+on a router, the bridge hosting the simulated plant), one after another, once per seed
+(``--runs N``: seeds 0..N-1, or ``--seeds``): the seed changes the plant's build and the
+sensors' noise. The goals are the paper's (point goal on Dracaena and Ficus, visibility goal on
+Olea and Monstera) or the traversal bench's (a 30 cm climb on each straight stem, the 90-degree
+junction crossed onto the branch, the 50 mm curve followed to its end; ``sim/missions.py``), with
+the paper's per-plant parameters: d_ToF becomes the bridge's ``pid.setpoint_m``, the linear step
+delta_l the planner's UP/DOWN step (in voxels, scaled by the plant's delta_l over the paper's
+usual 0.1 mm: Ficus steps twice as far; docs/planner.md).
 
-The table has, per plant, our row, the paper's row and their ratio: goal reached, actions
-(steps), time from goal to reached, fraction of that time the robot moved, one-way Chamfer
-distance of the map to the plant's ground truth (all, traversable, obstacle: mean, std, median
-in mm) and the SLAM ATE. The paper's Chamfer figures are read off its Fig. "chamfer metrics";
-it reports no steps, times or ATE per trial (shown as "-"), and its moving fraction is its
-300 ms of motion per 1.3 s. ``--json`` prints one flat JSON object per plant (ours and
-``paper_*`` fields), ``--out DIR`` keeps each mission's report (``DIR/<plant>/report.md``) and
-the table (``DIR/paper.md``, ``DIR/paper.json``).
+Before each run the goal is planned on the plant's complete ground-truth map with the paper's
+rules (``cli/bench_paper_rules.py``): a goal that no state reaches there is "unreachable by rule"
+and never a success. Per plant the bench prints the success rate (k/N, first attempts), the
+median time to goal and number of actions over successes, the Chamfer mean and median, the ATE
+and the failures by typed cause (``cli/bench_paper_summary.py``), then one line per run; the
+paper reports no steps, times or ATE per trial (shown as "-"). ``--json`` prints
+``{"runs": [...], "plants": [...]}``; ``--out DIR`` keeps every run's report
+(``DIR/<plant>/seed<k>/report.md``) and the tables (``DIR/paper.md``, ``DIR/paper.json``); without
+it, failed runs' reports are kept under ``out/bench-paper/``.
 
 A lab's own plant: ``--stem-mesh FILE --leaf-mesh FILE --goal X Y Z`` (or ``--visible X Y Z``)
 runs that plant instead of the presets (with ``--plants`` as well, both). The exit status is 0
-when every goal was reached, 1 otherwise (the reasons are printed), 2 on bad input.
+when every run reached its goal, 1 otherwise (the failures are printed), 2 on bad input.
 """
 
 from __future__ import annotations
@@ -30,7 +35,10 @@ import math
 import os
 import sys
 import time
-from typing import Any
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from common.messages import PlannerCause
 
 PLANTS = ("dracaena", "olea", "monstera", "ficus")
 CATEGORIES = ("all", "traversable", "obstacle")
@@ -62,15 +70,26 @@ def paper_fields(plant: str) -> dict[str, Any]:
     return row
 
 
-def bench_row(name: str, mission, figures, *, step_voxels: float, out_dir: str = "") -> dict[str, Any]:
-    """One flat row: our figures of one mission (``cli.report.MissionFigures``) and the paper's."""
+def bench_row(name: str, mission, figures, *, step_voxels: float, out_dir: str = "", seed: int = 0,
+              cause: PlannerCause | None = None, rule=None, attempt: int = 1) -> dict[str, Any]:
+    """One flat row per run: our figures of one mission (``cli.report.MissionFigures``), the run's
+    seed, attempt and typed outcome (``cause``: the planner's ``PlannerCause`` value; ``rule``: the
+    ``cli.bench_paper_rules.RuleCheck`` of its goal, None when not checked), and the paper's figures."""
+    from cli.bench_paper_summary import outcome_of
+    from common.messages import PlannerCause
     from sim.missions import planner_step_voxels
 
     row: dict[str, Any] = {
-        "plant": name, "goal_kind": "point" if mission.goal_kind == "state" else "visibility",
+        "plant": name, "seed": int(seed), "attempt": int(attempt), "first_attempt": attempt == 1,
+        "goal_kind": "point" if mission.goal_kind == "state" else "visibility",
+        "feature": mission.extra.get("feature"),
         "goal": [round(float(v), 4) for v in mission.goal], "d_tof_mm": round(mission.d_tof_m * 1000, 1),
         "delta_l_voxels": round(planner_step_voxels(mission, step_voxels), 3), "delta_a_voxels": step_voxels,
-        "reached": bool(figures.reached), "reason": figures.reason, "steps": int(figures.steps),
+        "reached": bool(figures.reached),
+        "outcome": outcome_of(bool(figures.reached), rule is None or rule.reachable).value,
+        "cause": None if cause is None else PlannerCause(cause).value, "reason": figures.reason,
+        "rule_verdict": None if rule is None else rule.verdict.value, "rule_detail": None if rule is None else rule.detail,
+        "steps": int(figures.steps),
         "time_to_goal_s": _r(figures.time_to_goal_s, 1), "moving": _r(figures.moving_fraction, 3),
         "ate_rmse_mm": _r(figures.ate_rmse_mm),
     }
@@ -113,13 +132,14 @@ def _chamfer_cell(row: dict, prefix: str, cat: str) -> str:
     return f"{m:.2f} ± {s:.2f} ({med:.2f})"
 
 
-def format_table(rows: list[dict]) -> str:
-    """Per plant: ours, the paper's, and ours / paper where both exist (Markdown table)."""
+def format_table(rows: list[dict], label=lambda r: r["plant"]) -> str:
+    """Per run: ours, the paper's, and ours / paper where both exist (Markdown table); ``label``
+    names a run's first cell (the plant, or the plant and seed over several seeds)."""
     head = ["plant", "", "goal", "reached", "steps", "time to goal s", "moving",
             "Chamfer all mm: mean ± std (median)", "traversable", "obstacle", "SLAM ATE mm"]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for r in rows:
-        ours = [r["plant"], "ours", r["goal_kind"], _fmt(r["reached"], "bool"), _fmt(r["steps"], "int"),
+        ours = [label(r), "ours", r["goal_kind"], _fmt(r["reached"], "bool"), _fmt(r["steps"], "int"),
                 _fmt(r["time_to_goal_s"], "s"), _fmt(r["moving"], "pct")] + \
                [_chamfer_cell(r, "", c) for c in CATEGORIES] + [_fmt(r["ate_rmse_mm"])]
         lines.append("| " + " | ".join(ours) + " |")
@@ -141,10 +161,33 @@ def _say(text: str) -> None:
     print(f"[bench paper {time.strftime('%H:%M:%S')}] {text}", file=sys.stderr, flush=True)
 
 
-def run(args: argparse.Namespace) -> tuple[list[dict], list[str]]:
-    """Run the missions; returns the rows and the failures ("plant: reason")."""
-    from cli.mission import MissionConfig, build_mission, imported_name, plant_options, run_mission
-    from cli.report import figures as mission_figures, write_report
+def seeds_of(args: argparse.Namespace) -> list[int]:
+    """The seeds to run: ``--seeds`` as given, else 0..``--runs``-1. One clear error on bad input."""
+    from common.errors import StembotError
+
+    if args.seeds is not None:
+        bad = [k for k in args.seeds if k < 0]
+        if bad:
+            raise StembotError(f"--seeds must be >= 0, got {', '.join(map(str, bad))}")
+        if len(set(args.seeds)) != len(args.seeds):
+            raise StembotError(f"--seeds lists a seed twice: {' '.join(map(str, args.seeds))}")
+        return list(args.seeds)
+    if args.runs < 1:
+        raise StembotError(f"--runs must be >= 1, got {args.runs}")
+    return list(range(args.runs))
+
+
+def _check_retries(args: argparse.Namespace) -> None:
+    from common.errors import StembotError
+
+    if args.retries < 0:
+        raise StembotError(f"--retries must be >= 0, got {args.retries}")
+
+
+def _jobs(args: argparse.Namespace) -> list[tuple[str, dict]]:
+    """(plant name, its MissionConfig plant options) per plant to run; checks the plant names."""
+    from cli.mission import plant_options
+    from common.errors import StembotError
     from sim.plants import list_plants
 
     own = plant_options(args)
@@ -153,68 +196,112 @@ def run(args: argparse.Namespace) -> tuple[list[dict], list[str]]:
     known = set(list_plants())
     bad = [p for p in plants if p not in known]
     if bad:
-        from common.errors import StembotError
-
         raise StembotError(f"unknown plant(s) {', '.join(bad)}; presets: {', '.join(sorted(known))}")
-    jobs: list[tuple[str, dict]] = [(p, {}) for p in plants]
+    jobs: list[tuple[str, dict]] = [(p, {"d_tof_m": own["d_tof_m"]}) for p in plants]
     if imported or own["goal"] is not None or own["visible"] is not None:
         if not imported and len(plants) != 1:
-            from common.errors import StembotError
-
             raise StembotError("--goal/--visible on a preset need exactly one --plants entry")
         if imported:
             jobs.append(("", own))
         else:
             jobs = [(plants[0], own)]
+    return jobs
+
+
+def _run_one(name: str, cfg, attempt: int, keep_all: bool) -> dict[str, Any]:
+    """One mission, its goal's rule check on the complete map (in a thread while the mission's
+    stack starts: the check takes seconds, the mission minutes), and its row; its report is
+    written when ``keep_all`` or when it was not a success."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    from cli.bench_paper_rules import RuleCheckConfig, check_goal
+    from cli.mission import build_mission, run_mission
+    from cli.report import figures as mission_figures, write_report
+
+    plant, mission, _ = build_mission(cfg)
+    with ThreadPoolExecutor(1) as pool:
+        checking = pool.submit(check_goal, plant, mission, RuleCheckConfig(step_voxels=cfg.step_voxels))
+        with contextlib.redirect_stdout(sys.stderr):  # progress on stderr: stdout is the table / JSON
+            result = run_mission(cfg)
+        rule = checking.result()
+    if not rule.reachable:
+        _say(f"{name} seed {cfg.seed}: goal unreachable by the paper's rules ({rule.verdict}: {rule.detail}): "
+             "not counted as a success")
+    with contextlib.redirect_stdout(sys.stderr):
+        figs = mission_figures(result, result.plant)
+        report = write_report(result) if keep_all or not (figs.reached and rule.reachable) else ""
+    return bench_row(name, result.mission, figs, step_voxels=cfg.step_voxels, out_dir=cfg.out_dir if report else "",
+                     seed=cfg.seed, cause=result.cause, rule=rule, attempt=attempt)
+
+
+def run(args: argparse.Namespace) -> tuple[list[dict], list[str]]:
+    """Run every plant over every seed (a failed run again up to ``--retries`` times); returns
+    the rows (one per attempt) and the failures ("plant seed k: outcome (cause)")."""
+    import dataclasses
+
+    from cli.bench_paper_summary import RunOutcome
+    from cli.mission import MissionConfig, build_mission, imported_name
+
+    seeds = seeds_of(args)
+    _check_retries(args)
+    jobs = _jobs(args)
     out_root = args.out or os.path.join("out", "bench-paper")
     cfgs = []
     for plant, opts in jobs:
-        cfg = MissionConfig(plant=plant or "imported", seed=args.seed, climb_m=args.climb, timeout_s=args.timeout,
-                            quiet=False, **(opts or {"d_tof_m": own["d_tof_m"]}))
-        name = imported_name(cfg) if cfg.stem_mesh else plant
-        cfg.out_dir = os.path.join(out_root, name)
-        build_mission(cfg)  # every plant and goal checked before the first mission starts
-        cfgs.append((name, cfg))
+        for seed in seeds:
+            cfg = MissionConfig(plant=plant or "imported", seed=seed, climb_m=args.climb, timeout_s=args.timeout,
+                                quiet=False, **opts)
+            name = imported_name(cfg) if cfg.stem_mesh else plant
+            cfg.out_dir = os.path.join(out_root, name, f"seed{seed}")
+            build_mission(cfg)  # every plant and goal checked before the first mission starts
+            cfgs.append((name, cfg))
     rows, failures = [], []
     for k, (name, cfg) in enumerate(cfgs, 1):
-        _say(f"mission {k}/{len(cfgs)}: {name}")
-        t0 = time.monotonic()
-        with contextlib.redirect_stdout(sys.stderr):  # progress on stderr: stdout is the table / JSON
-            result = run_mission(cfg)
-            figs = mission_figures(result, result.plant)
-            report = write_report(result) if args.out else ""
-        row = bench_row(name, result.mission, figs, step_voxels=cfg.step_voxels,
-                        out_dir=cfg.out_dir if report else "")
-        rows.append(row)
-        state = "reached" if row["reached"] else f"NOT reached ({row['reason']})"
-        _say(f"{name}: {state} after {row['steps']} actions, {row['time_to_goal_s']} s; "
-             f"Chamfer all {row['chamfer_all_mean_mm']} mm; ATE {row['ate_rmse_mm']} mm "
-             f"({time.monotonic() - t0:.0f} s)")
-        if not row["reached"]:
-            failures.append(f"{name}: {row['reason']}")
+        for attempt in range(1, args.retries + 2):
+            run_cfg = cfg if attempt == 1 else dataclasses.replace(cfg, out_dir=f"{cfg.out_dir}-attempt{attempt}")
+            _say(f"run {k}/{len(cfgs)}: {name} seed {cfg.seed}" + (f", attempt {attempt}" if attempt > 1 else ""))
+            t0 = time.monotonic()
+            row = _run_one(name, run_cfg, attempt, keep_all=bool(args.out))
+            rows.append(row)
+            _say(f"run {k}/{len(cfgs)}: {name} seed {cfg.seed}: {row['outcome']}"
+                 + (f" ({row['cause'] or row['reason']})" if row["outcome"] != RunOutcome.REACHED else "")
+                 + f" after {row['steps']} actions, {row['time_to_goal_s']} s; Chamfer all {row['chamfer_all_mean_mm']} mm; "
+                 f"ATE {row['ate_rmse_mm']} mm ({time.monotonic() - t0:.0f} s)")
+            if row["outcome"] != RunOutcome.FAILED:
+                break  # reached, or unreachable by rule: another attempt cannot change it
+        if row["outcome"] != RunOutcome.REACHED:
+            failures.append(f"{name} seed {cfg.seed}: {row['outcome']} ({row['cause'] or row['reason']})")
     return rows, failures
 
 
 def cmd_paper(args: argparse.Namespace) -> int:
+    from cli.bench_paper_summary import format_runs, format_summary, summarize
+
     rows, failures = run(args)
-    table = format_table(rows)
+    summaries = summarize(rows)
+    several = len({r["seed"] for r in rows}) > 1 or any(not r["first_attempt"] for r in rows)
+    detail = format_table(rows, label=(lambda r: f"{r['plant']} seed {r['seed']}" + (
+        f" attempt {r['attempt']}" if r["attempt"] > 1 else "")) if several else (lambda r: r["plant"]))
+    text = format_summary(summaries) + "\n\n" + format_runs(rows)
+    doc = {"runs": rows, "plants": [s.as_dict() for s in summaries]}
     if args.out:
         os.makedirs(args.out, exist_ok=True)
         with open(os.path.join(args.out, "paper.json"), "w") as f:
-            json.dump(rows, f, indent=1)
+            json.dump(doc, f, indent=1)
         with open(os.path.join(args.out, "paper.md"), "w") as f:
-            f.write(table + "\n")
-    print(json.dumps(rows, indent=1) if args.json else table, flush=True)
+            f.write(text + "\n\nPer run, every figure, with the paper's:\n\n" + detail + "\n")
+    print(json.dumps(doc, indent=1) if args.json else text, flush=True)
     if failures:
-        print("stembot bench paper: goal not reached on " + "; ".join(failures), file=sys.stderr)
+        print("stembot bench paper: not a success on " + "; ".join(failures), file=sys.stderr)
         return 1
     return 0
 
 
 EXAMPLES = """examples:
-  stembot bench paper                              # the four plants (about 1-3 min each on a laptop)
-  stembot bench paper --plants dracaena olea --json
-  stembot bench paper --out out/paper              # keep each mission's report and the table
+  stembot bench paper                              # the four plants, seed 0 (about 1-3 min each on a laptop)
+  stembot bench paper --runs 10 --out out/paper    # success rates over seeds 0-9, every run's report kept
+  stembot bench paper --plants bench_7mm bench_16mm bench_20mm bench_33mm bench_junction90 bench_curve50 --runs 10
+  stembot bench paper --plants dracaena olea --seeds 3 7 --json
   stembot bench paper --stem-mesh scan/stem.ply --leaf-mesh scan/leaves.ply --goal 0.01 0 0.25
 """
 
@@ -229,9 +316,16 @@ def add_arguments(sub: argparse._SubParsersAction) -> None:
     p = bsub.add_parser("paper", help="the paper's four plant experiments, our figures beside the paper's",
                         description=EXAMPLES + "\n" + __doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--plants", nargs="+", metavar="PLANT", help=f"presets to run (default: {' '.join(PLANTS)})")
-    p.add_argument("--json", action="store_true", help="print the rows as a JSON list of flat objects")
-    p.add_argument("--out", metavar="DIR", help="keep each mission's report in DIR/<plant>/ and the table in DIR")
-    p.add_argument("--seed", type=int, default=0, help="plant and sensor noise seed (default 0)")
+    p.add_argument("--json", action="store_true",
+                   help='print {"runs": [a flat object per run], "plants": [a summary per plant]} as JSON')
+    p.add_argument("--out", metavar="DIR", help="keep every run's report in DIR/<plant>/seed<k>/ and the tables in DIR "
+                   "(without it, failed runs' reports go to out/bench-paper/<plant>/seed<k>/)")
+    runs = p.add_mutually_exclusive_group()
+    runs.add_argument("--runs", type=int, default=1, metavar="N",
+                      help="run each mission over seeds 0..N-1 (plant and sensor noise; default 1)")
+    runs.add_argument("--seeds", type=int, nargs="+", metavar="K", help="run each mission over these seeds")
+    p.add_argument("--retries", type=int, default=0, metavar="K",
+                   help="re-run a failed run up to K times (rates count first attempts only; default 0)")
     p.add_argument("--timeout", type=float, default=480.0, help="give up on a goal after this many seconds (default 480)")
     p.add_argument("--climb", type=float, default=None, help=argparse.SUPPRESS)  # tests: shorter point-goal climbs
     add_plant_arguments(p)

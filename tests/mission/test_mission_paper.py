@@ -136,10 +136,11 @@ def test_bench_paper_on_dracaena_prints_json_rows_with_the_papers_columns(tmp_pa
                                  capture_output=True, text=True, timeout=280),
         lambda o: o.returncode == 0, lambda o: o.stderr[-1500:])
     assert out.returncode == 0, failed
-    rows = json.loads(out.stdout)
-    assert len(rows) == 1
-    row = rows[0]
+    doc = json.loads(out.stdout)
+    assert len(doc["runs"]) == 1 and doc["plants"][0]["runs"] == 1
+    row = doc["runs"][0]
     assert row["plant"] == "dracaena" and row["goal_kind"] == "point" and row["reached"] is True
+    assert row["seed"] == 0 and row["outcome"] == "reached" and row["cause"] == "goal_reached" and row["first_attempt"]
     assert row["steps"] > 5 and row["time_to_goal_s"] > 0 and 0 < row["moving"] <= 1
     assert row["d_tof_mm"] == 21.0
     for k in CHAMFER_FIELDS:
@@ -148,10 +149,11 @@ def test_bench_paper_on_dracaena_prints_json_rows_with_the_papers_columns(tmp_pa
     assert row["voxels_traversable"] > 0 and row["voxels_obstacle"] > 0
     assert 0 <= row["ate_rmse_mm"] < 50
     assert row["paper_reached"] is True and row["paper_goal_spec"] == "point" and row["paper_d_tof_mm"] == 21.0
-    assert "[bench paper" in out.stderr and "mission 1/1: dracaena" in out.stderr  # progress, on stderr
+    assert "[bench paper" in out.stderr and "run 1/1: dracaena seed 0: reached" in out.stderr  # progress, on stderr
     assert "[mission" in out.stderr
-    assert (tmp_path / "dracaena" / "report.md").is_file() and (tmp_path / "dracaena" / "chamfer.png").is_file()
-    assert json.loads((tmp_path / "paper.json").read_text())[0]["plant"] == "dracaena"
+    run_dir = tmp_path / "dracaena" / "seed0"
+    assert (run_dir / "report.md").is_file() and (run_dir / "chamfer.png").is_file()
+    assert json.loads((tmp_path / "paper.json").read_text())["runs"][0]["plant"] == "dracaena"
     assert "| dracaena | ours | point | yes |" in (tmp_path / "paper.md").read_text()
 
 

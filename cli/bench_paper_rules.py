@@ -1,0 +1,90 @@
+"""Can a mission's goal be reached at all by the paper's own rules? Asked of the planner on the
+plant's ground-truth map, before any mission runs.
+
+The live planner answers on a map that is still growing; its "no goal state" may mean "not yet
+mapped" or "never". The bench separates the two by asking the same planner (same goal rules,
+same step sizes) on the complete map of the plant (``services.planner.groundtruth.plant_map``):
+if no state is a goal there (a point farther than d_goal from every traversable voxel, a target
+that no stem point sees within the camera's frustum unoccluded), or none is connected to the
+robot's start, the goal is unreachable by rule, and a run on it is not counted as a success
+whatever the live planner said.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from enum import StrEnum
+
+import numpy as np
+
+
+class Verdict(StrEnum):
+    """The rule check's outcome (``RuleCheck.verdict``)."""
+
+    REACHABLE = "reachable"
+    NO_GOAL_STATE = "no_goal_state"     # no state of the complete map is a goal state
+    START_OFF_MAP = "start_off_map"     # the robot's start is not on the complete map
+    NO_PATH = "no_path"                 # goal states exist; none is connected to the start
+
+
+@dataclass(frozen=True)
+class RuleCheck:
+    """What the planner found on the complete map: ``verdict`` to act on, ``detail`` for people."""
+
+    verdict: Verdict
+    goal_states: int = 0
+    actions: int = 0                    # length of the plan on the complete map (REACHABLE)
+    detail: str = ""
+
+    @property
+    def reachable(self) -> bool:
+        return self.verdict is Verdict.REACHABLE
+
+
+@dataclass(frozen=True)
+class RuleCheckConfig:
+    """The complete map's resolution (the mapper's) and the mission's planner step."""
+
+    resolution_m: float = 0.003
+    step_voxels: float = 2.5
+
+
+def check_goal(plant, mission, config: RuleCheckConfig | None = None) -> RuleCheck:
+    """Plan ``mission`` (``sim.missions.Mission``) on ``plant``'s complete ground-truth map. The goal
+    set is asked for first, so the planner's move-to-find-goal-states fallback never answers: on a
+    complete map there is nothing left to map."""
+    from services.planner.config import PlannerConfig
+    from services.planner.errors import PlannerInputError
+    from services.planner.groundtruth import plant_map
+    from services.planner.planner import Planner, StateGoal, VisibilityGoal
+    from sim.missions import planner_step_voxels
+    from sim.robot import RobotState, SimRobot
+
+    cfg = config or RuleCheckConfig()
+    pc = PlannerConfig()
+    pc = dataclasses.replace(
+        pc, search=dataclasses.replace(pc.search, delta_l_voxels=planner_step_voxels(mission, cfg.step_voxels),
+                                       delta_a_voxels=cfg.step_voxels))
+    planner = Planner(pc)
+    planner.set_map(*plant_map(plant, cfg.resolution_m).clouds(), cfg.resolution_m)
+    body = SimRobot(plant, start=RobotState(mission.start_segment, mission.start_s, mission.start_angle)).body_pose()
+    try:
+        start = planner.locate(body[:3, 3], body[:3, 0], body[:3, 2])
+    except PlannerInputError as exc:
+        return RuleCheck(Verdict.START_OFF_MAP, detail=str(exc))
+    point = tuple(float(v) for v in np.asarray(mission.goal, float))
+    goal = StateGoal(point) if mission.goal_kind == "state" else VisibilityGoal(point)
+    goals, mask, _ = planner.goal_set(goal)
+    if not mask.any():
+        if mission.goal_kind == "state":
+            why = f"the point is farther than d_goal ({pc.search.d_goal * 1000:.0f} mm) from every traversable voxel"
+        else:
+            why = f"no stem point of the complete map sees the target ({len(goals)} candidate states)"
+        return RuleCheck(Verdict.NO_GOAL_STATE, 0, detail=why)
+    result = planner.plan(start, goal)
+    n_goal = int(mask.sum())
+    if result.ok:
+        return RuleCheck(Verdict.REACHABLE, n_goal, len(result.primitives),
+                         f"{len(result.primitives)} actions on the complete map, {n_goal} goal state(s)")
+    return RuleCheck(Verdict.NO_PATH, n_goal, detail=result.reason)
