@@ -14,7 +14,14 @@ Peers, tuned for close range (see docs/slam.md for the choice):
 - small_gicp odometry: the library's own odometry recipe (README example "odometry"): VGICP of each
   downsampled frame against an incremental Gaussian voxel map, constant-velocity initial guess.
 
+The crop scenes come from the simulator's split (``sim.splits``, ``docs/held-out.md``): parameters
+are tuned on ``--split tuning`` only, figures reported on ``--split held_out`` (the harsh D405
+profile, in-range walls and curtains, seeds no tuning scene has); every row says its split, and
+``ate_vs_sg`` is the row's ATE over small_gicp's on the same frames (<= 1: at or below it).
+
 examples:
+  python -m bench.slam --split held_out                  # every held-out crop scene, one row each
+  python -m bench.slam --split tuning --crops tomato --frames 60
   python -m bench.slam                                   # four plants + two bench stems
   python -m bench.slam --sequences sim:dracaena --frames 120 --json
   python -m bench.slam --sequences tum:../shared/datasets/livingroom1_clean_micro
@@ -39,6 +46,7 @@ from typing import Callable, Iterable
 
 import numpy as np
 
+from common.errors import StembotError
 from services.slam.config import SlamConfig, preset_config
 from services.slam.evaluation import EvaluationError, evaluate
 from services.slam.fast_backend import FastBackend
@@ -146,10 +154,11 @@ def load_frames(spec: str, n: int | None, cache: Path | None) -> tuple[list, lis
     if cache is not None and (cache / f"{key}.pkl").is_file():
         with open(cache / f"{key}.pkl", "rb") as fh:
             return pickle.load(fh)
-    kw = {"frames": n} if spec.startswith("sim:") and n else {}
+    simulated = spec.startswith(("sim:", "scene:"))
+    kw = {"frames": n} if simulated and n else {}
     src: FrameSource = open_source(spec, **kw)
     frames = list(src.frames())
-    if n and not spec.startswith("sim:"):
+    if n and not simulated:
         frames = frames[:n]
     out = (frames, src.ground_truth or [], src.preset)
     if cache is not None:
@@ -196,15 +205,35 @@ def bench(sequences: Iterable[str], n: int | None, threads: int, cache: Path | N
                          "rpe_mm": round(float(np.mean([r["rpe_mm"] for r in seeded])), 4),
                          "rpe_deg": round(float(np.mean([r["rpe_deg"] for r in seeded])), 4)})
         seq_rows = [r for r in rows if r["sequence"] == spec]
-        ref = next((r.get("ate_mm") for r in seq_rows if r["method"] == "fast"), None)
-        for r in seq_rows:  # the issue's targets are "no worse than the fast backend"
-            r["ate_vs_fast"] = round(r["ate_mm"] / ref, 2) if ref and r.get("ate_mm") is not None else None
+        split = split_of(spec)
+        for ref_name, col in (("fast", "ate_vs_fast"), ("small_gicp", "ate_vs_sg")):
+            ref = next((r.get("ate_mm") for r in seq_rows if r["method"] == ref_name), None)
+            for r in seq_rows:
+                r[col] = round(r["ate_mm"] / ref, 2) if ref and r.get("ate_mm") is not None else None
+        for r in seq_rows:
+            r["split"] = split
     return rows
 
 
+def split_of(spec: str) -> str:
+    """The split a sequence belongs to: a ``scene:`` spec's own, else "-" (not a split scene)."""
+    if not spec.startswith("scene:"):
+        return "-"
+    from sim import splits
+
+    return splits.find(spec.partition(":")[2]).split
+
+
+def split_sequences(split: str, crops: list[str] | None) -> list[str]:
+    """``scene:NAME`` specs of every scene of ``split`` (optionally only ``crops``)."""
+    from sim import splits
+
+    return [f"scene:{s.name}" for s in splits.scenes(split, crops)]
+
+
 def print_table(rows: list[dict]) -> None:
-    cols = ["sequence", "method", "frames", "fps", "cpu_fps", "ate_mm", "ate_vs_fast", "rpe_mm", "rpe_deg",
-            "tracked", "loops"]
+    cols = ["sequence", "split", "method", "frames", "matched", "cpu_fps", "ate_mm", "ate_vs_sg", "ate_vs_fast",
+            "rpe_mm", "rpe_deg", "tracked", "loops"]
     widths = [max(len(c), *(len(str(r.get(c, ""))) for r in rows)) for c in cols]
     print("  ".join(c.ljust(w) for c, w in zip(cols, widths)))
     for r in rows:
@@ -214,17 +243,29 @@ def print_table(rows: list[dict]) -> None:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--sequences", nargs="+", help="source specs (default: plants, bench stems, living room)")
-    ap.add_argument("--frames", type=int, default=240, help="frames per simulated sequence (default 240)")
+    ap.add_argument("--frames", type=int, default=240,
+                    help="frames per simulated sequence (default 240; the split scenes are 120 frames in the docs)")
     ap.add_argument("--threads", type=int, default=1,
                     help="worker threads for every method (default 1: see docs/slam.md)")
     ap.add_argument("--methods", nargs="+", default=["fast", "kiss-icp", "small_gicp"],
                     help="fast, pin, kiss-icp, small_gicp (pin is slow on a CPU: use few --frames)")
+    ap.add_argument("--split", choices=("tuning", "held_out", "paper"),
+                    help="run every scene of this split of sim.splits (one row per scene and method)")
+    ap.add_argument("--crops", nargs="+", help="with --split: only these plants")
     ap.add_argument("--cache", type=Path, help="folder to keep rendered frames between runs")
     ap.add_argument("--pin-seeds", type=int, nargs="+", metavar="SEED",
                     help="run pin once per seed (rows pin:sK) and add their mean (pin:meanN)")
     ap.add_argument("--json", action="store_true", help="print the rows as one JSON list")
     args = ap.parse_args(argv)
-    seqs = args.sequences or DEFAULT_SEQUENCES + ([f"tum:{LIVINGROOM}"] if LIVINGROOM.is_dir() else [])
+    if args.crops and not args.split:
+        ap.error("--crops needs --split")
+    if args.split:
+        try:
+            seqs = split_sequences(args.split, args.crops) + (args.sequences or [])
+        except StembotError as exc:  # sim's SimError: an unknown crop for that split
+            ap.error(str(exc))
+    else:
+        seqs = args.sequences or DEFAULT_SEQUENCES + ([f"tum:{LIVINGROOM}"] if LIVINGROOM.is_dir() else [])
     rows = bench(seqs, args.frames, args.threads, args.cache, args.methods, args.pin_seeds)
     if args.json:
         print(json.dumps(rows))

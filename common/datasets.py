@@ -16,7 +16,7 @@ The folder format (the TUM RGB-D layout, extended):
 - depth PNGs: 16-bit, single channel, ``depth_scale`` units per metre (5000 when not given, as in
   TUM), 0 = no measurement.
 - ``intrinsics.json``: ``fx fy cx cy width height depth_scale`` of the depth image (the colour
-  image is registered to it). Flags (``intrinsics=``, ``depth_scale=``) override the file, which is
+  image is registered to it), optionally ``depth_range_m`` ``[min, max]``, the sensor's valid depth. Flags (``intrinsics=``, ``depth_scale=``) override the file, which is
   how a folder without one is read; with neither, opening fails unless the caller accepts the
   PrimeSense default (fx = fy = 525, cx = 319.5, cy = 239.5 at 640x480, scaled to the image).
 - ``groundtruth.txt`` (optional): TUM trajectory ``t tx ty tz qx qy qz qw``, camera in world.
@@ -273,6 +273,14 @@ def _intrinsics_file(root: Path) -> Optional[dict]:
                 raise ValueError("depth_scale must be > 0")
         if not (out["fx"] > 0 and out["fy"] > 0):
             raise ValueError("fx and fy must be > 0")
+        if "depth_range_m" in d:  # the sensor's valid depth [min, max], metres (SLAM picks its preset by it)
+            r = d["depth_range_m"]
+            if not (isinstance(r, (list, tuple)) and len(r) == 2):
+                raise ValueError("depth_range_m must be [min, max] in metres")
+            lo, hi = float(r[0]), float(r[1])
+            if not (np.isfinite(lo) and np.isfinite(hi) and 0 <= lo < hi):
+                raise ValueError(f"depth_range_m {lo:g}-{hi:g} needs 0 <= min < max")
+            out["depth_range_m"] = (lo, hi)
         return out
     except (OSError, ValueError, TypeError) as exc:
         raise DatasetError(f"{f}: bad intrinsics ({exc})") from None
@@ -303,6 +311,7 @@ class DatasetFolder:
     ground_truth: Optional[list[tuple[int, np.ndarray]]]  # (stamp_ns, T_world_camera)
     has_labels: bool = False
     depth_scale_from: str = "default"  # "flags", "intrinsics.json" or "default"
+    depth_range_m: Optional[tuple[float, float]] = None  # intrinsics.json's depth_range_m, if given
 
     def __len__(self) -> int:
         return len(self.entries)
@@ -446,7 +455,8 @@ def open_folder(root: str | Path, intrinsics: Optional[Sequence[float]] = None,
         if len(poses) != len(entries):
             raise DatasetError(f"{root / 'trajectory.log'} has {len(poses)} poses for {len(entries)} frames")
         gt = [(e.stamp_ns, T) for e, T in zip(entries, poses)]
-    return DatasetFolder(root, layout, k, source, scale, entries, gt, has_labels, scale_from)
+    return DatasetFolder(root, layout, k, source, scale, entries, gt, has_labels, scale_from,
+                         (meta or {}).get("depth_range_m"))
 
 
 # -- MCAP recordings ------------------------------------------------------------------------------

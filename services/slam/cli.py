@@ -36,7 +36,8 @@ def add_arguments(subparsers: argparse._SubParsersAction) -> None:
     run.add_argument("--out", required=True, help="estimated trajectory, TUM format")
     run.add_argument("--gt-out", help="also write the source's ground truth here (TUM format)")
     run.add_argument("--preset", choices=("d405", "room"),
-                     help="parameter preset (default: the source's: room for tum:, d405 otherwise)")
+                     help="parameter preset (default: from the data: intrinsics.json's depth_range_m, "
+                          "else the depths of the first frames; the choice and why are printed)")
     run.add_argument("--backend", help="backend name (default from the config: fast)")
     run.add_argument("--config", metavar="FILE", help="settings file (.toml, .json)")
     run.add_argument("--set", action="append", metavar="KEY=VALUE",
@@ -90,7 +91,9 @@ def cmd_run(args: argparse.Namespace) -> int:
         overrides = parse_sets(args.set)
         if args.backend:
             overrides["backend"] = args.backend
-        cfg = resolve_config(args.preset or source.preset, file=args.config, overrides=overrides)
+        choice = source.choose_preset(args.preset)
+        print(choice.message(), flush=True)
+        cfg = resolve_config(choice.name, file=args.config, overrides=overrides)
         backend = make_backend(cfg)
         if args.mesh_out and getattr(backend, "map", None) is None:
             from services.slam.backend import SlamError

@@ -65,6 +65,13 @@ class RegistrationConfig:
     edges with mixed pixels). About the D405 depth noise plus half a voxel."""
     point_sigma_m: float = 0.001
     """Nominal per-point residual standard deviation; weighs the data against the motion prior."""
+    noise_ref_depth_m: float = 0.15
+    """Depth at which ``point_sigma_m`` and ``kernel_m`` hold; a point farther away has
+    ``(z / noise_ref_depth_m)^2`` times both (depth noise grows with z^2), so its residual counts
+    with 1/z^4 weight (``registration.noise_scale``). 0: every point alike. A wall 0.4 m behind
+    the plant fills half the view with points 4-7x noisier than the stem's, partly correlated:
+    weighted alike, they tilted the pose. 0.15 m (the D405's ~0.6 mm at 424x240) beat 0.2 m on
+    the tuning scenes (docs/slam.md)."""
     prior_sigma_translation_m: float = 0.01
     """Constant-velocity prior: standard deviation of the per-frame translation prediction error.
     Weak against thousands of points, but it holds the directions the geometry leaves free."""
@@ -101,6 +108,28 @@ class TrackingConfig:
     """A registration that moves the pose farther than this from the constant-velocity prediction
     is a jump, not motion (the robot moves ~1 mm per frame)."""
     max_correction_rad: float = 0.35
+    max_speed_m_s: float = 0.15
+    """The camera's top speed (climbing 15 mm/s; a full-rate turn, 1.25 rad/s, swings the lens
+    ~5 cm from the stem axis at ~60 mm/s; the simulator's turning climbs reach ~0.11 m/s). A
+    constant-velocity prediction cannot be off by more than the change of velocity times the
+    time since the last tracked frame, so a registration
+    that moves the pose more than ``correction_floor_m + 2 max_speed_m_s dt`` from it (at most
+    ``max_correction_m``) slid into a wrong basin: at 30 frames/s that is 15 mm, where a frame
+    seeing only a wall and a string once jumped 28 mm, became a keyframe and took the map along."""
+    correction_floor_m: float = 0.005
+    """The part of the correction bound that does not scale with time: registration noise and
+    the error of the velocity estimate."""
+    velocity_window_s: float = 0.2
+    """The constant-velocity prediction's velocity is the motion between registered frames this
+    far apart (at 30 frames/s six): a single frame's registration noise is a fair share of the
+    robot's ~0.5-2 mm per frame, and a coasted stretch runs on that velocity."""
+    coast_max_s: float = 0.5
+    """Without commanded motion (offline data, no ``robot/state``), a frame that cannot be
+    registered or whose registration is not trusted is carried by the constant-velocity
+    prediction for up to this long since the last registered frame (reported ``ok``, reason
+    "coasting ..."; never a keyframe), then ``lost``. A leaf nearer than 7 cm blanks the view for
+    a few tenths of a second while the robot moves on at its commanded speed: 0.5 s at 15 mm/s
+    is 7.5 mm of travel, which a velocity error of a tenth of the speed turns into < 1 mm."""
 
 
 @dataclass(frozen=True)
@@ -114,6 +143,12 @@ class KeyframeConfig:
     """... or after this much rotation (10 deg, ~1/8 of the D405's 87 deg field of view)."""
     local_map_keyframes: int = 8
     """The model is the union of the newest keyframes (a sliding window)."""
+    min_overlap: float = 0.6
+    """... or when fewer of the frame's points than this share find the model (its inlier
+    ratio): the view is turning to geometry the map does not hold (a wall or a post coming
+    into view as the robot turns), and waiting for the motion threshold let the ratio fall
+    below ``tracking.min_inlier_ratio`` (0.35) first, a loss no relocalisation could end,
+    because the map never held the new view."""
 
 
 @dataclass(frozen=True)
@@ -228,8 +263,10 @@ def room_config() -> SlamConfig:
                                     voxel_m=0.04, map_voxel_m=0.025, max_source_points=3000),
         registration=RegistrationConfig(max_correspondence_m=0.12, kernel_m=0.03,
                                         point_sigma_m=0.01, prior_sigma_translation_m=0.1,
-                                        prior_sigma_rotation_rad=0.1, converge_translation_m=5e-4),
-        tracking=TrackingConfig(residual_max_m=0.04, max_correction_m=0.3, max_correction_rad=0.5),
+                                        prior_sigma_rotation_rad=0.1, converge_translation_m=5e-4,
+                                        noise_ref_depth_m=0.0),
+        tracking=TrackingConfig(residual_max_m=0.04, max_correction_m=0.3, max_correction_rad=0.5,
+                                max_speed_m_s=1.5, correction_floor_m=0.05),
         keyframes=KeyframeConfig(translation_m=0.15, rotation_rad=0.2),
         loop=LoopConfig(radius_m=0.4, max_residual_m=0.03, max_correction_m=0.4,
                         odometry_sigma_translation_m=0.02, loop_sigma_translation_m=0.01),
@@ -278,6 +315,8 @@ def validate(cfg: SlamConfig) -> None:
         raise ConfigError("loop.publish_min_correction_m and loop.publish_min_correction_rad must be >= 0")
     if cfg.keyframes.local_map_keyframes < 1:
         raise ConfigError("keyframes.local_map_keyframes must be >= 1")
+    if not 0 <= cfg.keyframes.min_overlap <= 1:
+        raise ConfigError(f"keyframes.min_overlap must be within [0, 1], got {cfg.keyframes.min_overlap}")
     if not cfg.relocalisation.max_correspondence_m:
         raise ConfigError("relocalisation.max_correspondence_m needs at least one gate")
     o = cfg.odometry

@@ -15,6 +15,7 @@ Per frame (``FastBackend.process``):
 
 from __future__ import annotations
 
+from collections import deque
 from dataclasses import replace
 
 import numpy as np
@@ -34,7 +35,7 @@ from services.slam.loop_closure import LoopCloser
 from services.slam.odometry import CommandMotion, SlideAxis
 from services.slam.preprocess import DepthProjector, voxel_downsample
 from services.slam.registration import RegistrationResult, register
-from services.slam.tracking import TrackingMonitor
+from services.slam.tracking import LossCause, TrackingMonitor
 
 
 class FastBackend:
@@ -82,6 +83,8 @@ class FastBackend:
         self._update: TrajectoryUpdate | None = None
         self._resume_left = 0  # frames left to relocalise against a resumed map
         self._blind_m = 0.0  # camera travel by dead reckoning alone since the last registered frame
+        self._registered_stamp: int | None = None  # capture time of the last registered frame
+        self._history: deque[tuple[int, np.ndarray]] = deque()  # registered (stamp, T) for the velocity
 
     def reanchor(self, T_world_camera: np.ndarray) -> None:
         """Before the first frame: the world pose of the first tracked frame (``SlamConfig.anchor``)."""
@@ -169,12 +172,26 @@ class FastBackend:
             return est
 
         dt = (stamp - (self._last_tracked_stamp or stamp)) * 1e-9
+        since_registered = 0.0 if self._registered_stamp is None else (stamp - self._registered_stamp) * 1e-9
         T_pred = self._T @ odo if odo is not None else self._T @ se3_exp(self._velocity * dt)
         result = register(source, self.store.local_model(), T_pred,
                           self._odometry_prior(odo) if odo is not None else c.registration)
         verdict = self.monitor.check(result, T_pred, residual_floor=0.5 * c.registration.kernel_m,
-                                     allow_degenerate=odo is not None, min_inliers=self._min_inliers(odo, result))
-        if not verdict.ok and odo is not None and verdict.reason.startswith("too few inliers"):
+                                     allow_degenerate=odo is not None,
+                                     min_inliers=self._min_inliers(odo, result), dt_s=since_registered)
+        if (not verdict.ok and odo is None and since_registered <= c.tracking.coast_max_s
+                and verdict.cause in (LossCause.FEW_INLIERS, LossCause.JUMP)):
+            # No commands to dead-reckon with: the constant-velocity prediction carries the
+            # frame (a view blanked by a leaf nearer than 7 cm, a registration that jumped).
+            self._T = orthonormalise(T_pred)
+            self._last_tracked_stamp = stamp
+            assert self._ref is not None
+            ref = self.store[self._ref]
+            self._frames.append((seq, stamp, ref.id, inv(ref.T_world) @ self._T))
+            return self._estimate(seq, stamp, self._T, TrackingState.OK, result,
+                                  reason=f"coasting ({verdict.reason}; {since_registered * 1e3:.0f} ms since "
+                                         "the last registered frame)")
+        if not verdict.ok and odo is not None and verdict.cause is LossCause.FEW_INLIERS:
             travel = float(np.linalg.norm(odo[:3, 3]))
             if self._blind_m + travel <= c.odometry.blind_max_m:
                 # Blind (nothing in range to register): the commanded motion alone, for a while.
@@ -204,6 +221,20 @@ class FastBackend:
         if commanded is not None and result.min_eigenvalue >= c.tracking.degeneracy_min_eigenvalue:
             self.slide_axis.observe(commanded, inv(self._T) @ result.T)  # the geometry fixed every direction
         return self._accept(seq, stamp, points, source, result, TrackingState.OK)
+
+    def _registered_velocity(self, stamp: int, T: np.ndarray) -> np.ndarray:
+        """Twist per second from the oldest registered frame within ``velocity_window_s`` (or the
+        newest one before) to ``T``: registered poses only (a coasted pose would feed the
+        prediction back into itself), over a few frames (one frame's registration error is a
+        fair share of the robot's 0.5-2 mm per frame; a coasted stretch runs on this velocity)."""
+        window = self.config.tracking.velocity_window_s * 1e9
+        while len(self._history) > 1 and stamp - self._history[1][0] >= window:
+            self._history.popleft()
+        if not self._history:
+            return np.zeros(6)
+        t0, T0 = self._history[0]
+        dt = (stamp - t0) * 1e-9
+        return se3_log(inv(T0) @ T) / dt if dt > 0 else np.zeros(6)
 
     def _unmapped(self, source: np.ndarray, T: np.ndarray) -> int:
         """Source points with no local-map point within the registration's gate at pose ``T``:
@@ -242,7 +273,8 @@ class FastBackend:
                                 reason=f"too few points to start a map ({len(source)})")
         kf = self.store.add(seq, stamp, self._T, points, source)
         self._ref = kf.id
-        self._last_tracked_stamp = stamp
+        self._last_tracked_stamp = self._registered_stamp = stamp
+        self._history.append((stamp, self._T.copy()))
         self._frames.append((seq, stamp, kf.id, np.eye(4)))
         return PoseEstimate(seq, stamp, self._T.copy(), TrackingState.OK, 0, 0.0, keyframe=True)
 
@@ -250,19 +282,27 @@ class FastBackend:
                 result: RegistrationResult, state: TrackingState) -> PoseEstimate:
         c = self.config
         T = orthonormalise(result.T)
-        if self._last_tracked_stamp is not None and state is TrackingState.OK:
-            dt = (stamp - self._last_tracked_stamp) * 1e-9
-            if dt > 0:
-                self._velocity = se3_log(inv(self._T) @ T) / dt
+        # The first registration after a coasted stretch started from a stale prediction and may
+        # sit in a shallow basin: it is kept as a pose, but a keyframe (which every later frame
+        # inherits) waits until the next frame registers from it too.
+        after_coast = (self._last_tracked_stamp is not None
+                       and self._registered_stamp != self._last_tracked_stamp)
+        if state is TrackingState.OK:
+            self._velocity = self._registered_velocity(stamp, T)
+        else:
+            self._history.clear()
+        self._history.append((stamp, T))
         self.monitor.accept(result)
         self._blind_m = 0.0
+        self._registered_stamp = stamp
         self._T = T
         self._last_tracked_stamp = stamp
         assert self._ref is not None
         ref = self.store[self._ref]
         dtrans, drot = pose_distance(ref.T_world, T)
-        is_kf = state is TrackingState.RELOCALISED or (
-            dtrans > c.keyframes.translation_m or drot > c.keyframes.rotation_rad)
+        is_kf = state is TrackingState.RELOCALISED or (not after_coast and (
+            dtrans > c.keyframes.translation_m or drot > c.keyframes.rotation_rad
+            or result.inlier_ratio < c.keyframes.min_overlap))
         loop_closed = False
         if is_kf:
             kf = self.store.add(seq, stamp, T, points, source)

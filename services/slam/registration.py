@@ -81,6 +81,18 @@ def source_covariances(points: np.ndarray, neighbours: int = 10, num_threads: in
     return np.asarray(cloud.covs())[:, :3, :3].copy()
 
 
+def noise_scale(source: np.ndarray, config: RegistrationConfig) -> np.ndarray:
+    """Per source point, its depth noise relative to ``point_sigma_m``: ``max(1, (z / z_ref)^2)``
+    with ``z_ref = noise_ref_depth_m`` (all ones when 0). Stereo (and structured-light) depth
+    error grows with z^2, so a wall at 40 cm is 4x noisier than a stem at 20 cm; weighting every
+    residual alike lets the many far, noisy points decide the pose, and their spatially
+    correlated noise (a wavy plane) tilts it."""
+    z_ref = config.noise_ref_depth_m
+    if z_ref <= 0 or len(source) == 0:
+        return np.ones(len(source))
+    return np.maximum(1.0, (source[:, 2] / z_ref) ** 2)
+
+
 def register(source: np.ndarray, model: Model, T_init: np.ndarray, config: RegistrationConfig,
              T_prior: np.ndarray | None = None, max_correspondence_m: float | None = None,
              source_covs: np.ndarray | None = None, max_iterations: int | None = None,
@@ -106,6 +118,7 @@ def register(source: np.ndarray, model: Model, T_init: np.ndarray, config: Regis
                          + [1.0 / config.prior_sigma_rotation_rad**2] * 3)
     inv_var = 1.0 / config.point_sigma_m**2
     k = config.kernel_m
+    scale = noise_scale(source, config)
     converged = False
     it = 0
     for it in range(1, iters + 1):
@@ -123,7 +136,8 @@ def register(source: np.ndarray, model: Model, T_init: np.ndarray, config: Regis
             nw = model.normals[idx[sel]]
             nc = nw @ R  # normals in the camera frame (R^T n, row-wise)
             r = np.einsum("ij,ij->i", diff, nw)
-            w = geman_mcclure_weights(r, k)
+            s_i = scale[sel]
+            w = geman_mcclure_weights(r / s_i, k) / (s_i * s_i)
             J = np.hstack([nc, np.cross(ps, nc)])
             Jw = J * w[:, None]
             H = (Jw.T @ J) * inv_var
@@ -179,7 +193,8 @@ def evaluate(source: np.ndarray, model: Model, T: np.ndarray, config: Registrati
         return RegistrationResult(T, len(sel), len(sel) / max(n, 1), float("inf"), 0.0,
                                   iterations, False)
     nw = model.normals[idx[sel]]
-    r = np.einsum("ij,ij->i", pw[sel] - model.points[idx[sel]], nw)
+    # residuals in units of the noise at the reference depth (``noise_scale``)
+    r = np.einsum("ij,ij->i", pw[sel] - model.points[idx[sel]], nw) / noise_scale(source[sel], config)
     w = geman_mcclure_weights(r, config.kernel_m)
     residual = float(np.sqrt(np.sum(w * r * r) / max(np.sum(w), 1e-12)))
     # Inliers: correspondences whose residual is within the kernel's influence.

@@ -59,13 +59,26 @@ def test_first_frame_defines_the_world_and_bad_frames_change_nothing():
 def test_empty_view_is_lost_then_relocalises():
     backend = make_backend(SlamConfig())
     backend.process(_frame(0, 0))
-    blank = _frame(1, 33_000_000, depth=np.zeros((96, 128), np.uint16))  # lens covered
+    # lens covered longer than the constant-velocity prediction may carry a frame
+    blank = _frame(1, 600_000_000, depth=np.zeros((96, 128), np.uint16))
     est = backend.process(blank)
     assert est.state is TrackingState.LOST and "inliers" in est.reason
-    est = backend.process(_frame(2, 66_000_000))
+    est = backend.process(_frame(2, 633_000_000))
     assert est.state is TrackingState.RELOCALISED
     assert np.allclose(est.T_world_camera, np.eye(4), atol=2e-3)
-    assert backend.process(_frame(3, 99_000_000)).state is TrackingState.OK
+    assert backend.process(_frame(3, 666_000_000)).state is TrackingState.OK
+
+
+def test_a_briefly_covered_lens_is_coasted_and_tracking_goes_on():
+    backend = make_backend(SlamConfig())
+    backend.process(_frame(0, 0))
+    blank = _frame(1, 33_000_000, depth=np.zeros((96, 128), np.uint16))
+    est = backend.process(blank)
+    assert est.state is TrackingState.OK and est.reason.startswith("coasting") and not est.keyframe
+    est = backend.process(_frame(2, 66_000_000))
+    assert est.state is TrackingState.OK and not est.reason
+    assert np.allclose(est.T_world_camera, np.eye(4), atol=2e-3)
+    assert len(backend.trajectory()) == 3
 
 
 def test_no_map_until_there_is_geometry():

@@ -34,7 +34,8 @@ def test_publishes_a_pose_per_frame_and_drops_bad_frames():
         for i in range(3):
             node.handle(_frame(i, 1_000_000 + i * 33_000_000))
         node.handle(_frame(9, 10))  # older than the previous frame: dropped, not fatal
-        node.handle(_frame(3, 1_000_000 + 3 * 33_000_000, depth=np.zeros((96, 128), np.uint16)))
+        # blank for longer than the constant-velocity prediction may carry (tracking.coast_max_s)
+        node.handle(_frame(3, 1_000_000 + 2 * 33_000_000 + 600_000_000, depth=np.zeros((96, 128), np.uint16)))
     poses = _sent(bus, keys, "slam/pose", Pose)
     assert [p.seq for p in poses] == [0, 1, 2, 3]
     assert [p.state for p in poses] == ["ok", "ok", "ok", "lost"]

@@ -60,18 +60,24 @@ def test_loop_closure_on_the_way_down(dracaena):
 
 def test_covered_lens_is_lost_then_relocalised(dracaena):
     frames, gt = dracaena
-    covered = set(range(18, 23))
+    covered = set(range(18, 28))  # 0.67 s at 15 frames/s: longer than tracking.coast_max_s
     feed = [DepthFrame(f.seq, f.stamp_ns, f.intrinsics, f.depth_scale,
                        np.zeros_like(f.depth) if i in covered else f.depth)
-            for i, f in enumerate(frames[:35])]
-    result = run_backend(FastBackend(SlamConfig()), feed)
+            for i, f in enumerate(frames[:40])]
+    cfg = SlamConfig()
+    result = run_backend(FastBackend(cfg), feed)
     states = [e.state for e in result.estimates]
-    assert all(states[i] is TrackingState.LOST for i in covered)
-    assert states[23] is TrackingState.RELOCALISED
-    assert all(s is TrackingState.OK for s in states[24:])
+    t17 = frames[17].stamp_ns
+    coasted = {i for i in covered if (frames[i].stamp_ns - t17) * 1e-9 <= cfg.tracking.coast_max_s}
+    assert coasted and len(coasted) < len(covered)
+    assert all(states[i] is TrackingState.OK and result.estimates[i].reason.startswith("coasting")
+               for i in coasted)
+    assert all(states[i] is TrackingState.LOST for i in covered - coasted)
+    assert states[28] is TrackingState.RELOCALISED
+    assert all(s is TrackingState.OK for s in states[29:])
     assert all(s is TrackingState.OK for s in states[:18])
-    e = evaluate(result.trajectory, gt[:35])
-    assert e.matched == 35 - len(covered) and e.ate_rmse_m < 0.002
+    e = evaluate(result.trajectory, gt[:40])
+    assert e.matched == 40 - len(covered - coasted) and e.ate_rmse_m < 0.002
 
 
 def test_bare_stem_is_degenerate_and_lost():
