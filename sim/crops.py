@@ -326,13 +326,14 @@ def cucumber(seed: int = 0, stem_colour=None, stem_diameter_mm=None, leaf_scale:
         p, t, _, _, _ = seg.frame_at(float(s))
         out = p[:2] - cxy
         out_az = float(np.arctan2(out[1], out[0]))
+        az = out_az + (1 if k % 2 else -1) * rng.uniform(1.1, 1.7)  # sideways: the string side is inside, the free face out
         if rng.random() < leaf_scale:
-            az = out_az + (1 if k % 2 else -1) * rng.uniform(0.4, 1.2)
             _broad_leaf(b, seg, float(s), az, float(rng.uniform(0.08, 0.15)),
                         float(rng.uniform(0.12, 0.18)), float(rng.uniform(0.14, 0.20)), "palmate", "leaf_cucumber")
-        # the tendril leaves the node beside the leaf; on a string it reaches for it and coils round
-        e, pc, _, r = seg.radial(float(s) + 0.005, float(rng.uniform(0, 6.28)))
-        base = pc + r * e
+        # the tendril leaves the node in the leaf's axil, beside the petiole (not anywhere round the
+        # vine); on a string it reaches for it and coils round
+        ta = az + float(rng.uniform(-0.4, 0.4))
+        base, _, e = _surface(seg, float(s) + 0.005, np.array([np.cos(ta), np.sin(ta), 0.0]))
         if support == "string" and k % 2 == 0:
             to = np.append(cxy - base[:2], 0.0)
             _tendril(b, base, normalize(to + 0.01 * Z + 0.3 * e), float(max(np.linalg.norm(to), 0.004)),

@@ -275,6 +275,31 @@ def traversal_mission(plant: Plant, feature: str, *, d_tof_m: float = 0.020, sta
     return build(plant, d_tof_m, start_s)
 
 
+SUPPORT_CLEARANCE_M = 0.015
+"""A goal on a supported crop keeps this much stem surface between it and the stake, string or
+post (``meta["support_xy"]``): the robot's wheels need the room, and a goal in the gap is none."""
+
+
+def _clear_of_support(plant: Plant, start_s: float, s_goal: float, yaw_rad: float) -> tuple[float, float, str]:
+    """(start angle, goal angle, description) for a point goal on a plant with a support beside its
+    stem: the robot starts facing away from the support, and the goal is a quarter turn round
+    unless that side lies against the support, then on the robot's own face. Without a support:
+    angle 0 and ``yaw_rad`` (the paper's quarter turn)."""
+    xy = plant.meta.get("support_xy")
+    if xy is None:
+        return 0.0, yaw_rad, "a quarter turn round"
+    seg = plant.skeleton[0]
+    start = _angle_of(seg, start_s, seg.frame_at(start_s)[0] - np.array([xy[0], xy[1], 0.0]))
+    away = _angle_of(seg, s_goal, seg.frame_at(s_goal)[0] - np.array([xy[0], xy[1], 0.0]))
+    r_support = float(plant.meta.get("support_radius", 0.0))
+    for angle, side in ((away + yaw_rad, "a quarter turn round"), (away - yaw_rad, "a quarter turn round"),
+                        (away, "on the face away from its support")):
+        q = _surface_point(plant, 0, s_goal, angle)
+        if np.hypot(q[0] - xy[0], q[1] - xy[1]) - r_support >= SUPPORT_CLEARANCE_M:
+            return start, angle, side
+    return start, away, "on the face away from its support"
+
+
 def mission_for(plant: Plant, *, climb_m: float | None = None, yaw_rad: float = np.pi / 2) -> Mission:
     """The paper's mission for a preset, the traversal bench's for a bench preset (unless
     ``climb_m`` asks for a plain climb), or a plain climb on any other plant."""
@@ -291,9 +316,10 @@ def mission_for(plant: Plant, *, climb_m: float | None = None, yaw_rad: float = 
         # the paper's point goals are high on the main stem and off to one side of the start
         climb = climb_m if climb_m is not None else min(0.30, top - start_s)
         s_goal = start_s + max(climb, 0.02)
-        goal = _surface_point(plant, 0, s_goal, yaw_rad)
-        return Mission(name, "state", goal, 0, start_s, 0.0, d_tof, s_goal - start_s, paper,
-                       "point on the main stem, a quarter turn round from the start")
+        start_angle, goal_angle, side = _clear_of_support(plant, start_s, s_goal, yaw_rad)
+        goal = _surface_point(plant, 0, s_goal, goal_angle)
+        return Mission(name, "state", goal, 0, start_s, start_angle, d_tof, s_goal - start_s, paper,
+                       f"point on the main stem, {side} from the start")
     # visibility: a point beside the stem, out of the camera's range from the start
     target, seg, s = _visibility_target(plant, start_s, yaw_rad)
     d = float(np.linalg.norm(target - _start_camera(plant, 0, start_s, 0.0)))

@@ -90,3 +90,24 @@ def test_a_feature_the_plant_lacks_is_refused():
 def test_a_short_climb_still_overrides_the_traversal_mission():
     m = mission_for(make_plant("bench_junction90"), climb_m=0.15)
     assert m.climb_m == pytest.approx(0.15) and "feature" not in m.extra
+
+
+@pytest.mark.parametrize("name,overrides", [("tomato", {}), ("cucumber", {}), ("cucumber", {"support": "post"})])
+def test_a_supported_crop_starts_facing_away_from_its_support_and_its_goal_is_clear_of_it(name, overrides):
+    from sim.missions import SUPPORT_CLEARANCE_M
+
+    for seed in (0, 1):
+        plant = make_plant(name, seed, **overrides)
+        mission = mission_for(plant)
+        xy, r_support = np.array(plant.meta["support_xy"]), plant.meta["support_radius"]
+        start = SimRobot(plant, start=RobotState(0, mission.start_s, mission.start_angle), config=STEADY).surface_point()
+        axis = plant.skeleton[0].frame_at(mission.start_s)[0]
+        # the start contact lies on the far side of the stem from the support
+        assert np.linalg.norm(start[:2] - xy) > np.linalg.norm(axis[:2] - xy)
+        goal_gap = np.linalg.norm(mission.goal[:2] - xy) - r_support
+        if "quarter turn" in mission.notes:
+            assert goal_gap >= SUPPORT_CLEARANCE_M
+        else:  # against the post, the goal is on the face turned away from it
+            goal_axis = plant.skeleton[0].frame_at(plant.skeleton[0].closest(mission.goal)[0])[0]
+            assert np.linalg.norm(mission.goal[:2] - xy) > np.linalg.norm(goal_axis[:2] - xy)
+        assert abs(mission.climb_m - 0.30) < 1e-9
