@@ -1,15 +1,24 @@
 """Segmenter benchmark: per-class IoU and frames/s of every backend available, per preset.
 
-Every backend runs on the same simulated frames (rendered once per preset): inspection views
-around the stems (several plants per preset, several views of each) and the climbing robot's
-own camera. IoU pools the pixels of all frames of a row; frames/s times ``segment`` alone.
-Ground truth: 1 traversable stem (``trunk``), 2 obstacle (``leaves``), 3 other (background
-classes). Targets (issue 6): traversable IoU >= 0.85 on dracaena and olea, >= 0.7 on monstera
-and ficus, for the default backend.
+Two kinds of row, each marked with the split it comes from (``sim.splits``, docs/held-out.md):
+
+- **crops** (tomato, pepper, cucumber), one row per crop: the climbs of that crop's scenes of
+  ``--split`` (default ``held_out``: seeds, backgrounds and the ``d405_harsh`` noise profile that
+  no parameter was tuned on), every ``--every``-th frame of ``--scene-frames``;
+- **paper presets** (dracaena, olea, monstera, ficus): inspection views around the stems
+  (several plants, several views each) and the climbing robot's own camera. These frames were
+  looked at while the default backend was tuned, so their rows say ``tuning``.
+
+IoU pools the pixels of all frames of a row, over all pixels and over the pixels with valid
+depth (``valid``: the pixels the mapper fuses); frames/s times ``segment`` alone. Ground truth:
+1 traversable stem (``trunk``), 2 obstacle (``leaves``), 3 other (background classes).
+Targets (issue 20): traversable IoU >= 0.8 and obstacle IoU >= 0.85 on every held-out crop
+scene; (issue 6) traversable IoU >= 0.85 on dracaena and olea, >= 0.7 on monstera and ficus.
 
     python -m bench.segmenter                      # table
     python -m bench.segmenter --json               # JSON list of flat rows
     python -m bench.segmenter --quick              # fewer frames (CI smoke)
+    python -m bench.segmenter --plants tomato --split tuning      # one crop, its tuning scenes
     python -m bench.segmenter --samclip-weights /weights       # also the paper's SAM + CLIP
     python -m bench.segmenter --samclip-random     # SAM + CLIP code path, random weights: rate only
 
@@ -26,6 +35,7 @@ import math
 import sys
 
 PLANTS = ("dracaena", "olea", "monstera", "ficus")
+CROPS = ("tomato", "pepper", "cucumber")   # sim.splits.CROPS (not imported: the parser stays light)
 
 
 def _backends(args) -> dict:
@@ -65,21 +75,36 @@ def _random_samclip():
                             open_clip.get_tokenizer("ViT-B-32"), device=device)
 
 
+def _frame_sets(args, plant: str) -> list[tuple[str, str, list]]:
+    """(views, split, frames) of one plant: a crop's scenes of ``args.split``, or a paper
+    preset's inspection and climbing views (looked at while tuning: split "tuning")."""
+    from services.semantics.segmenter.evaluate import climb_frames, render_frames, scene_frames
+
+    if plant in CROPS:
+        from sim import splits
+
+        specs = splits.scenes(args.split, [plant])[:args.scenes]
+        frames = [f for spec in specs for f in scene_frames(spec, args.scene_frames, args.every)]
+        return [(f"climb x{len(specs)}", args.split, frames)]
+    sets = []
+    if args.inspect_views:
+        sets.append(("inspect", "tuning", list(render_frames(plant, args.seeds, args.inspect_views))))
+    if args.climb_frames:
+        sets.append(("climb", "tuning", list(climb_frames(plant, args.seeds[:1], args.climb_frames))))
+    return sets
+
+
 def run(args) -> list[dict]:
-    from services.semantics.segmenter.evaluate import climb_frames, render_frames, score
+    from services.semantics.segmenter.evaluate import score
 
     backends = _backends(args)
     rows = []
     for plant in args.plants:
-        sets = {}
-        if args.inspect_views:
-            sets["inspect"] = list(render_frames(plant, args.seeds, args.inspect_views))
-        if args.climb_frames:
-            sets["climb"] = list(climb_frames(plant, args.seeds[:1], args.climb_frames))
-        for views, frames in sets.items():
+        for views, split, frames in _frame_sets(args, plant):
             for name, seg in backends.items():
-                row = {"backend": name, "plant": plant, "views": views, "frames": len(frames),
+                row = {"backend": name, "plant": plant, "views": views, "split": split, "frames": len(frames),
                        "iou_traversable": math.nan, "iou_obstacle": math.nan, "iou_other": math.nan,
+                       "iou_valid_traversable": math.nan, "iou_valid_obstacle": math.nan,
                        "fps": math.nan, "s_per_frame": math.nan, "status": "ok"}
                 if isinstance(seg, str):
                     row["status"] = seg
@@ -91,27 +116,37 @@ def run(args) -> list[dict]:
                         row["status"] = "random weights: rate only"
                     else:
                         row.update({f"iou_{k}": round(v, 4) for k, v in s.iou.items()})
+                        row.update({f"iou_valid_{k}": round(s.iou_valid[k], 4) for k in ("traversable", "obstacle")})
                 rows.append(row)
-                print(f"# {name} {plant} {views}: done", file=sys.stderr, flush=True)
+                print(f"# {name} {plant} {views} ({split}): done", file=sys.stderr, flush=True)
     return rows
 
 
 def _table(rows: list[dict]) -> str:
-    head = f"{'backend':16s} {'plant':9s} {'views':8s} {'frames':>6s} {'trav IoU':>9s} {'obst IoU':>9s} " \
-           f"{'other IoU':>9s} {'frames/s':>9s}  status"
+    head = f"{'backend':16s} {'plant':9s} {'views':9s} {'split':9s} {'frames':>6s} {'trav IoU':>9s} {'obst IoU':>9s} " \
+           f"{'other IoU':>9s} {'trav valid':>10s} {'obst valid':>10s} {'frames/s':>9s}  status"
     lines = [head, "-" * len(head)]
     for r in rows:
-        def f(x):
-            return f"{x:9.3g}" if isinstance(x, float) and not math.isnan(x) else f"{'-':>9s}"
-        lines.append(f"{r['backend']:16s} {r['plant']:9s} {r['views']:8s} {r['frames']:6d} {f(r['iou_traversable'])} "
-                     f"{f(r['iou_obstacle'])} {f(r['iou_other'])} {f(r['fps'])}  {r['status'][:90]}")
+        def f(x, n=9):
+            return f"{x:{n}.3g}" if isinstance(x, float) and not math.isnan(x) else f"{'-':>{n}s}"
+        lines.append(f"{r['backend']:16s} {r['plant']:9s} {r['views']:9s} {r['split']:9s} {r['frames']:6d} "
+                     f"{f(r['iou_traversable'])} {f(r['iou_obstacle'])} {f(r['iou_other'])} "
+                     f"{f(r['iou_valid_traversable'], 10)} {f(r['iou_valid_obstacle'], 10)} {f(r['fps'])}  "
+                     f"{r['status'][:90]}")
+    lines.append("valid: IoU over the pixels with valid depth (those the map fuses); "
+                 "split: held_out rows were never tuned on")
     return "\n".join(lines)
 
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m bench.segmenter", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--plants", nargs="+", default=list(PLANTS), choices=PLANTS)
+    p.add_argument("--plants", nargs="+", default=list(CROPS + PLANTS), choices=CROPS + PLANTS)
+    p.add_argument("--split", default="held_out", choices=("held_out", "tuning"),
+                   help="which scenes of sim.splits the crop rows use (default held_out)")
+    p.add_argument("--scenes", type=int, default=99, help="at most this many scenes per crop")
+    p.add_argument("--scene-frames", type=int, default=60, help="frames of each crop scene's climb (default 60)")
+    p.add_argument("--every", type=int, default=15, help="score every n-th of them (default 15: 4 per scene)")
     p.add_argument("--backends", nargs="+", default=["geometric", "colour", "samclip"])
     p.add_argument("--seeds", default="20,21,22", help="plant seeds (comma-separated; default 20,21,22)")
     p.add_argument("--inspect-views", type=int, default=4, help="inspection views per seed (default 4)")
@@ -125,6 +160,7 @@ def main(argv: list[str] | None = None) -> int:
     args.seeds = [int(s) for s in args.seeds.split(",") if s.strip()]
     if args.quick:
         args.seeds, args.inspect_views, args.climb_frames = args.seeds[:1], 2, min(args.climb_frames, 2)
+        args.scenes, args.scene_frames, args.every = 1, 16, 8
     rows = run(args)
     if args.json:   # NaN (not measured) becomes null: strict JSON has no NaN
         print(json.dumps([{k: None if isinstance(v, float) and math.isnan(v) else v for k, v in r.items()}

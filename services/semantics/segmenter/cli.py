@@ -32,7 +32,8 @@ examples:
 Writes OUT/labels/<frame>.png (8-bit: 0 none, 1 traversable, 2 obstacle, 3 other), OUT/confidence/
 <frame>.png (16-bit, confidence x 65535) and OUT/segment.json; frames are named like the folder's
 depth images (a recording's: capture time in seconds). With --gt (a labels/ folder named like the
-frames, or a data-set folder holding one) it prints the per-class IoU. Folder format: docs/datasets.md.
+frames, or a data-set folder holding one) it prints the per-class IoU over all pixels and over the
+pixels with valid depth (those the mapper fuses). Folder format: docs/datasets.md.
 """
 
 
@@ -150,13 +151,15 @@ def cmd_eval(args: argparse.Namespace) -> int:
         print(f"error: {exc}")
         return 2
     row = {"backend": seg.name, "plant": args.plant, "frames": s.frames, "fps": round(s.fps, 2),
-           **{f"iou_{k}": round(v, 4) for k, v in s.iou.items()}}
+           **{f"iou_{k}": round(v, 4) for k, v in s.iou.items()},
+           **{f"iou_valid_depth_{k}": round(v, 4) for k, v in s.iou_valid.items()}}
     if args.json:
         print(json.dumps(row))
     else:
         print(f"{seg.name} on {args.plant}: {s.frames} frames, {s.fps:.2f} frames/s")
+        print(f"  {'IoU':16s} {'all pixels':>10s} {'valid depth':>12s}")
         for k, v in s.iou.items():
-            print(f"  IoU {k:12s} {v:.3f}")
+            print(f"  IoU {k:12s} {v:10.3f} {s.iou_valid.get(k, float('nan')):12.3f}")
     return 0
 
 
@@ -216,6 +219,8 @@ def cmd_segment(args: argparse.Namespace) -> int:
         return 0
     print(f"{seg.name} on {args.source}: {run.frames} frames, {run.fps:.2f} frames/s; wrote {out}/labels, "
           f"{out}/confidence")
-    for k, v in run.iou.items():
-        print(f"  IoU {k:12s} {v:.3f}")
+    if run.iou:
+        print(f"  {'IoU':16s} {'all pixels':>10s} {'valid depth':>12s}   (valid depth: the pixels the map fuses)")
+        for k, v in run.iou.items():
+            print(f"  IoU {k:12s} {v:10.3f} {run.iou_valid.get(k, float('nan')):12.3f}")
     return 0

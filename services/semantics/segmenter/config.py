@@ -10,6 +10,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 from common.errors import ConfigError
+from services.semantics.segmenter.own_stem import OwnStemConfig
 
 
 @dataclass
@@ -86,6 +87,17 @@ class GeometricConfig:
     colour_only_confidence: float = 0.7
     #: pixels whose winning class probability stays below this are left unlabelled (255)
     min_confidence: float = 0.55
+    #: the robot's own stem, found from the camera mount and followed up the image (``own_stem.py``)
+    own_stem: OwnStemConfig = field(default_factory=OwnStemConfig)
+    #: log-odds added to a part that mostly lies on the own stem: continuity with the stem the
+    #: robot stands on outweighs every colour term (a green stem is as climbable as bark)
+    own_stem_logodds: float = 8.0
+    #: where the own stem is in view, stem-like parts beside it and parallel to it, not connected
+    #: to it, are supports (stake, post, string: ``own_stem.supports_beside``), not stems
+    own_stem_supports: bool = True
+    #: plant-coloured pixels without depth are stem only where they continue a stem found with
+    #: depth (off: colour alone decides them, as before issue 20)
+    colour_stem_needs_depth: bool = True
 
     def validate(self) -> None:
         if not 0 <= self.min_depth_m < self.max_depth_m:

@@ -10,7 +10,12 @@ Two kinds of viewpoint:
   stem upright in the image, with a random tilt along the stem. Leaves come between camera and
   stem wherever the plant puts them;
 - climbing views (``climb_frames``): the simulated robot's own camera as it climbs
-  (``sim.sequence.climb_sequence``), looking up its stem from a few centimetres.
+  (``sim.sequence.climb_sequence``), looking up its stem from a few centimetres;
+- scenes of a split (``scene_frames``): the climb of one ``sim.splits.SceneSpec`` (crop,
+  background, depth-noise profile), so tuning and held-out scenes are never mixed.
+
+Each score pools pixels over its frames twice: all pixels, and only those with valid depth
+(the pixels the mapper fuses, so the figure that reaches the map).
 """
 
 from __future__ import annotations
@@ -22,7 +27,7 @@ from typing import Iterable, Iterator
 import numpy as np
 
 from services.semantics.segmenter.base import Segmenter
-from services.semantics.segmenter.metrics import IoUAccumulator
+from services.semantics.segmenter.metrics import IoUAccumulator, valid_depth
 from services.semantics.segmenter.vocabulary import to_gt_ids
 
 
@@ -108,13 +113,24 @@ def climb_frames(plant_name: str, seeds: Iterable[int], frames_per_seed: int, ev
                 yield Frame(f.rgb, f.depth_m, f.labels, f.intrinsics)
 
 
+def scene_frames(spec, n_frames: int = 60, every: int = 15, width: int = 424, height: int = 240) -> Iterator[Frame]:
+    """Every ``every``-th frame of the climb of ``spec`` (a ``sim.splits.SceneSpec``)."""
+    from sim import splits
+
+    for i, f in enumerate(splits.sequence(spec, n_frames=n_frames, width=width, height=height)):
+        if i % every == 0:
+            yield Frame(f.rgb, f.depth_m, f.labels, f.intrinsics)
+
+
 @dataclass
 class Score:
-    """Per-class IoU over a set of frames and the segmenter's rate on them."""
+    """Per-class IoU over a set of frames, all pixels and valid-depth pixels, and the rate."""
 
     iou: dict[str, float] = field(default_factory=dict)
     frames: int = 0
     seconds: float = 0.0
+    #: the same IoU over the pixels with valid depth only (those that reach the map)
+    iou_valid: dict[str, float] = field(default_factory=dict)
 
     @property
     def fps(self) -> float:
@@ -122,13 +138,16 @@ class Score:
 
 
 def score(segmenter: Segmenter, frames: Iterable[Frame]) -> Score:
-    """IoU (pixels pooled over all frames) and frames/s of ``segment`` alone (rendering excluded)."""
-    acc = IoUAccumulator()
+    """IoU (pixels pooled over all frames; all pixels and valid-depth pixels) and frames/s of
+    ``segment`` alone (rendering excluded)."""
+    acc, acc_valid = IoUAccumulator(), IoUAccumulator()
     n, t = 0, 0.0
     for f in frames:
         t0 = time.perf_counter()
         res = segmenter.segment(f.rgb, f.depth_m, f.intrinsics)
         t += time.perf_counter() - t0
-        acc.add(to_gt_ids(res.classes, res.index), f.labels)
+        pred = to_gt_ids(res.classes, res.index)
+        acc.add(pred, f.labels)
+        acc_valid.add(pred, f.labels, valid_depth(f.depth_m, pred.shape))
         n += 1
-    return Score(acc.iou(), n, t)
+    return Score(acc.iou(), n, t, acc_valid.iou())

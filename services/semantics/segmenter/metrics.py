@@ -21,11 +21,16 @@ class IoUAccumulator:
     inter: dict[int, int] = field(default_factory=lambda: {k: 0 for k in GT_NAMES})
     union: dict[int, int] = field(default_factory=lambda: {k: 0 for k in GT_NAMES})
 
-    def add(self, pred: np.ndarray, truth: np.ndarray) -> None:
+    def add(self, pred: np.ndarray, truth: np.ndarray, where: np.ndarray | None = None) -> None:
+        """Count one image pair; ``where`` (boolean HxW) limits the count to those pixels."""
         if pred.shape != truth.shape:
             raise ValueError(f"prediction {pred.shape} and truth {truth.shape} differ")
+        if where is not None and where.shape != pred.shape:
+            raise ValueError(f"mask {where.shape} and prediction {pred.shape} differ")
         for k in GT_NAMES:
             p, t = pred == k, truth == k
+            if where is not None:
+                p, t = p & where, t & where
             self.inter[k] += int(np.count_nonzero(p & t))
             self.union[k] += int(np.count_nonzero(p | t))
 
@@ -35,8 +40,17 @@ class IoUAccumulator:
                 for k, name in GT_NAMES.items()}
 
 
-def per_class_iou(pred: np.ndarray, truth: np.ndarray) -> dict[str, float]:
-    """IoU per class of one image pair."""
+def per_class_iou(pred: np.ndarray, truth: np.ndarray, where: np.ndarray | None = None) -> dict[str, float]:
+    """IoU per class of one image pair (over the pixels of ``where`` when given)."""
     acc = IoUAccumulator()
-    acc.add(pred, truth)
+    acc.add(pred, truth, where)
     return acc.iou()
+
+
+def valid_depth(depth_m: np.ndarray | None, shape: tuple[int, int]) -> np.ndarray:
+    """Pixels with a usable depth (finite, > 0): the only pixels the mapper fuses, so the IoU
+    over them is what reaches the map. Without a depth image, no pixel."""
+    if depth_m is None:
+        return np.zeros(shape, bool)
+    d = np.asarray(depth_m, dtype=np.float64)
+    return np.isfinite(d) & (d > 0)

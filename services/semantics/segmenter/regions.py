@@ -105,6 +105,19 @@ def local_thickness(mask: np.ndarray, radii_px: np.ndarray) -> np.ndarray:
     return out
 
 
+def wider_than(mask: np.ndarray, half_px: float) -> np.ndarray:
+    """Pixels of ``mask`` covered by a disk of radius ``half_px`` that lies inside the mask (the
+    opening by that disk): the parts of the region more than ``2 half_px`` across."""
+    m = mask.astype(np.uint8)
+    if not m.any():
+        return np.zeros(mask.shape, bool)
+    centres = cv2.distanceTransform(m, cv2.DIST_L2, 5) >= half_px
+    if not centres.any():
+        return np.zeros(mask.shape, bool)
+    d = cv2.distanceTransform((~centres).astype(np.uint8), cv2.DIST_L2, 5)
+    return (d <= half_px) & mask
+
+
 def thickness_segments(mask: np.ndarray, kind: np.ndarray, thickness_px: np.ndarray,
                        bin_ratio: float = 1.3) -> tuple[np.ndarray, int]:
     """Split ``mask`` into parts of one ``kind`` (small ints) and near-constant local thickness.

@@ -1,30 +1,40 @@
-"""The default, weight-free segmenter: colour says plant, depth geometry says stem or not.
+"""The default, weight-free segmenter: the robot's own stem, then depth geometry, then colour.
 
 Steps for one frame:
 
 1. **Colour** (``colour.py``): foliage by ExG - ExR with a saturation gate, bark by a warm,
-   not-green, moderately saturated hue, lamps by near-white pixels.
+   not-green, moderately saturated hue, lamps by near-white pixels. Colour says *plant or not*
+   and *bark or green*; it never vetoes a stem on its own where the geometry can judge.
 2. **Occlusion edges.** Pixels beside a relative depth jump (where a stereo camera's flying
    pixels live) are left out of the geometry and take a neighbour's label at the end.
-3. **Features** (``features.py``): the plant pixels with depth are back-projected and, at a
+3. **The own stem** (``own_stem.py``): the camera mount (``common.robot_geometry``) puts the
+   stem the robot stands on on a known image line entering the bottom edge; from there it is
+   followed up the image as one tube (smooth depth, one radius at every depth, coasting behind
+   occluders). Its pixels are stem whatever their colour, with or without depth.
+4. **Features** (``features.py``): the plant pixels with depth are back-projected and, at a
    small (4 mm) and a middle (8 mm) ball radius, their curvature (centroid sag, 1/R on a stem
    of radius R, ~0 on a blade) and linearity are computed.
-4. **Parts** (``regions.thickness_segments``): the plant is cut into organ-like parts of one
+5. **Parts** (``regions.thickness_segments``): the plant is cut into organ-like parts of one
    colour class and near-constant local thickness (largest inscribed disk), so a stem, a
    petiole and a leaf blade fall into different parts. Each part gets medians of curvature,
    linearity, metric radius (thickness x depth / f) and depth, and its mean colour.
-5. **Decision per part** (``stem_logodds``): cylinder evidence (curved at 8 mm; or, when thinner
-   than the ball, curved at 4 mm or linear at 8 mm), faded out for parts too narrow or too far
-   for the stereo noise (``geometry_reliability``); a size term (the climbable 3.5-16.5 mm
-   radius, judged on silhouette radius and 1/curvature together); a colour term (bark for,
-   green weakly against, saturated browns such as soil and moss poles strongly against, thin
-   green cylinders are petioles). Parts too small for a median fall back to colour alone.
-6. **Output.** Stem parts are ``trunk``; other green parts ``leaves``; other bark-coloured
-   parts (soil, a pole) ``wall``. Stem regions smaller than a short piece of the thinnest stem
-   are dropped. Plant pixels without depth are labelled by colour alone, at a fixed lower
-   confidence; lamps are ``light`` and every other surface ``wall``. Confidence is the
-   class probability blended half-and-half with its region's mean, times the plant
-   probability; pixels below ``min_confidence`` are left unlabelled (255).
+6. **Decision per part** (``stem_logodds``): continuity with the own stem (+8 log-odds for a
+   part lying mostly on the tube, more than any colour term); cylinder evidence (curved at
+   8 mm; or, when thinner than the ball, curved at 4 mm or linear at 8 mm), faded out for parts
+   too narrow or too far for the stereo noise (``geometry_reliability``); a size term (the
+   climbable 3.5-16.5 mm radius, judged on silhouette radius and 1/curvature together); a colour
+   term (bark for, green weakly against, saturated browns such as soil and moss poles strongly
+   against, thin green cylinders are petioles). Parts too small for a median fall back to colour.
+7. **Supports** (``own_stem.supports_beside``): where the own stem is in view, a stem-like part
+   not connected to it that runs parallel to it, beside its axis, in the other colour class
+   (a bamboo stake by a green stem, a post, a string) is a support, not a stem.
+8. **Output.** Stem parts are ``trunk``; other green parts ``leaves``; other bark-coloured
+   parts (soil, a pole, a stake) ``wall``. Stem regions smaller than a short piece of the
+   thinnest stem are dropped. Plant pixels without depth are labelled by colour alone (stem
+   where on the own stem or in the dropped ring along a stem's silhouette), at a fixed lower
+   confidence; lamps are ``light`` and every other surface ``wall``. Confidence is the class
+   probability blended half-and-half with its region's mean, times the plant probability;
+   pixels below ``min_confidence`` are left unlabelled (255).
 """
 
 from __future__ import annotations
@@ -39,6 +49,7 @@ from services.semantics.segmenter import regions
 from services.semantics.segmenter.base import CameraIntrinsics, SegmentationResult, Segmenter, check_inputs
 from services.semantics.segmenter.config import GeometricConfig
 from services.semantics.segmenter.features import back_project, multiscale_features
+from services.semantics.segmenter.own_stem import OwnStem, find_own_stem, supports_beside
 from services.semantics.segmenter.vocabulary import LEAVES, NO_LABEL, TRUNK, VOCABULARY
 
 LIGHT = VOCABULARY.index("light")
@@ -175,7 +186,8 @@ class GeometricSegmenter(Segmenter):
         return labels, feats
 
     def stem_probability(self, z: np.ndarray, intrinsics: CameraIntrinsics, core: np.ndarray,
-                         green: np.ndarray, bark: np.ndarray, saturation: np.ndarray) -> np.ndarray:
+                         green: np.ndarray, bark: np.ndarray, saturation: np.ndarray,
+                         own: Optional[np.ndarray] = None) -> np.ndarray:
         """Probability of stem per pixel of ``core``, decided per organ-like part: each part's
         median curvature, radius and mean colour give one log-odds for all its pixels, so a
         stem's silhouette pixels (whose balls are half empty) share the decision of its middle.
@@ -186,8 +198,28 @@ class GeometricSegmenter(Segmenter):
                                        f["green"], f["bark"], f["saturation"],
                                        self.geometry_reliability(f["depth"], intrinsics.fx))
         colour_logit = self.colour_logodds(green, bark, regions.smooth_masked(saturation, core, 5))
+        if own is not None and own.any():
+            # continuity with the robot's own stem: a part lying mostly on it is that stem
+            on = np.bincount(labels[own & core], minlength=len(f["pixels"])) / np.maximum(f["pixels"], 1.0)
+            part_logit = part_logit + c.own_stem_logodds * (on > 0.5)
+            colour_logit = np.where(own, colour_logit + c.own_stem_logodds, colour_logit)
         logit = np.where(f["pixels"][labels] >= c.min_part_pixels, part_logit[labels], colour_logit)
         return np.where(core, _sigmoid(logit), 0.0).astype(np.float32)
+
+    def own_stem(self, plant: np.ndarray, z: np.ndarray, usable: np.ndarray, intrinsics: CameraIntrinsics,
+                 bark: Optional[np.ndarray] = None) -> OwnStem:
+        """The robot's own stem in this image (``own_stem.find_own_stem``), from the mount."""
+        return find_own_stem(plant, z, usable, intrinsics, self.config.own_stem, bark)
+
+    @staticmethod
+    def connected_to(mask: np.ndarray, seed: np.ndarray) -> np.ndarray:
+        """The pixels of ``mask`` 8-connected to ``seed`` (occlusion-edge pixels are in neither,
+        so surfaces at different depths never connect)."""
+        n, lab = cv2.connectedComponents(mask.astype(np.uint8), connectivity=8)
+        keep = np.zeros(n, bool)
+        keep[np.unique(lab[seed & mask])] = True
+        keep[0] = False
+        return keep[lab]
 
     # -- the interface ------------------------------------------------------------------------
     def segment(self, rgb: Optional[np.ndarray], depth_m: Optional[np.ndarray],
@@ -208,12 +240,19 @@ class GeometricSegmenter(Segmenter):
         valid = (z >= c.min_depth_m) & (z <= c.max_depth_m)
         edges = regions.depth_edges(z, valid, c.depth_edge_ratio)
         core = plant & valid & ~edges
+        own = self.own_stem(plant, z, valid & ~edges, intrinsics, (bark > green) if rgb is not None else None)
 
         p_stem = np.zeros((h, w), np.float32)
         if core.any():
-            p_stem = self.stem_probability(z, intrinsics, core, green, bark, saturation)
+            p_stem = self.stem_probability(z, intrinsics, core, green, bark, saturation, own.mask)
 
-        stem = core & (p_stem > 0.5)
+        stem = core & ((p_stem > 0.5) | own.mask)
+        p_stem = np.where(own.mask & core, np.maximum(p_stem, _sigmoid(np.float32(c.own_stem_logodds))), p_stem)
+        support = np.zeros((h, w), bool)
+        if own.found and c.own_stem_supports:
+            support = supports_beside(stem, own, z, intrinsics, c.own_stem,
+                                      (bark > green) if rgb is not None else None)
+            stem &= ~support
         area = regions.pixel_area_m2(z, intrinsics.fx, intrinsics.fy)
         stem = regions.drop_small_regions(stem, area, c.min_stem_area_m2)
         not_stem = core & ~stem
@@ -230,6 +269,22 @@ class GeometricSegmenter(Segmenter):
         rest = plant & ~valid
         if rgb is not None:
             colour_stem = self.colour_logodds(green, bark, regions.smooth_masked(saturation, plant, 5)) > 0
+            if c.colour_stem_needs_depth and depth_m is not None:
+                # without depth, colour says stem only where it continues a stem seen in depth
+                # (or the own stem), or where the region is thin enough to be a stem beyond the
+                # camera's range: a bark-coloured curtain or wall out there has no depth either,
+                # and colour alone cannot tell it from bark, but it is wider than any stem
+                continues = self.connected_to(colour_stem & rest | stem, stem | own.mask) & rest
+                far_half_px = float(intrinsics.fx) * c.max_stem_radius_m / c.max_depth_m + 1.0
+                colour_stem = continues | (colour_stem & rest & ~regions.wider_than(colour_stem & rest, far_half_px))
+            if support.any():
+                # nor where it continues a support
+                colour_stem &= ~self.connected_to(colour_stem & rest | support, support)
+            colour_stem |= own.mask & rest          # the own stem where its depth is missing (too near)
+            # the stereo camera drops pixels along a stem's silhouette: the undecided ring of
+            # pixels without depth right beside a stem is that stem's edge
+            ring = rest & (cv2.dilate((stem | own.mask).astype(np.uint8), np.ones((3, 3), np.uint8)) > 0)
+            colour_stem |= ring
             index[rest] = np.where(colour_stem[rest], TRUNK, np.where(green[rest] >= bark[rest], LEAVES, WALL))
             conf[rest] = c.colour_only_confidence
         # background: lamps, and every other surface (with depth, or judged by its colour)

@@ -1,0 +1,358 @@
+"""The robot's own stem: where the camera mount says it must be, followed up the image.
+
+The robot climbs a stem and its D405 is fixed to the body (``common.robot_geometry``): the
+contact line (body x = 0, y = 0, along the stem) projects to a known line that enters the image
+at its bottom edge, with a known depth at every row. So the stem the robot stands on needs no
+colour to be found: it is the plant surface on that line, and it is followed upwards row by row
+as one tube (a run of plant pixels whose depth changes smoothly and whose width matches one
+radius at that depth). Colour only says "plant" here, so a green stem counts as much as bark.
+
+Why row by row, and not a rigid cylinder: the body pitches on its ToF hold and stems bend, so a
+straight cylinder from the mount fits the first ~5 cm only (measured on the simulator: residuals
+grow to 1-3 cm by 15 cm up). The first rows are checked against the mount (``seed``); above them
+the tube's own continuity carries it. A stake or a trellis post beside the stem never lies on
+the contact line, and where it crosses in front of the stem the depth jumps, which ends the tube.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Optional
+
+import cv2
+import numpy as np
+
+from common.robot_geometry import default_T_body_camera
+from services.semantics.segmenter.base import CameraIntrinsics
+
+
+@dataclass
+class OwnStemConfig:
+    """How the own stem is found and followed."""
+
+    #: look for the robot's own stem at all (off for cameras not on the robot)
+    enabled: bool = True
+    #: the camera mount (``common.robot_geometry.default_T_body_camera``): tilt [rad] and offset [m]
+    mount_tilt_rad: float = 0.2
+    mount_offset_m: tuple[float, float, float] = (0.030, 0.0, 0.050)
+    #: climbable radii [m] (5-33 mm stems, with margin for a pixel lost at each silhouette edge)
+    min_radius_m: float = 0.0018
+    max_radius_m: float = 0.0175
+    #: the seed (the tube's lowest row) must be nearer than this [m]: the stem the robot stands
+    #: on enters the image's bottom edge a few centimetres away (the mount's 3 cm offset; the
+    #: body's pitch on its ToF hold moves it to ~8 cm, so the depth is not predicted exactly)
+    seed_max_depth_m: float = 0.20
+    #: the seed's run may lie this far [px] beside the contact line's column: a vine winding
+    #: round its string or a bent stem leaves the straight line within the first centimetres
+    seed_reach_px: float = 2.0
+    #: rows at the bottom of the image in which the seed must be found
+    seed_rows: int = 40
+    #: relative depth change between consecutive tracked rows that ends the tube (an occluder)
+    max_row_depth_step: float = 0.06
+    #: the run's width may grow per row by this fraction plus 2 px; wider runs (a leaf or petiole
+    #: joining, a stake touching in the image) are clipped to the tube
+    max_width_growth: float = 0.08
+    #: rows the tube coasts (straight on, unmarked) behind an occluder before it is given up
+    max_gap_rows: int = 15
+    #: a stem-like part not connected to the own stem, within this angle of its axis [deg] and
+    #: more than 2 radii plus ``support_min_gap_m`` beside it, is a support (stake, post, string)
+    support_max_angle_deg: float = 12.0
+    support_min_gap_m: float = 0.005
+    #: supports are judged only beside a tube this many rows long: the robot's own stem runs from
+    #: the bottom edge far up the image, a leaf or twig crossing the bottom of another view does not
+    support_min_tube_rows: int = 45
+    #: elongation 1 - l2/l1 of a support's points: a stake or post is straight over the view
+    support_min_elongation: float = 0.95
+    #: a tube shorter than this many rows is not taken for the own stem: the robot's stem runs
+    #: from the bottom edge far up the image, a leaf or twig crossing the bottom of another view
+    #: rarely does
+    min_tube_rows: int = 20
+    #: the tube ends where it is narrower than this half-width [px]: too few pixels to follow
+    min_half_width_px: float = 1.5
+
+
+@dataclass(frozen=True)
+class OwnStem:
+    """The own stem found in one image: its pixels and its radius (NaN when not found)."""
+
+    mask: np.ndarray
+    radius_m: float
+    rows: int
+
+    @property
+    def found(self) -> bool:
+        return self.rows > 0
+
+
+def contact_line(intrinsics: CameraIntrinsics, config: OwnStemConfig,
+                 heights_m: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Image column, row and depth of the contact line at body heights ``heights_m``."""
+    T = default_T_body_camera(config.mount_tilt_rad, config.mount_offset_m)
+    p_body = np.stack([np.zeros_like(heights_m), np.zeros_like(heights_m), heights_m], 1)
+    p_cam = (p_body - T[:3, 3]) @ T[:3, :3]          # R^T (p - t)
+    z = p_cam[:, 2]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        u = intrinsics.fx * p_cam[:, 0] / z + intrinsics.cx
+        v = intrinsics.fy * p_cam[:, 1] / z + intrinsics.cy
+    return u, v, z
+
+
+def _runs(row: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Start and end (inclusive) columns of the True runs of a boolean row."""
+    d = np.diff(np.concatenate([[0], row.astype(np.int8), [0]]))
+    return np.flatnonzero(d == 1), np.flatnonzero(d == -1) - 1
+
+
+def _pick_run(row: np.ndarray, centre: float, reach: float) -> Optional[tuple[int, int]]:
+    """The run containing ``centre``, else the nearest one within ``reach`` pixels."""
+    starts, ends = _runs(row)
+    if starts.size == 0:
+        return None
+    gap = np.maximum(0.0, np.maximum(starts - centre, centre - ends))
+    k = int(np.argmin(gap))
+    return (int(starts[k]), int(ends[k])) if gap[k] <= reach else None
+
+
+def row_jumps(z: np.ndarray, measured: np.ndarray, ratio: float, max_gap_px: int = 5) -> np.ndarray:
+    """Pixels between two horizontally consecutive measured depths (at most ``max_gap_px``
+    apart) that differ by more than ``ratio`` x the nearer one: the silhouettes between
+    surfaces, across the dropped and flying pixels a stereo camera leaves there. A dropout
+    inside one surface is no jump, so it does not cut a stem into pieces."""
+    h, w = z.shape
+    cols = np.arange(w)[None, :]
+    last = np.maximum.accumulate(np.where(measured, cols, -1), axis=1)         # last measured <= j
+    nxt = np.minimum.accumulate(np.where(measured, cols, w)[:, ::-1], axis=1)[:, ::-1]  # first >= j
+    left, right = last[:, :-1], nxt[:, 1:]                                     # straddling j | j+1
+    ok = (left >= 0) & (right < w) & (right - left <= max_gap_px)
+    rr = np.arange(h)[:, None]
+    zl = z[rr, np.clip(left, 0, w - 1)]
+    zr = z[rr, np.clip(right, 0, w - 1)]
+    jump = ok & (np.abs(zl - zr) > ratio * np.minimum(zl, zr))
+    out = np.zeros((h, w), bool)
+    out[:, :-1] |= jump
+    out[:, 1:] |= jump                  # a gap's pixels all straddle the same pair: all cut
+    return out
+
+
+@dataclass
+class _Tube:
+    """The state carried from row to row: centre and half-width [px], depth [m], radius samples."""
+
+    centre: float
+    half: float
+    depth: Optional[float]
+    radii: list
+
+    def radius(self) -> Optional[float]:
+        return float(np.median(self.radii[-15:])) if self.radii else None
+
+
+def _seed(rows: np.ndarray, z: np.ndarray, valid: np.ndarray, f: float, column: float, v0: int,
+          config: OwnStemConfig) -> Optional[tuple[int, _Tube]]:
+    """Where the tube starts: the lowest of the bottom ``seed_rows`` rows where a plant run covers
+    the contact line's column at a near depth, and the stem's radius.
+
+    A leaf touching the stem in the image widens a row's run on one side, never narrows it, so
+    the radius is a low quantile of the rows' radii; a row too wide for it is cut back to the
+    contact line's column +- that radius."""
+    w = rows.shape[1]
+    found = []                                   # (row, a, b, depth or None)
+    radii = []
+    for v in range(v0, max(-1, v0 - config.seed_rows), -1):
+        run = _pick_run(rows[v], column, config.seed_reach_px)
+        if run is None:
+            continue
+        a, b = run
+        hw = 0.5 * (b - a + 1)
+        m = max(1, int(hw / 3.0))
+        c = (a + b) // 2
+        zs = z[v, c - m:c + m + 1][valid[v, c - m:c + m + 1]]
+        zr = float(np.median(zs)) if zs.size >= 3 else None
+        if zr is not None and zr > config.seed_max_depth_m:
+            continue
+        found.append((v, a, b, zr))
+        if zr is not None and a > 0 and b < w - 1:
+            radii.append(hw * zr / f)
+    if not found:
+        return None
+    r = float(np.quantile(radii, 0.25)) if radii else None
+    if r is not None and r < config.min_radius_m:
+        return None
+    if r is not None and r > config.max_radius_m:
+        return None                                  # a pole or a post, too thick to climb
+    v, a, b, zr = found[0]
+    half = 0.5 * (b - a + 1)
+    centre = 0.5 * (a + b)
+    if r is not None and zr is not None:
+        expect = f * r / zr
+        if half > expect * (1.0 + config.max_width_growth) + 1.5:
+            centre, half = column, expect
+    return v, _Tube(centre, half, zr, [r] if r is not None else [])
+
+
+def find_own_stem(plant: np.ndarray, z: np.ndarray, valid: np.ndarray, intrinsics: CameraIntrinsics,
+                  config: OwnStemConfig, bark: Optional[np.ndarray] = None) -> OwnStem:
+    """Follow the robot's own stem up the image from where the mount puts it.
+
+    ``plant`` is where colour says plant, ``z`` depth in metres and ``valid`` where it can be
+    used (occlusion-edge pixels, where flying pixels sit, left out). Returns the tube's pixels
+    (plant pixels with or without depth) and the median radius of its rows seen whole.
+    ``bark`` (where colour says bark rather than green), when given, keeps the tube in the colour
+    class of its seed: bark and green still separate, a green stem simply is not vetoed."""
+    h, w = plant.shape
+    mask = np.zeros((h, w), bool)
+    none = OwnStem(mask, float("nan"), 0)
+    if not config.enabled:
+        return none
+    lu, lv, lz = contact_line(intrinsics, config, np.linspace(0.05, 1.0, 400))
+    inside = (lz > 0) & (lu >= 0) & (lu < w) & (lv >= 0) & (lv < h)
+    if not inside.any():
+        return none
+    # the mount puts the contact line in the plane through the camera centre that holds the
+    # stem's axis: whatever the body's pitch, it is the same image line (for this mount a column)
+    k = int(np.argmax(lv[inside]))
+    column, v0 = float(lu[inside][k]), int(np.floor(lv[inside][k]))
+    # runs: plant pixels, 1-2 px gaps (a highlight, a dropout) closed, cut at depth jumps
+    closed = cv2.morphologyEx(plant.astype(np.uint8), cv2.MORPH_CLOSE, np.ones((1, 5), np.uint8)) > 0
+    rows = closed & ~row_jumps(z, np.isfinite(z) & (z > 0), config.max_row_depth_step)
+    f = float(intrinsics.fx)
+    if bark is not None:
+        # the colour class on the contact line's column in the seed rows (a stake of another
+        # colour touching the stem in the image then stays out of the tube)
+        col = int(np.clip(round(column), 0, w - 1))
+        lo = max(0, v0 - config.seed_rows + 1)
+        on = plant[lo:v0 + 1, col]
+        if on.any():
+            seed_bark = bool(np.mean(bark[lo:v0 + 1, col][on]) > 0.5)
+            rows = rows & (bark == seed_bark)
+            closed = closed & (bark == seed_bark)
+    seeded = _seed(rows, z, valid, f, column, v0, config)
+    if seeded is None:
+        return none
+    v_start, tube = seeded
+    n = 0
+    gap, velocity, with_depth = 0, 0.0, 0
+    for v in range(v_start, -1, -1):
+        run = _pick_run(rows[v], tube.centre, max(2.0, 0.5 * tube.half) + gap)
+        zr = None
+        if run is not None:
+            a, b = run
+            # depth along the tube's middle (its silhouette edges are the noisiest)
+            m = max(1.0, tube.half / 3.0)
+            lo, hi = max(a, int(tube.centre - m)), min(b, int(tube.centre + m))
+            zs = z[v, lo:hi + 1][valid[v, lo:hi + 1]] if hi >= lo else np.zeros(0)
+            zr = float(np.median(zs)) if zs.size else None
+        # going up its own stem the camera looks ever further: nearer is an occluder (a leaf in
+        # front), much further is what lies behind; either way the tube coasts for a few rows
+        step = config.max_row_depth_step
+        lost = run is None or (zr is not None and tube.depth is not None
+                               and not tube.depth * (1.0 - step) <= zr <= tube.depth * (1.0 + step * (1 + gap)))
+        if lost:
+            gap += 1
+            if gap > config.max_gap_rows:
+                break
+            tube.centre += velocity
+            continue
+        coasted, prev_gap, gap = gap > 0, gap, 0
+        # one radius at every depth: the half-width the tube must have at this row's depth
+        r_est = tube.radius()
+        with_depth += zr is not None
+        if r_est is None and with_depth >= config.min_tube_rows:
+            break                                     # no row seen whole with depth: not a tube
+        expect = f * r_est / zr if (r_est is not None and zr is not None) else tube.half
+        limit = expect * (1.0 + config.max_width_growth) + 1.5
+        left_ok = a > 0 and a >= tube.centre - limit      # a true silhouette edge on that side
+        right_ok = b < w - 1 and b <= tube.centre + limit
+        if coasted and not (left_ok and right_ok and 0.5 * (b - a + 1) >= 0.6 * expect):
+            gap = prev_gap + 1                        # after an occluder: only the whole tube again
+            if gap > config.max_gap_rows:
+                break
+            tube.centre += velocity
+            continue
+        if left_ok and right_ok:
+            centre, half = 0.5 * (a + b), 0.5 * (b - a + 1)
+            if zr is not None:
+                tube.radii.append(half * zr / f)
+        elif left_ok:                                 # something joins on the right: keep the tube
+            half = min(expect, 0.5 * (b - a + 1))
+            centre = a + half
+        elif right_ok:
+            half = min(expect, 0.5 * (b - a + 1))
+            centre = b - half
+        else:
+            centre, half = tube.centre, expect
+        if half < config.min_half_width_px:
+            break
+        if zr is not None and half * zr / f > config.max_radius_m * 1.5 and a > 0 and b < w - 1:
+            break
+        a2, b2 = max(a, int(np.floor(centre - half))), min(b, int(np.ceil(centre + half)))
+        mask[v, a2:b2 + 1] = True
+        n += 1
+        velocity = 0.7 * velocity + 0.3 * (centre - tube.centre)
+        tube.centre, tube.half = centre, half
+        if zr is not None:
+            tube.depth = zr
+    r = tube.radius()
+    if n < config.min_tube_rows or r is None:
+        # too short to be sure it is the robot's own stem, or never seen whole with depth
+        return OwnStem(np.zeros((h, w), bool), float("nan"), 0)
+    return OwnStem(mask & closed, float("nan") if r is None else r, n)
+
+
+def _axis(points: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
+    """Centroid, unit principal direction and elongation (1 - l2/l1) of a 3-D point set."""
+    c = points.mean(axis=0)
+    evals, evecs = np.linalg.eigh(np.cov((points - c).T))
+    return c, evecs[:, 2], 1.0 - float(evals[1] / max(evals[2], 1e-12))
+
+
+def supports_beside(stem: np.ndarray, own: OwnStem, z: np.ndarray, intrinsics: CameraIntrinsics,
+                    config: OwnStemConfig, bark: Optional[np.ndarray] = None) -> np.ndarray:
+    """The parts of ``stem`` (a mask of stem-like pixels with depth) that are a support beside
+    the own stem: not image-connected to it, elongated, parallel to it and offset from its axis.
+
+    A stake, a trellis post or a string is set up beside the stem and along it; a branch or a
+    side shoot leaves the stem at an angle; a piece of the same stem seen past an occluder lies on
+    its axis. So "parallel but beside" marks a support, whatever its radius. With ``bark`` (the
+    bark-not-green colour class) a support must also differ in colour class from the own stem: a
+    bamboo stake beside a green stem; a parallel branch of the same bark is given the benefit of
+    the doubt (the own stem may be a twig in a view that is not the robot's)."""
+    out = np.zeros(stem.shape, bool)
+    if own.rows < config.support_min_tube_rows:
+        return out                                   # too short a tube to be sure it is the robot's stem
+    n, lab = cv2.connectedComponents(stem.astype(np.uint8), connectivity=8)
+    if n <= 1:
+        return out
+    touching = np.zeros(n, bool)
+    touching[np.unique(lab[own.mask & stem])] = True
+    v, u = np.nonzero(own.mask & (z > 0))
+    if v.size < 20:
+        return out
+
+    def points(vv: np.ndarray, uu: np.ndarray) -> np.ndarray:
+        zz = z[vv, uu].astype(np.float64)
+        return np.stack([(uu - intrinsics.cx) * zz / intrinsics.fx, (vv - intrinsics.cy) * zz / intrinsics.fy, zz], 1)
+
+    c0, d0, _ = _axis(points(v, u))
+    own_bark = bool(np.mean(bark[own.mask]) > 0.5) if bark is not None else None
+    r0 = own.radius_m if np.isfinite(own.radius_m) else config.max_radius_m
+    cos_max = np.cos(np.radians(config.support_max_angle_deg))
+    flat = lab.reshape(-1)
+    order = np.argsort(flat, kind="stable")
+    starts = np.searchsorted(flat[order], np.arange(n + 1))
+    for k in range(1, n):
+        if touching[k]:
+            continue
+        idx = order[starts[k]:starts[k + 1]]
+        if idx.size < 20:
+            continue
+        vv, uu = np.divmod(idx, stem.shape[1])
+        if own_bark is not None and bool(np.mean(bark[vv, uu]) > 0.5) == own_bark:
+            continue
+        c, d, elong = _axis(points(vv, uu))
+        if elong < config.support_min_elongation or abs(float(d @ d0)) < cos_max:
+            continue                                  # a blob, or a branch leaving at an angle
+        off = (c - c0) - float((c - c0) @ d0) * d0
+        if np.linalg.norm(off) > 2.0 * r0 + config.support_min_gap_m:
+            out[vv, uu] = True
+    return out
