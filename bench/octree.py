@@ -20,7 +20,18 @@ Rows (``--json`` prints them as a JSON list of flat objects), one per (size, res
   slab capacity) after the last frame; ``known_voxels`` (leaf voxels, pruned nodes expanded);
 - ``speedup`` (CPU time) and ``wall_speedup``: this row's rate over OctoMap's on the same frames.
 
+Accuracy (``--accuracy``): maps built from true poses and true labels through the offline
+``stembot map build`` path (``services.semantics.mapper.offline.build_map``) on each scene of a
+split of ``sim.splits`` (default ``held_out``: the figures to report; ``tuning`` rows say so),
+each crop scene on its own row, with the artifact filter (``common.depth_artifacts``) on and, as
+its peers limit (also no hits where the depth noise exceeds 0.75 voxel,
+``fusion.max_hit_sigma_voxels``) and off (the mapper before: every pixel fused): one-way Chamfer mean / median / p95 [mm] of all occupied voxels to the plant, of
+traversable voxels to the stems and obstacle voxels to the leaves, and coverage (the share of the
+plant's ground-truth points within 5 mm of an occupied voxel: how much of the surface is kept).
+
     python -m bench.octree                     # table, 4 frames per size
+    python -m bench.octree --accuracy --frames 120 --every 2      # held-out split, one row per scene
+    python -m bench.octree --accuracy --split tuning --crops tomato --limit 2
     python -m bench.octree --json              # JSON rows
     python -m bench.octree --quick             # 2 frames, 424x240 only (CI smoke)
     python -m bench.octree --sizes 640x480 --res 3 --frames 8 --plant olea
@@ -106,8 +117,89 @@ def run_case(frames: list, res: float, max_range: float = 0.6, min_range: float 
     return rows
 
 
-def table(rows: list[dict]) -> str:
-    cols = ["size", "res_mm", "impl", "frames", "fps", "points_per_s", "cpu_ms_per_frame", "wall_ms_per_frame",
+def scene_items(frames: list, every: int = 1):
+    """(Frame, true pose, true labels) of every ``every``-th frame: what ``map build`` fuses."""
+    from common.datasets import labels_from_ids
+    from common.messages import Frame
+
+    for f in frames[::every]:
+        frame = Frame(seq=f.seq, stamp_ns=f.stamp_ns, intrinsics=f.intrinsics, depth_scale=f.depth_scale,
+                      depth=f.depth, rgb=f.rgb, source="sim")
+        yield frame, f.T_world_camera, labels_from_ids(f.seq, f.stamp_ns, f.labels, backend="sim")
+
+
+def accuracy_case(spec, n_frames: int, every: int, configs: dict) -> list[dict]:
+    """Rows for one scene: one per mapper configuration (name -> ``ServiceConfig``)."""
+    from services.semantics.mapper.evaluate import occupied_voxels, one_way_chamfer
+    from services.semantics.mapper.offline import build_map
+    from sim import splits
+
+    frames = list(splits.sequence(spec, n_frames=n_frames))
+    gt, gl = splits.gt_points(spec)
+    rows = []
+    for name, cfg in configs.items():
+        t0 = time.process_time()
+        om = build_map(scene_items(frames, every), cfg)
+        cpu = time.process_time() - t0
+        snap = om.snapshot()
+        pts, names = occupied_voxels(snap.keys, snap.logodds, snap.resolution, snap.classes)
+        by = {r.category: r for r in one_way_chamfer(pts, names, gt, gl)}
+        row = {"split": spec.split, "crop": spec.plant, "scene": spec.name, "filter": name,
+               "frames": om.stats.fused, "voxels": by["all"].voxels}
+        for cat, short in (("all", "all"), ("traversable", "trav"), ("obstacle", "obst")):
+            r = by[cat]
+            row.update({f"{short}_mean": round(r.mean_mm, 2), f"{short}_median": round(r.median_mm, 2),
+                        f"{short}_p95": round(r.p95_mm, 2), f"{short}_cov": round(r.coverage, 3)})
+        pre = om.mapper.buffer.preprocess
+        row["sigma_d_px"] = round(pre.sigma_px, 3)  # measured disparity noise (the prior if none)
+        row["removed"] = round(pre.stats.removed_px / max(pre.stats.valid_px, 1), 3)  # share of valid pixels
+        row["cpu_ms_per_frame"] = round(1e3 * cpu / max(om.stats.fused, 1), 1)
+        rows.append(row)
+    return rows
+
+
+ACC_COLS = ["crop", "scene", "filter", "frames", "voxels", "all_mean", "all_median", "all_p95", "all_cov",
+            "trav_mean", "trav_p95", "trav_cov", "obst_mean", "obst_p95", "obst_cov", "sigma_d_px", "removed", "cpu_ms_per_frame"]
+
+
+def accuracy(args) -> int:
+    from common.depth_artifacts import DepthArtifactConfig
+    from services.semantics.mapper.config import FusionConfig, ServiceConfig
+    from sim import splits
+
+    specs = splits.scenes(args.split, crops=args.crops.split(",") if args.crops else None)
+    if args.limit:
+        specs = specs[: args.limit]
+    # on: the defaults (artifacts removed, noise averaged, measured sigma_d)
+    filters = {"on": ServiceConfig()}
+    if not args.no_peer:
+        # accuracy first: also no hits where the depth noise exceeds 0.75 voxel
+        filters["limit"] = ServiceConfig(fusion=FusionConfig(max_hit_sigma_voxels=0.75))
+        # the mapper before issue 20: every depth pixel fused as it came
+        filters["off"] = ServiceConfig(fusion=FusionConfig(artifacts=DepthArtifactConfig(enabled=False), smooth=False))
+    rows = []
+    for spec in specs:
+        rows.extend(accuracy_case(spec, args.frames, args.every, filters))
+        if not args.json:
+            print(table(rows[-len(filters):], ACC_COLS).split("\n", 1)[1] if len(rows) > len(filters)
+                  else table(rows, ACC_COLS), flush=True)
+    if args.json:
+        print(json.dumps(rows))
+    else:
+        print()
+        if args.split != "held_out":
+            print(f"split {args.split!r}: scenes used for tuning, not figures to report")
+        print(table(rows, ACC_COLS))
+        for name in filters:
+            sel = [r for r in rows if r["filter"] == name]
+            worst = {k: max(r[k] for r in sel) for k in ("all_mean", "all_p95")}
+            print(f"filter {name}: worst scene all_mean {worst['all_mean']} mm, all_p95 {worst['all_p95']} mm, "
+                  f"lowest all_cov {min(r['all_cov'] for r in sel)}")
+    return 0
+
+
+def table(rows: list[dict], cols: list[str] | None = None) -> str:
+    cols = cols or ["size", "res_mm", "impl", "frames", "fps", "points_per_s", "cpu_ms_per_frame", "wall_ms_per_frame",
             "memory_mb", "known_voxels", "speedup", "wall_speedup"]
     w = {c: max(len(c), *(len(str(r[c])) for r in rows)) for c in cols}
     lines = ["  ".join(c.rjust(w[c]) for c in cols)]
@@ -118,13 +210,23 @@ def table(rows: list[dict]) -> str:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--plant", default="dracaena", help="simulated plant preset")
-    ap.add_argument("--frames", type=int, default=4, help="frames per image size")
+    ap.add_argument("--frames", type=int, default=4, help="frames per image size (--accuracy: per scene, 120)")
     ap.add_argument("--sizes", default="424x240,640x480", help="comma-separated WxH")
     ap.add_argument("--res", default="2,3,5", help="comma-separated resolutions [mm]")
     ap.add_argument("--max-range", type=float, default=0.6, help="range limit of both trees [m]")
     ap.add_argument("--quick", action="store_true", help="2 frames, 424x240 only")
     ap.add_argument("--json", action="store_true", help="print a JSON list of rows")
+    ap.add_argument("--accuracy", action="store_true", help="map accuracy per scene of a split (see above)")
+    ap.add_argument("--split", default="held_out", choices=("held_out", "tuning", "paper"), help="--accuracy scenes")
+    ap.add_argument("--crops", help="--accuracy: comma-separated crops (default all)")
+    ap.add_argument("--limit", type=int, default=0, help="--accuracy: first N scenes only")
+    ap.add_argument("--every", type=int, default=1, help="--accuracy: fuse every n-th frame")
+    ap.add_argument("--no-peer", action="store_true", help="--accuracy: skip the unfiltered map")
     args = ap.parse_args(argv)
+    if args.accuracy:
+        if args.frames == 4:
+            args.frames = 120
+        return accuracy(args)
     try:
         import octomap  # noqa: F401
     except ImportError:

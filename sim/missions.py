@@ -281,23 +281,22 @@ post (``meta["support_xy"]``): the robot's wheels need the room, and a goal in t
 
 
 def _clear_of_support(plant: Plant, start_s: float, s_goal: float, yaw_rad: float) -> tuple[float, float, str]:
-    """(start angle, goal angle, description) for a point goal on a plant with a support beside its
-    stem: the robot starts facing away from the support, and the goal is a quarter turn round
-    unless that side lies against the support, then on the robot's own face. Without a support:
-    angle 0 and ``yaw_rad`` (the paper's quarter turn)."""
+    """(start angle, goal angle, description) for a point goal: a quarter turn round from the
+    start, unless that side lies against the plant's support (stake, string, post:
+    ``meta["support_xy"]``); then the other quarter turn, else the face turned away from the
+    support. The crops put their support behind the start face (angle 0), so the robot starts
+    facing away from it."""
     xy = plant.meta.get("support_xy")
     if xy is None:
         return 0.0, yaw_rad, "a quarter turn round"
     seg = plant.skeleton[0]
-    start = _angle_of(seg, start_s, seg.frame_at(start_s)[0] - np.array([xy[0], xy[1], 0.0]))
     away = _angle_of(seg, s_goal, seg.frame_at(s_goal)[0] - np.array([xy[0], xy[1], 0.0]))
     r_support = float(plant.meta.get("support_radius", 0.0))
-    for angle, side in ((away + yaw_rad, "a quarter turn round"), (away - yaw_rad, "a quarter turn round"),
-                        (away, "on the face away from its support")):
+    for angle in (yaw_rad, -yaw_rad):
         q = _surface_point(plant, 0, s_goal, angle)
         if np.hypot(q[0] - xy[0], q[1] - xy[1]) - r_support >= SUPPORT_CLEARANCE_M:
-            return start, angle, side
-    return start, away, "on the face away from its support"
+            return 0.0, angle, "a quarter turn round"
+    return 0.0, away, "on the face away from its support"
 
 
 def mission_for(plant: Plant, *, climb_m: float | None = None, yaw_rad: float = np.pi / 2) -> Mission:

@@ -32,9 +32,10 @@ from services.slam.config import SlamConfig, validate
 from services.slam.geometry import inv, orthonormalise, pose_distance, se3_exp, se3_log, transform_points
 from services.slam.keyframes import KeyframeStore
 from services.slam.loop_closure import LoopCloser
-from services.slam.odometry import CommandMotion, SlideAxis
+from services.slam.odometry import CommandMotion, SlideAxis, body_motion_in_camera
 from services.slam.preprocess import DepthProjector, voxel_downsample
 from services.slam.registration import RegistrationResult, register
+from services.slam.surface_follow import SurfacePath
 from services.slam.tracking import LossCause, TrackingMonitor
 
 
@@ -85,6 +86,7 @@ class FastBackend:
         self._blind_m = 0.0  # camera travel by dead reckoning alone since the last registered frame
         self._registered_stamp: int | None = None  # capture time of the last registered frame
         self._history: deque[tuple[int, np.ndarray]] = deque()  # registered (stamp, T) for the velocity
+        self._follow: tuple[SurfacePath, float] | None = None  # blind stretch: the mapped contact line, slide so far
 
     def reanchor(self, T_world_camera: np.ndarray) -> None:
         """Before the first frame: the world pose of the first tracked frame (``SlamConfig.anchor``)."""
@@ -192,11 +194,15 @@ class FastBackend:
                                   reason=f"coasting ({verdict.reason}; {since_registered * 1e3:.0f} ms since "
                                          "the last registered frame)")
         if not verdict.ok and odo is not None and verdict.cause is LossCause.FEW_INLIERS:
+            assert odometry is not None
             travel = float(np.linalg.norm(odo[:3, 3]))
-            if self._blind_m + travel <= c.odometry.blind_max_m:
-                # Blind (nothing in range to register): the commanded motion alone, for a while.
-                self._blind_m += travel
-                self._T = orthonormalise(T_pred)
+            T_surface = self._follow_surface(odometry, stamp)
+            if T_surface is not None or self._blind_m + travel <= c.odometry.blind_max_m:
+                # Blind (nothing in range to register): the commanded motion alone, for a while;
+                # a slide along the mapped surface where the map holds it (bends, inner corners).
+                if T_surface is None:
+                    self._blind_m += travel
+                self._T = orthonormalise(T_surface if T_surface is not None else T_pred)
                 self._last_tracked_stamp = stamp
                 self._velocity = np.zeros(6)
                 new_view = self._unmapped(source, self._T) >= c.odometry.min_inliers
@@ -210,9 +216,12 @@ class FastBackend:
                 assert self._ref is not None
                 ref = self.store[self._ref]
                 self._frames.append((seq, stamp, ref.id, inv(ref.T_world) @ self._T))
+                how = (f"along the mapped surface, {self._follow[1] * 1e3:.0f} mm"
+                       if T_surface is not None and self._follow is not None
+                       else f"{self._blind_m * 1e3:.0f} mm straight")
                 return self._estimate(seq, stamp, self._T, TrackingState.OK, result, keyframe=new_view,
                                       reason=f"dead reckoning ({verdict.reason}; "
-                                             f"{self._blind_m * 1e3:.0f} mm since the last registered frame"
+                                             f"{how} since the last registered frame"
                                              f"{'; new view mapped' if new_view else ''})")
         if not verdict.ok:
             self._lost = True
@@ -246,6 +255,34 @@ class FastBackend:
         return int(len(source) - np.count_nonzero(ok))
 
     # -- command odometry ----------------------------------------------------------------------
+
+    def _follow_surface(self, odometry: CommandMotion, stamp: int) -> np.ndarray | None:
+        """The camera pose after this frame's commanded slide with both wheel pairs on the mapped
+        contact line (``surface_follow``), or None: a turn or a slide down was commanded, the
+        stretch did not start at a registered frame, or the map does not hold the line that far
+        (the caller then slides straight, within ``blind_max_m``)."""
+        cfg = self.config.odometry.surface
+        if not cfg.enabled or self._last_tracked_stamp is None:
+            return None
+        got = odometry.commanded(self._last_tracked_stamp, stamp)
+        if got is None or abs(got[1]) > 1e-3 or got[0] < 0:
+            self._follow = None  # a turn changes the face the wheels are on: the line is another
+            return None
+        if self._follow is None:
+            if self._registered_stamp != self._last_tracked_stamp or len(self.store) == 0:
+                return None
+            step = self.slide_axis.correct(body_motion_in_camera(1e-3, 0.0, self.config.odometry.stem_radius_m,
+                                                                 odometry.T_body_camera), odometry.pivot)
+            direction = step[:3, 3] / np.linalg.norm(step[:3, 3])
+            self._follow = (SurfacePath(cfg, self._T, odometry.T_body_camera, direction,
+                                        self.store.local_model().points), 0.0)
+        path, slid = self._follow
+        T = path.camera_pose(slid + got[0])
+        if T is None:
+            self._follow = None
+            return None
+        self._follow = (path, slid + got[0])
+        return T
 
     def _odometry_prior(self, odo: np.ndarray):
         """Registration settings with the commanded motion's prior: its sigma grows with the
@@ -294,6 +331,7 @@ class FastBackend:
         self._history.append((stamp, T))
         self.monitor.accept(result)
         self._blind_m = 0.0
+        self._follow = None
         self._registered_stamp = stamp
         self._T = T
         self._last_tracked_stamp = stamp

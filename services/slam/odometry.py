@@ -29,6 +29,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from services.slam.geometry import inv, rotation_angle, so3_exp
+from services.slam.surface_follow import SurfaceFollowConfig
 
 
 @dataclass(frozen=True)
@@ -95,6 +96,9 @@ class OdometryConfig:
     slide_axis_max_rad: float = 0.6
     """A learnt axis further than this from the commanded one is not used (a registration that
     went wrong, not a lean): the commanded motion stays as it is."""
+    surface: SurfaceFollowConfig = SurfaceFollowConfig()
+    """Blind slides follow the mapped surface with both wheel pairs on it (``surface_follow``):
+    the body turns through a bend or round a junction's inner corner as the robot's does."""
 
 
 class CommandOdometry:
@@ -185,6 +189,10 @@ class CommandMotion:
 
     def __call__(self, t0_ns: int, t1_ns: int) -> np.ndarray | None:
         return self.odometry.motion(t0_ns, t1_ns, self.T_body_camera)
+
+    def commanded(self, t0_ns: int, t1_ns: int) -> tuple[float, float] | None:
+        """(slide m, turn rad) commanded over the interval, or None (``CommandOdometry.integrate``)."""
+        return self.odometry.integrate(t0_ns, t1_ns)
 
 
 class SlideAxis:

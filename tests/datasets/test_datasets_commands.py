@@ -195,8 +195,11 @@ def test_offline_fusion_equals_direct_insertion():
     lut[1], lut[2] = 0, 1
     for f in frames:
         k = f.intrinsics
-        direct.tree.insert_scan(Scan(f.depth.astype(np.float32) / np.float32(f.depth_scale), k.fx, k.fy, k.cx, k.cy,
-                                     f.T_world_camera, lut[f.labels], f.seq), changes=False)
+        # the mapper's depth preprocessing (artifacts, noise: docs/mapper.md) is part of its path
+        depth, classes = direct.buffer.preprocess(f.depth, f.depth_scale, (k.fx, k.fy, k.cx, k.cy), f.T_world_camera,
+                                                  lut[f.labels])
+        direct.tree.insert_scan(Scan(depth.astype(np.float32) / np.float32(f.depth_scale), k.fx, k.fy, k.cx, k.cy,
+                                     f.T_world_camera, classes, f.seq), changes=False)
     om = build_map((Frame(seq=f.seq, stamp_ns=f.stamp_ns, intrinsics=f.intrinsics, depth_scale=f.depth_scale,
                           depth=f.depth), f.T_world_camera, labels_from_ids(f.seq, f.stamp_ns, f.labels))
                    for f in frames)

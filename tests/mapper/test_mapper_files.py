@@ -78,6 +78,14 @@ def test_one_way_chamfer_on_known_offsets():
     assert rows["all"].voxels == 3 and rows["traversable"].voxels == 1
 
 
+def test_p95_is_the_tail_that_the_mean_and_median_hide():
+    gt = np.zeros((1, 3))
+    d = np.r_[np.full(90, 0.001), np.full(10, 0.05)]  # 10 % of the voxels 5 cm off
+    pts = np.column_stack([d, np.zeros(100), np.zeros(100)])
+    (row,) = one_way_chamfer(pts, np.array(["obstacle"] * 100, dtype=object), gt, None)
+    assert row.median_mm == 1.0 and row.p95_mm == 50.0 and 5.0 < row.mean_mm < 6.0
+
+
 def test_eval_on_the_analytic_scene_is_within_a_voxel(snap):
     pts, names = occupied_voxels(snap.keys, snap.logodds, snap.resolution, snap.classes)
     # ground truth: dense samples of the stem cylinder and the leaf plate of the test scene
@@ -113,6 +121,14 @@ def test_map_commands(tmp_path, snap):
     rows = {r["category"]: r for r in json.loads(out.stdout)}
     assert set(rows) == {"all", "traversable", "obstacle"}
     np.testing.assert_allclose(rows["all"]["mean_mm"], 1.0, atol=1e-3)
+    np.testing.assert_allclose(rows["all"]["p95_mm"], 1.0, atol=1e-3)
+    out = _cli("eval", "--snapshot", path, "--gt", gt)
+    assert out.returncode == 0, out.stderr
+    header, first = out.stdout.splitlines()[1:3]
+    cols = header.replace("mean mm", "mean").replace("median mm", "median").replace("p95 mm", "p95") \
+        .replace("std mm", "std").split()
+    assert cols[:6] == ["category", "voxels", "mean", "median", "p95", "std"]  # p95 beside mean and median
+    assert float(first.split()[cols.index("p95")]) == 1.0
     out = _cli("eval", "--snapshot", str(tmp_path / "none.npz"), "--gt", gt)
     assert out.returncode == 2 and "does not exist" in out.stderr
     assert "stembot map build" in _cli("--help").stdout

@@ -48,8 +48,9 @@ def test_softmax_with_free_as_the_reference_class():
 
 
 def test_tree_applies_the_same_rule_as_the_formula():
-    """Five observations of one voxel through the tree, against the sums done by hand."""
-    cfg = OctreeConfig(resolution=0.01, psi=PSI, phi=PHI, clamp_min=LO, clamp_max=HI)
+    """Five observations of one voxel through the tree, against the sums done by hand (no
+    occupancy prior: the prior and weighted hits are in test_mapper_noise_model.py)."""
+    cfg = OctreeConfig(resolution=0.01, psi=PSI, phi=PHI, clamp_min=LO, clamp_max=HI, prior=0.0)
     tree = SemanticOctree(cfg)
     from services.semantics.mapper import keys as K
 

@@ -69,7 +69,8 @@ def add_arguments(subparsers: argparse._SubParsersAction) -> None:
     pose.add_argument("--poses", metavar="TRAJ.txt", help="camera poses, TUM format (default: the source's ground truth)")
     pose.add_argument("--slam", metavar="BACKEND", help="estimate the poses with this SLAM backend first (fast, pin)")
     bd.add_argument("--slam-preset", choices=("d405", "room"),
-                    help="SLAM parameter preset (default: room if the first frame's median depth is over 1 m)")
+                    help="SLAM parameter preset (default: from the data, as stembot slam run: "
+                         "intrinsics.json's depth_range_m, else the depths of the first frames)")
     lab = bd.add_mutually_exclusive_group()
     lab.add_argument("--labels", metavar="DIR", help="label PNGs named like the frames (stembot segment's "
                      "OUT/labels; default: the folder's own labels/)")
@@ -317,10 +318,13 @@ def _slam_poses(source, args: argparse.Namespace, every: int, total: int) -> dic
     n_slam = min(len(source), total * every)
     frames = source.items(with_rgb=False, limit=n_slam, with_labels=False)
     _, first, _ = next(iter(source.items(with_rgb=False, limit=1, with_labels=False)))
-    preset = args.slam_preset
-    if preset is None:
-        z = first.depth[first.depth > 0] / first.depth_scale
-        preset = "room" if z.size and float(np.median(z)) > 1.0 else "d405"
+    from services.slam.presets import choose_for_frames  # the one rule, as stembot slam run
+
+    choice = choose_for_frames((f for _, f, _ in source.items(with_rgb=False, with_labels=False)),
+                               source.folder.depth_range_m if source.folder is not None else None,
+                               args.slam_preset)
+    print(choice.message(), flush=True)
+    preset = choice.name
     cfg = resolve_config(preset, overrides={"backend": args.slam})
     if source.ground_truth:
         T0 = match_poses([first.stamp_ns], source.ground_truth, args.max_dt_ms / 1e3)[0]

@@ -11,7 +11,9 @@ import math
 from dataclasses import dataclass, field
 from typing import Any
 
+from common.depth_artifacts import DepthArtifactConfig
 from common.errors import ConfigError
+from services.semantics.mapper.noise import NoiseEstimateConfig
 
 
 def _logit(p: float) -> float:
@@ -55,6 +57,16 @@ class OctreeConfig:
     footprint_scale: float = 1.0
     """Width of a voxel's image footprint in units of its projected edge length. 1: the
     square footprint of the voxel face; larger frees more voxels near depth edges."""
+    prior: float = -0.5 * _logit(0.7)
+    """Log-odds a voxel starts from when it is first observed (the occupancy prior, -0.42: most
+    of the space a stem camera sees is free). With noise-weighted hits (``Scan.sigma_per_m2``) a
+    hit adds ``w * psi``, ``w`` the chance that the surface lies in the hit voxel given the depth
+    noise; at -psi/2 one hit occupies a new voxel alone only where ``w >= 0.5`` (``sigma_z`` <=
+    0.74 voxel), a noisier one needs ``1 / (2 w)`` consistent hits. 0: OctoMap's model."""
+    free_sigma_k: float = 0.0
+    """Free space is carved only up to ``z - free_sigma_k * sigma_z`` of each ray (with
+    ``Scan.sigma_per_m2`` > 0), so a ray whose noise threw it behind its surface does not free
+    that surface. 0: rays clear up to their endpoint, as OctoMap."""
     prune: bool = True
     """Collapse blocks of 8^3 voxels that all hold the same state into one node (OctoMap's
     pruning, at the level of one block): clamped free space costs 16 bytes per block."""
@@ -79,12 +91,15 @@ class OctreeConfig:
             raise ConfigError("mapper needs clamp_min < 0 < clamp_max")
         if not (0 <= self.min_range < self.max_range):
             raise ConfigError("mapper needs 0 <= min_range < max_range")
+        if not (self.prior <= 0 and self.free_sigma_k >= 0):
+            raise ConfigError("mapper needs prior <= 0 and free_sigma_k >= 0")
         if self.footprint_scale <= 0 or self.chunk_voxels < 512 or self.max_blocks < 0:
             raise ConfigError("mapper footprint_scale must be > 0, chunk_voxels >= 512, max_blocks >= 0")
 
     @classmethod
     def binary(cls, **kw: Any) -> "OctreeConfig":
         """One occupied class: the configuration that is compared with OctoMap."""
+        kw.setdefault("prior", 0.0)
         return cls(classes=("occupied",), **kw)
 
 
@@ -111,10 +126,39 @@ class FusionConfig:
     store_min_motion: float = 0.005
     """An observation is stored only if the camera moved this far [m] (or turned 5 deg) since
     the last stored one: the robot stands still between its 300 ms bursts."""
+    artifacts: DepthArtifactConfig = field(default_factory=DepthArtifactConfig)
+    """Stereo artifacts removed from each depth image before fusion (``common.depth_artifacts``):
+    flying pixels at depth jumps, the pixels just behind an occluding edge, unsupported returns.
+    A removed pixel's ray is dropped entirely (no hit, no free space): its depth says nothing
+    reliable about where the ray ended. Without it the flying pixels between a leaf and a wall
+    inside the range were fused as leaf hits, far from any surface."""
+    noise: NoiseEstimateConfig = field(default_factory=NoiseEstimateConfig)
+    """The disparity noise sigma_d is measured from consecutive posed frames
+    (``services/semantics/mapper/noise.py``) and replaces ``artifacts.subpixel_sigma_px`` (the
+    prior) in the jump test and the hit limit: the same sensor model, calibrated by its data."""
+    smooth: bool = True
+    """Average each kept pixel with its neighbours on the same surface before fusion: the
+    uncorrelated part of the stereo noise drops by up to 1/9 in variance; no pair across a jump mixes."""
+    noise_weighted_hits: bool = True
+    """Each hit is weighted by the chance that its surface lies in the hit voxel given the stereo
+    noise at its depth, ``w = erf(resolution / (2 sqrt(2) sigma_z))``, ``sigma_z = z^2 sigma_d / (f B)``
+    with the measured ``sigma_d`` (the inverse sensor model in docs/mapper.md): one far noisy hit
+    cannot occupy a voxel, many consistent ones do. False: every hit counts fully (OctoMap)."""
+    max_hit_sigma_voxels: float = 0.0
+    """If > 0, a pixel adds a class hit only where the stereo noise at its depth, ``sigma_z = z^2
+    sigma_d / (f B)``, is at most this many voxel edges; farther pixels only clear free space.
+    Why it exists: an occupancy map has no negative evidence behind a surface, so every hit that
+    the noise throws behind it stays, and the surface thickens to 2-3 sigma (held-out p95 13-18 mm,
+    carried by views from 0.3-0.5 m). 0.75 (a surface's hits still fall in its own voxel about
+    half the time; ~0.24-0.3 m at 424x240) brings the p95 under 6 mm, but halves the coverage and
+    left the olea preset with no obstacle voxel at all, so it is off by default: the planner must
+    see leaves before the robot is on them (docs/mapper.md). 0: no limit."""
 
     def validate(self) -> None:
         if not (0.0 <= self.min_confidence <= 1.0):
             raise ConfigError("min_confidence must be within 0..1")
+        if not self.max_hit_sigma_voxels >= 0:
+            raise ConfigError("max_hit_sigma_voxels must be >= 0 (0: no limit)")
         if self.buffer_frames < 1 or self.buffer_meta < 1 or self.store_max < 2:
             raise ConfigError("buffer sizes must be >= 1 and store_max >= 2")
 

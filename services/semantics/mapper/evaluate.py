@@ -6,7 +6,8 @@ centre to the nearest ground-truth surface point: for "all" voxels the nearest p
 none of those, e.g. a room; every point of an unlabelled cloud), for traversable voxels the nearest stem
 point (label 1), for obstacle voxels the nearest leaf point (label 2). One-way: it measures how
 far the map's voxels are from the real surface (a precision), not how much of the plant was
-mapped; ``coverage`` (the share of ground-truth points within a distance of a voxel) is reported
+mapped; the 95th percentile shows the tail of voxels far from any surface that a mean hides and a
+median ignores; ``coverage`` (the share of ground-truth points within a distance of a voxel) is reported
 beside it for that. Pure computation: the CLI reads the files.
 """
 
@@ -31,6 +32,7 @@ class ChamferRow:
     mean_mm: float
     std_mm: float
     median_mm: float
+    p95_mm: float  # 95th percentile: the tail that a mean hides (voxels far from any surface)
     coverage: float  # share of this category's ground-truth points within coverage_mm of a voxel
 
     def as_dict(self) -> dict:
@@ -66,19 +68,20 @@ def one_way_chamfer(points: np.ndarray, names: np.ndarray, gt_points: np.ndarray
         g = gt_points[gsel]
         p = np.asarray(points)[sel]
         if len(g) == 0 or len(p) == 0:
-            rows.append(ChamferRow(cat, int(len(p)), float("nan"), float("nan"), float("nan"), 0.0))
+            rows.append(ChamferRow(cat, int(len(p)), float("nan"), float("nan"), float("nan"), float("nan"), 0.0))
             continue
         d, _ = cKDTree(g).query(p, k=1)
         d_mm = d * 1e3
         back, _ = cKDTree(p).query(g, k=1, distance_upper_bound=coverage_mm * 1e-3)
         rows.append(ChamferRow(cat, int(len(p)), float(d_mm.mean()), float(d_mm.std()), float(np.median(d_mm)),
-                               float(np.isfinite(back).mean())))
+                               float(np.percentile(d_mm, 95)), float(np.isfinite(back).mean())))
     return rows
 
 
 def format_rows(rows: list[ChamferRow]) -> str:
-    lines = [f"{'category':<12} {'voxels':>8} {'mean mm':>8} {'std mm':>8} {'median mm':>9} {'coverage':>8}"]
+    lines = [f"{'category':<12} {'voxels':>8} {'mean mm':>8} {'median mm':>9} {'p95 mm':>8} {'std mm':>8} "
+             f"{'coverage':>8}"]
     for r in rows:
-        lines.append(f"{r.category:<12} {r.voxels:>8d} {r.mean_mm:>8.2f} {r.std_mm:>8.2f} {r.median_mm:>9.2f} "
-                     f"{r.coverage:>8.1%}")
+        lines.append(f"{r.category:<12} {r.voxels:>8d} {r.mean_mm:>8.2f} {r.median_mm:>9.2f} {r.p95_mm:>8.2f} "
+                     f"{r.std_mm:>8.2f} {r.coverage:>8.1%}")
     return "\n".join(lines)

@@ -21,6 +21,7 @@ import numpy as np
 
 from common.messages import NO_LABEL
 from services.semantics.mapper.config import FusionConfig
+from services.semantics.mapper.preprocess import DepthPreprocessor
 from services.semantics.mapper.rays import Scan
 
 
@@ -39,11 +40,12 @@ class Observation:
     classes: np.ndarray  # int8 HxW map class, -1 none
     T_world_camera: np.ndarray
     pose_epoch: int = 0  # the SLAM trajectory epoch the pose was tracked in
+    sigma_per_m2: float = 0.0  # depth noise sigma_z = this * z^2 when fused (0: hits are certain)
 
     def scan(self, T_world_camera: np.ndarray | None = None) -> Scan:
         T = self.T_world_camera if T_world_camera is None else T_world_camera
         depth = self.depth.astype(np.float32) / np.float32(self.depth_scale)
-        return Scan(depth, self.fx, self.fy, self.cx, self.cy, T, self.classes, self.seq)
+        return Scan(depth, self.fx, self.fy, self.cx, self.cy, T, self.classes, self.seq, self.sigma_per_m2)
 
     @property
     def nbytes(self) -> int:
@@ -91,8 +93,9 @@ def class_lut(segmenter_classes: list[str], map_classes: tuple[str, ...], class_
 class FusionBuffer:
     """Frames, poses and labels waiting for each other; ``add_*`` return what became ready."""
 
-    def __init__(self, cfg: FusionConfig, map_classes: tuple[str, ...]) -> None:
+    def __init__(self, cfg: FusionConfig, map_classes: tuple[str, ...], resolution: float = 0.003) -> None:
         self.cfg = cfg
+        self.preprocess = DepthPreprocessor(cfg, resolution)
         self.map_classes = tuple(map_classes)
         self.frames = BoundedBySeq(cfg.buffer_frames)
         self.poses = BoundedBySeq(cfg.buffer_meta)
@@ -141,8 +144,10 @@ class FusionBuffer:
         if np.asarray(labels.index).shape != depth.shape:
             self.mismatched += 1  # labels of another image size: cannot be registered to depth
             return []
-        return [Observation(seq, stamp, depth, scale, fx, fy, cx, cy, self.map_classes_of(labels),
-                            np.asarray(pose.T_world_camera, np.float64), int(getattr(pose, "epoch", 0)))]
+        T = np.asarray(pose.T_world_camera, np.float64)
+        depth, classes = self.preprocess(depth, scale, (fx, fy, cx, cy), T, self.map_classes_of(labels))
+        sig = self.preprocess.sigma_per_m2(fx, fy) if self.cfg.noise_weighted_hits else 0.0
+        return [Observation(seq, stamp, depth, scale, fx, fy, cx, cy, classes, T, int(getattr(pose, "epoch", 0)), sig)]
 
 
 def _moved(a: np.ndarray, b: np.ndarray, dist: float, angle_rad: float) -> bool:

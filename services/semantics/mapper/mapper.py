@@ -48,7 +48,7 @@ class Mapper:
         self.cfg = cfg or ServiceConfig()
         self.cfg.validate()
         self.tree = SemanticOctree(self.cfg.octree)
-        self.buffer = FusionBuffer(self.cfg.fusion, self.cfg.octree.classes)
+        self.buffer = FusionBuffer(self.cfg.fusion, self.cfg.octree.classes, self.cfg.octree.resolution)
         self.store = ObservationStore(self.cfg.fusion.store_max, self.cfg.fusion.store_min_motion)
         self.history = PoseHistory()
         self.epoch = int(time.time()) if epoch is None else int(epoch)
@@ -171,4 +171,5 @@ class Mapper:
                 "pruned_blocks": st.pruned_blocks, "known_voxels": st.known_voxels,
                 "occupied_voxels": st.occupied_voxels, "tree_mb": round(st.memory_bytes / 1e6, 1),
                 "stored_observations": len(self.store), "store_mb": round(self.store.nbytes / 1e6, 1),
-                "waiting_frames": len(self.buffer.frames), "lost_poses": self.buffer.lost_poses}
+                "waiting_frames": len(self.buffer.frames), "lost_poses": self.buffer.lost_poses,
+                "sigma_d_px": round(self.buffer.preprocess.sigma_px, 3), **self.buffer.preprocess.stats.as_dict()}

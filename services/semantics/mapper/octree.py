@@ -18,7 +18,7 @@ import numpy as np
 from services.semantics.mapper import keys as K
 from services.semantics.mapper.config import OctreeConfig
 from services.semantics.mapper.logodds import FREE, NONE, decide
-from services.semantics.mapper.rays import FrameUpdate, Scan, compute_update
+from services.semantics.mapper.rays import FrameUpdate, Scan, compute_update, weight_levels
 
 
 SPARSE_BELOW = 64  # blocks with fewer observed leaves than this are updated leaf by leaf
@@ -57,6 +57,7 @@ class SemanticOctree:
         self._phi = np.float32(self.cfg.phi)
         self._lo = np.float32(self.cfg.clamp_min)
         self._hi = np.float32(self.cfg.clamp_max)
+        self._prior = np.float32(self.cfg.prior)
         self.clear()
 
     # -- state ----------------------------------------------------------------------------------
@@ -141,11 +142,17 @@ class SemanticOctree:
 
     def _lut(self) -> np.ndarray:
         """Increment of class k for each observation code, indexed by the code's byte
-        (0..K-1 a hit of that class, 255 FREE, 254 NONE)."""
-        lut = np.zeros((self.nclasses, 256), np.float32)
+        (``c + K * level`` a hit of class c with weight ``w = 1 - level / levels``, 255 FREE, 254
+        NONE). A hit of weight w is the certain hit with chance w and no information otherwise:
+        ``w * psi`` to its class, ``w * phi`` to the others."""
+        k = self.nclasses
+        n = weight_levels(k)
+        lut = np.zeros((k, 256), np.float32)
         lut[:, FREE & 0xFF] = self._phi
-        lut[:, : self.nclasses] = self._phi
-        lut[np.arange(self.nclasses), np.arange(self.nclasses)] = self._psi
+        for level in range(n):
+            w = np.float32(1.0 - level / n)
+            lut[:, k * level: k * (level + 1)] = w * self._phi
+            lut[np.arange(k), k * level + np.arange(k)] = w * self._psi
         return lut
 
     def _apply(self, slots: np.ndarray, obs: np.ndarray, changes: bool):
@@ -179,9 +186,12 @@ class SemanticOctree:
             kn = self._known[sl]
             new = np.empty_like(old)
             ch = seen & ~kn if changes else None
+            first = (seen & ~kn).astype(np.float32) * self._prior if self._prior else None
             for k in range(self.nclasses):  # a loop over classes, not voxels
                 nk = new[:, k, :]
                 np.add(old[:, k, :], lut[k][code], out=nk)
+                if first is not None:  # a voxel's first observation starts from the prior
+                    nk += first
                 np.clip(nk, self._lo, self._hi, out=nk)
                 if changes:
                     ch |= nk != old[:, k, :]
@@ -209,6 +219,8 @@ class SemanticOctree:
         old = self._data[sl, :, l]  # (n, K)
         kn = self._known[sl, l]
         new = old + lut[:, code].T
+        if self._prior:
+            new[~kn] += self._prior
         np.clip(new, self._lo, self._hi, out=new)
         self._data[sl, :, l] = new
         self._known[sl, l] = True

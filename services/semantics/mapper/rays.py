@@ -57,6 +57,10 @@ class Scan:
     T_world_camera: np.ndarray
     classes: np.ndarray | None = None
     seq: int = -1
+    sigma_per_m2: float = 0.0
+    """Depth noise model ``sigma_z = sigma_per_m2 * z^2`` [1/m] (stereo: ``sigma_d / (f B)``). > 0
+    weights each hit by the chance that its surface lies in the hit voxel (``hit_weight``) and lets
+    ``OctreeConfig.free_sigma_k`` stop free space short of the noise band; 0: every hit is certain."""
 
     def __post_init__(self) -> None:
         d = np.asarray(self.depth)
@@ -71,6 +75,8 @@ class Scan:
         if not np.allclose(R.T @ R, np.eye(3), atol=1e-4):
             raise ScanError("T_world_camera's rotation is not orthonormal")
         self.T_world_camera = T
+        if not (np.isfinite(self.sigma_per_m2) and self.sigma_per_m2 >= 0):
+            raise ScanError(f"sigma_per_m2 must be finite and >= 0, got {self.sigma_per_m2}")
         if self.classes is not None and np.asarray(self.classes).shape != d.shape:
             raise ScanError(f"classes {np.asarray(self.classes).shape} and depth {d.shape} differ")
 
@@ -79,8 +85,10 @@ class Scan:
 class FrameUpdate:
     """The observation of each voxel in the touched blocks of one scan.
 
-    ``blocks`` (B,) sorted packed block keys; ``obs`` (B, 512) int8 per voxel: a class index
-    0..K-1 (hit), ``FREE`` (-1, pass-through) or ``NONE`` (-2, not observed).
+    ``blocks`` (B,) sorted packed block keys; ``obs`` (B, 512) int8 per voxel: a hit code
+    ``class + K * level`` >= 0 (class 0..K-1, ``level`` the weight step: the hit's weight is
+    ``1 - level / weight_levels(K)``, level 0 a certain hit), ``FREE`` (-1, pass-through) or
+    ``NONE`` (-2, not observed).
     """
 
     blocks: np.ndarray
@@ -92,6 +100,29 @@ class FrameUpdate:
     @property
     def observed(self) -> int:
         return int((self.obs != NONE).sum())
+
+
+def weight_levels(nclasses: int) -> int:
+    """Steps of the hit weight that fit the int8 hit codes next to the classes (16 for <= 7)."""
+    return max(1, min(16, 127 // max(1, nclasses)))
+
+
+def hit_weight(z: np.ndarray, sigma_per_m2: float, resolution: float) -> np.ndarray:
+    """The chance that a surface measured at depth ``z`` lies within the half voxel around the
+    measurement along the ray, ``erf(res / (2 sqrt(2) sigma_z))``: 1 for a sharp sensor, about
+    ``res / (sqrt(2 pi) sigma_z)`` where the noise spans several voxels."""
+    from scipy.special import erf
+
+    if sigma_per_m2 <= 0:
+        return np.ones(np.shape(z))
+    sig = sigma_per_m2 * np.square(np.asarray(z, np.float64))
+    return erf(resolution / (2.0 * np.sqrt(2.0) * np.maximum(sig, 1e-12)))
+
+
+def hit_levels(w: np.ndarray, nclasses: int) -> np.ndarray:
+    """Weight step of each hit (0: weight 1); rounded towards more weight, at least one step."""
+    n = weight_levels(nclasses)
+    return np.clip(np.floor((1.0 - np.asarray(w)) * n), 0, n - 1).astype(np.int16)
 
 
 def _level_table() -> np.ndarray:
@@ -257,7 +288,10 @@ def compute_update(scan: Scan, cfg: OctreeConfig, skip=None) -> FrameUpdate:
     res = float(cfg.resolution)
     depth = np.asarray(scan.depth, np.float32)
     valid = np.isfinite(depth) & (depth > cfg.min_range)
-    dfree = np.where(valid, np.minimum(depth, np.float32(cfg.max_range)), np.float32(0)).astype(np.float32)
+    reach = depth
+    if scan.sigma_per_m2 > 0 and cfg.free_sigma_k > 0:  # free space ends before the noise band
+        reach = depth - np.float32(cfg.free_sigma_k * scan.sigma_per_m2) * np.square(depth)
+    dfree = np.where(valid, np.clip(reach, 0, np.float32(cfg.max_range)), np.float32(0)).astype(np.float32)
     hitpix = valid & (depth <= cfg.max_range)
     T = scan.T_world_camera
     R, t = T[:3, :3], T[:3, 3]
@@ -278,8 +312,10 @@ def compute_update(scan: Scan, cfg: OctreeConfig, skip=None) -> FrameUpdate:
         eidx[:, i] = np.floor((xc * R[i, 0] + yc * R[i, 1] + z * R[i, 2] + t[i]) / res)
     ok = K.in_range(eidx)
     ecls = np.zeros(len(vv), np.int16) if scan.classes is None else np.asarray(scan.classes)[vv, uu].astype(np.int16)
+    elev = hit_levels(hit_weight(z, scan.sigma_per_m2, res), len(cfg.classes)) if scan.sigma_per_m2 > 0 \
+        else np.zeros(len(z), np.int16)
     if not ok.all():
-        eidx, ecls = eidx[ok], ecls[ok]
+        eidx, ecls, elev = eidx[ok], ecls[ok], elev[ok]
     eblock, elocal = K.split(eidx)
 
     # -- blocks of the frustum's bounding box, classified out / full / mixed ------------------
@@ -290,7 +326,7 @@ def compute_update(scan: Scan, cfg: OctreeConfig, skip=None) -> FrameUpdate:
     inbox = erow < len(bkeys)
     inbox[inbox] = bkeys[erow[inbox]] == eblock[inbox]
     if not inbox.all():  # only by rounding at the box's edge: drop those few endpoints
-        erow, eblock, elocal, ecls = erow[inbox], eblock[inbox], elocal[inbox], ecls[inbox]
+        erow, eblock, elocal, ecls, elev = erow[inbox], eblock[inbox], elocal[inbox], ecls[inbox], elev[inbox]
     has_end = np.zeros(len(bkeys), bool)
     has_end[erow] = True
     if skip is not None and len(bkeys):
@@ -318,14 +354,17 @@ def compute_update(scan: Scan, cfg: OctreeConfig, skip=None) -> FrameUpdate:
             raise ScanError(f"class index {int(ecls[lab].max())} beyond the {ncls} map classes")
         code = eflat[lab] * ncls + ecls[lab]
         code = code.astype(np.int32) if len(o) * ncls < 2**31 else code
-        uc, cnt = np.unique(code, return_counts=True)  # (voxel, class) pairs, sorted
+        uc, inv, cnt = np.unique(code, return_inverse=True, return_counts=True)  # (voxel, class) pairs, sorted
         vox, cls = uc // ncls, uc % ncls
+        # each pair's best-placed hit (its lowest weight step: the least noisy endpoint)
+        lev = np.full(len(uc), np.iinfo(np.int16).max, np.int16)
+        np.minimum.at(lev, inv.reshape(-1), elev[lab])
         # the most frequent class of each voxel; ties go to the lower class index
         order = np.lexsort((cls, -cnt, vox))
         first = np.ones(len(order), bool)
         first[1:] = vox[order][1:] != vox[order][:-1]
         win = order[first]
-        o[vox[win]] = cls[win].astype(np.int8)
+        o[vox[win]] = (cls[win] + ncls * lev[win]).astype(np.int8)
         nhit = len(win)
     return FrameUpdate(blocks, obs, nvalid, nhit, t.copy())
 
