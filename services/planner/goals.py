@@ -85,6 +85,17 @@ class GoalStates:
         return len(self.points)
 
 
+def state_meets_goal(goal: StateGoal, p: np.ndarray, n: np.ndarray, b: np.ndarray, d_goal: float) -> bool:
+    """The paper's goal condition for one state of the robot's own (from its pose): it needs no
+    map voxel where the robot stands, so a robot standing at the goal knows it is there even
+    when the camera, looking up the stem, never mapped that side of it."""
+    if np.linalg.norm(np.asarray(p, float) - np.asarray(goal.point)) > d_goal:
+        return False
+    if goal.normal is not None and float(np.dot(n, goal.normal)) <= 0:
+        return False
+    return goal.heading is None or float(np.dot(b, goal.heading)) > 0
+
+
 def goal_mask(graph: StateGraph, goals: GoalStates, d_goal: float) -> np.ndarray:
     """Boolean per node: the paper's goal condition against any goal of the set."""
     m = graph.manifold

@@ -57,7 +57,7 @@ from common.messages import CLOCK_OFFSET_S, PlannerCause, stamp_is_fresh
 from services.planner.config import PlannerConfig
 from services.planner.errors import PlannerInputError
 from services.planner.frames import state_camera, state_from_camera_pose, state_transform
-from services.planner.goals import StateGoal, VisibilityGoal
+from services.planner.goals import StateGoal, VisibilityGoal, state_meets_goal
 from services.planner.planner import Planner, PlanResult, PlanStatus
 from services.planner.progress import ApproachLatch, Ban, Patience, StuckMonitor
 
@@ -342,6 +342,10 @@ class RecedingHorizon:
         step planned ahead and then declined leaves no trace. ``ahead``: from a predicted state."""
         assert self.goal is not None
         hc = self.config.horizon
+        if not ahead and isinstance(self.goal, StateGoal) and \
+                state_meets_goal(self.goal, p, n, b, self.config.search.d_goal):
+            return _Stop("reached", f"goal reached after {self.step} actions (the robot's own state meets it)",
+                         PlannerCause.GOAL_REACHED)
         offset = self.planner.start_offset(p, n)
         approach = self._latch.active if ahead else self._latch.update(offset)
         try:

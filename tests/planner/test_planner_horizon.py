@@ -300,3 +300,25 @@ def test_a_start_far_below_the_mapped_stem_approaches_it_when_the_body_leans_off
     h.on_pose(0, state_transform(p, n, b) @ state_camera(cfg.camera), "ok", 0)
     out = h.set_goal("g", StateGoal([0.0, -0.008, 0.30]), 0)
     assert [a.primitive for a in out.actions] == ["UP"] and h.cause == PlannerCause.EXPLORING, h.reason
+
+
+def test_a_robot_standing_at_a_point_goal_has_reached_it_though_that_side_of_the_stem_is_unmapped():
+    """The camera looks up the stem, so the stem where the robot stands may never be mapped: the
+    paper's goal condition is checked on the robot's own state (from its pose) as well."""
+    _, trav, obs = gt_map("bench_16mm", RES)
+    cfg = PlannerConfig()
+    planner = Planner(cfg)
+    planner.set_map(trav[trav[:, 2] > 0.25], obs, RES)  # only the stem well above the robot
+    node = planner.locate([0.0, -0.008, 0.30])
+    p, n, b = planner.state(node)
+    here = p + (0.10 - p[2]) * np.array([0.0, 0.0, 1.0])
+    pose = state_transform(here, n, [0.0, 0.0, 1.0]) @ state_camera(cfg.camera)
+    for goal, expect in ((StateGoal(here + 0.004 * n), PlannerCause.GOAL_REACHED),
+                         (StateGoal(here + [0.0, 0.0, 0.03]), PlannerCause.EXPLORING),
+                         (StateGoal(here, normal=-n), PlannerCause.EXPLORING)):
+        h = RecedingHorizon(planner, cfg)
+        h.on_map(0)
+        h.on_pose(0, pose, "ok", 0)
+        out = h.set_goal("g", goal, 0)
+        assert out.status.cause == expect, h.reason
+        assert (h.state == "reached") == (expect == PlannerCause.GOAL_REACHED)
