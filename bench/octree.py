@@ -23,9 +23,11 @@ Rows (``--json`` prints them as a JSON list of flat objects), one per (size, res
 Accuracy (``--accuracy``): maps built from true poses and true labels through the offline
 ``stembot map build`` path (``services.semantics.mapper.offline.build_map``) on each scene of a
 split of ``sim.splits`` (default ``held_out``: the figures to report; ``tuning`` rows say so),
-each crop scene on its own row, with the artifact filter (``common.depth_artifacts``) on and, as
-its peers limit (also no hits where the depth noise exceeds 0.75 voxel,
-``fusion.max_hit_sigma_voxels``) and off (the mapper before: every pixel fused): one-way Chamfer mean / median / p95 [mm] of all occupied voxels to the plant, of
+each crop scene on its own row, with the defaults (``on``: artifact filter, ``common.depth_artifacts``,
+and the noise-aware inverse sensor model, docs/mapper.md) and, as its peers ``certain`` (the
+filter with every hit certain and no occupancy prior: the defaults before the sensor model), limit (``certain``
+and no hits where the depth noise exceeds 0.75 voxel, ``fusion.max_hit_sigma_voxels``) and off (the
+mapper before issue 20: every pixel fused, certain hits): one-way Chamfer mean / median / p95 [mm] of all occupied voxels to the plant, of
 traversable voxels to the stems and obstacle voxels to the leaves, and coverage (the share of the
 plant's ground-truth points within 5 mm of an occupied voxel: how much of the surface is kept).
 
@@ -164,7 +166,7 @@ ACC_COLS = ["crop", "scene", "filter", "frames", "voxels", "all_mean", "all_medi
 
 def accuracy(args) -> int:
     from common.depth_artifacts import DepthArtifactConfig
-    from services.semantics.mapper.config import FusionConfig, ServiceConfig
+    from services.semantics.mapper.config import FusionConfig, OctreeConfig, ServiceConfig
     from sim import splits
 
     specs = splits.scenes(args.split, crops=args.crops.split(",") if args.crops else None)
@@ -173,10 +175,14 @@ def accuracy(args) -> int:
     # on: the defaults (artifacts removed, noise averaged, measured sigma_d)
     filters = {"on": ServiceConfig()}
     if not args.no_peer:
-        # accuracy first: also no hits where the depth noise exceeds 0.75 voxel
-        filters["limit"] = ServiceConfig(fusion=FusionConfig(max_hit_sigma_voxels=0.75))
+        # the defaults before the noise-aware sensor model: every hit certain, no occupancy prior
+        filters["certain"] = ServiceConfig(octree=OctreeConfig(prior=0.0), fusion=FusionConfig(noise_weighted_hits=False))
+        # the former accuracy-first option: certain hits, none where the depth noise exceeds 0.75 voxel
+        filters["limit"] = ServiceConfig(octree=OctreeConfig(prior=0.0),
+                                         fusion=FusionConfig(noise_weighted_hits=False, max_hit_sigma_voxels=0.75))
         # the mapper before issue 20: every depth pixel fused as it came
-        filters["off"] = ServiceConfig(fusion=FusionConfig(artifacts=DepthArtifactConfig(enabled=False), smooth=False))
+        filters["off"] = ServiceConfig(octree=OctreeConfig(prior=0.0), fusion=FusionConfig(
+            artifacts=DepthArtifactConfig(enabled=False), smooth=False, noise_weighted_hits=False))
     rows = []
     for spec in specs:
         rows.extend(accuracy_case(spec, args.frames, args.every, filters))

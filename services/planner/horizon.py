@@ -354,6 +354,12 @@ class RecedingHorizon:
         except PlannerInputError as exc:
             start, error = None, str(exc)
         if start is None or approach:
+            behind = self._point_goal_behind(p, b)
+            if behind is not None:
+                # the robot climbed past a point goal it could not locate on the map: it came up that
+                # stem, so it goes back down towards the goal rather than on up to the next mapped stem
+                return _Step("DOWN", min(behind, self._max_step()), f"approach: the goal is {behind * 1000:.0f} mm "
+                             "back down the stem", PlannerCause.EXPLORING)
             ahead_m = self._mapped_stem_ahead(p, b)
             if ahead_m is not None:
                 if not ahead and self._approach_progress.best - ahead_m <= self._approach_progress.eps \
@@ -468,6 +474,14 @@ class RecedingHorizon:
         out = self._set("executing", f"step {self.step}: {primitive} {magnitude:.4f} ({why})", cause)
         out.actions.append(action)
         return out
+
+    def _point_goal_behind(self, p: np.ndarray, b: np.ndarray) -> float | None:
+        """How far back along the heading ``b`` a point goal lies, when the robot has passed it by
+        more than d_goal (None otherwise, and for visibility goals)."""
+        if not isinstance(self.goal, StateGoal):
+            return None
+        along = float(np.dot(np.asarray(self.goal.point) - p, b))
+        return -along if along < -self.config.search.d_goal else None
 
     def _approach_step(self, ahead: float) -> float:
         """UP towards mapped stem ``ahead`` m away: one step, not less than half of one (a

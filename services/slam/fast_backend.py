@@ -86,7 +86,10 @@ class FastBackend:
         self._blind_m = 0.0  # camera travel by dead reckoning alone since the last registered frame
         self._registered_stamp: int | None = None  # capture time of the last registered frame
         self._history: deque[tuple[int, np.ndarray]] = deque()  # registered (stamp, T) for the velocity
-        self._follow: tuple[SurfacePath, float] | None = None  # blind stretch: the mapped contact line, slide so far
+        # blind stretch along the mapped contact line: (line, slide so far, pitch departure at its start)
+        self._follow: tuple[SurfacePath, float, float] | None = None
+        self._held_pitch: float | None = None  # the pitch command that holds the body (learnt)
+        self._pitch_dev = self._pitch_dev_before = 0.0  # commanded pitch beyond it since a fixed pose
 
     def reanchor(self, T_world_camera: np.ndarray) -> None:
         """Before the first frame: the world pose of the first tracked frame (``SlamConfig.anchor``)."""
@@ -154,6 +157,13 @@ class FastBackend:
         if odometry is not None and self._last_tracked_stamp is not None:
             commanded = odometry(self._last_tracked_stamp, stamp)
             odo = self.slide_axis.correct(commanded, odometry.pivot)
+            if self._lost:
+                self._pitch_dev = 0.0  # the interval runs from the last trusted pose again
+            self._pitch_dev_before = self._pitch_dev
+            if odo is not None and c.odometry.pitch_rate_rad_s > 0:
+                # the pitch loop's departures from its holding command (round a junction's
+                # corner it leans the body in by ~0.35 rad, then out again)
+                odo = odo @ odometry.pitch_motion(self._pitch_step(odometry, self._last_tracked_stamp, stamp))
         if self._lost and odo is not None and self._resume_left == 0:
             # Dead reckoning from the last trusted pose over the lost stretch: track from there
             # (a degenerate view lost before the commands arrived comes back at once).
@@ -226,9 +236,12 @@ class FastBackend:
         if not verdict.ok:
             self._lost = True
             self._velocity = np.zeros(6)
+            self._pitch_dev = 0.0  # the lost stretch's commands are integrated again from the last pose
             return self._estimate(seq, stamp, self._T, TrackingState.LOST, result, reason=verdict.reason)
         if commanded is not None and result.min_eigenvalue >= c.tracking.degeneracy_min_eigenvalue:
             self.slide_axis.observe(commanded, inv(self._T) @ result.T)  # the geometry fixed every direction
+            assert odometry is not None and self._last_tracked_stamp is not None
+            self._learn_held_pitch(odometry, self._last_tracked_stamp, stamp)
         return self._accept(seq, stamp, points, source, result, TrackingState.OK)
 
     def _registered_velocity(self, stamp: int, T: np.ndarray) -> np.ndarray:
@@ -256,6 +269,28 @@ class FastBackend:
 
     # -- command odometry ----------------------------------------------------------------------
 
+    def _pitch_step(self, odometry: CommandMotion, t0: int, t1: int) -> float:
+        """The pitch change the pitch loop commanded over [t0, t1] beyond its holding command
+        (learnt on well-conditioned frames: what holds the body against gravity), accumulated
+        and kept within the body's lean-in limit (``pitch_min_rad`` less the learnt lean)."""
+        o = self.config.odometry
+        got = odometry.odometry.pitch_integral(t0, t1)
+        if got is None or self._held_pitch is None:
+            return 0.0
+        raw = o.pitch_rate_rad_s * (got - self._held_pitch * (t1 - t0) * 1e-9)
+        new = max(self._pitch_dev + raw, o.pitch_min_rad - self.slide_axis.angle_rad)
+        step, self._pitch_dev = new - self._pitch_dev, new
+        return step
+
+    def _learn_held_pitch(self, odometry: CommandMotion, t0: int, t1: int) -> None:
+        """A well-conditioned registration fixed the pose: the pitch command over its interval is
+        (on average) what holds the body, and the accumulated departure starts again from it."""
+        got = odometry.odometry.pitch_integral(t0, t1)
+        if got is not None and t1 > t0:
+            mean = got / ((t1 - t0) * 1e-9)
+            self._held_pitch = mean if self._held_pitch is None else 0.8 * self._held_pitch + 0.2 * mean
+        self._pitch_dev = 0.0
+
     def _follow_surface(self, odometry: CommandMotion, stamp: int) -> np.ndarray | None:
         """The camera pose after this frame's commanded slide with both wheel pairs on the mapped
         contact line (``surface_follow``), or None: a turn or a slide down was commanded, the
@@ -274,14 +309,15 @@ class FastBackend:
             step = self.slide_axis.correct(body_motion_in_camera(1e-3, 0.0, self.config.odometry.stem_radius_m,
                                                                  odometry.T_body_camera), odometry.pivot)
             direction = step[:3, 3] / np.linalg.norm(step[:3, 3])
+            # the pitch accumulated before this frame's step (``_pitch_step`` ran for it already)
             self._follow = (SurfacePath(cfg, self._T, odometry.T_body_camera, direction,
-                                        self.store.local_model().points), 0.0)
-        path, slid = self._follow
-        T = path.camera_pose(slid + got[0])
+                                        self.store.local_model().points), 0.0, self._pitch_dev_before)
+        path, slid, dev0 = self._follow
+        T = path.camera_pose(slid + got[0], self._pitch_dev - dev0)
         if T is None:
             self._follow = None
             return None
-        self._follow = (path, slid + got[0])
+        self._follow = (path, slid + got[0], dev0)
         return T
 
     def _odometry_prior(self, odo: np.ndarray):

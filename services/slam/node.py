@@ -92,7 +92,7 @@ class SlamNode:
             self.odometry = CommandOdometry(config.odometry)
             odo = self.odometry
             service.ordered("robot/state", RobotState, lambda m: odo.add(m.stamp_ns, m.vertical, m.yaw,
-                                                                             m.yaw_rate_rad_s))
+                                                                             m.yaw_rate_rad_s, m.pitch))
         self.pose_out = service.output("slam/pose", "stream")
         self.trajectory_out = service.output("slam/trajectory", "state")
         self.epoch = 0

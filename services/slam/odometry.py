@@ -96,6 +96,14 @@ class OdometryConfig:
     slide_axis_max_rad: float = 0.6
     """A learnt axis further than this from the commanded one is not used (a registration that
     went wrong, not a lean): the commanded motion stays as it is."""
+    pitch_rate_rad_s: float = 0.8
+    """Pitch rate at full pitch command (``RobotState.pitch``): the pitch loop's output, about the
+    drive wheels. Only used in blind stretches along the mapped surface, as its departure from
+    the mean command of the registered second before (the part that holds the body against
+    gravity): the loop leans the body in by ~0.35 rad round a junction's inner corner."""
+    pitch_min_rad: float = -0.05
+    """The body cannot lean in further than this (the upper wheels press on the stem): the
+    integrated pitch stops there. Measured from the learnt slide axis (the lean)."""
     surface: SurfaceFollowConfig = SurfaceFollowConfig()
     """Blind slides follow the mapped surface with both wheel pairs on it (``surface_follow``):
     the body turns through a bend or round a junction's inner corner as the robot's does."""
@@ -108,10 +116,12 @@ class CommandOdometry:
         self.config = config or OdometryConfig()
         self._t: list[int] = []
         self._v: list[tuple[float, float]] = []
+        self._p: list[float] = []  # pitch command
         self._keep = keep
         self._lock = threading.Condition()  # samples arrive in the bus's thread, frames in the worker
 
-    def add(self, stamp_ns: int, vertical: float, yaw: float, yaw_rate_rad_s: float = 0.0) -> None:
+    def add(self, stamp_ns: int, vertical: float, yaw: float, yaw_rate_rad_s: float = 0.0,
+            pitch: float = 0.0) -> None:
         """One ``robot/state`` sample. ``yaw_rate_rad_s``: the turn rate at full command the bridge
         timed the latest turn with (the stem's radius, ``RobotState.yaw_rate_rad_s``); 0 or not
         finite: ``config.yaw_rate_rad_s``."""
@@ -121,9 +131,11 @@ class CommandOdometry:
                 return  # out of order or repeated: the ordered input should not do this
             self._t.append(int(stamp_ns))
             self._v.append((float(np.clip(vertical, -1, 1)), float(np.clip(yaw, -1, 1)) * rate))
+            self._p.append(float(np.clip(pitch, -1, 1)) if np.isfinite(pitch) else 0.0)
             if len(self._t) > self._keep:
                 del self._t[: -self._keep]
                 del self._v[: -self._keep]
+                del self._p[: -self._keep]
             self._lock.notify_all()
 
     def wait_cover(self, stamp_ns: int, timeout_s: float | None = None) -> bool:
@@ -169,6 +181,23 @@ class CommandOdometry:
                 break
         return s, a
 
+    def pitch_integral(self, t0_ns: int, t1_ns: int) -> float | None:
+        """Integral of the pitch command over [t0, t1] (command x s, sample-and-hold), or None
+        when no sample covers t0."""
+        with self._lock:
+            if t1_ns <= t0_ns:
+                return 0.0
+            i = bisect.bisect_right(self._t, t0_ns) - 1
+            if i < 0 or (t0_ns - self._t[i]) * 1e-9 > self.config.max_gap_s:
+                return None
+            total, t = 0.0, t0_ns
+            while t < t1_ns:
+                end = min(self._t[i + 1], t1_ns) if i + 1 < len(self._t) else t1_ns
+                total += self._p[i] * (end - t) * 1e-9
+                t = end
+                i = min(i + 1, len(self._t) - 1)
+            return total
+
     def motion(self, t0_ns: int, t1_ns: int, T_body_camera: np.ndarray) -> np.ndarray | None:
         """The commanded camera motion T_cam(t0)_cam(t1), or None without samples."""
         got = self.integrate(t0_ns, t1_ns)
@@ -189,6 +218,13 @@ class CommandMotion:
 
     def __call__(self, t0_ns: int, t1_ns: int) -> np.ndarray | None:
         return self.odometry.motion(t0_ns, t1_ns, self.T_body_camera)
+
+    def pitch_motion(self, pitch_rad: float) -> np.ndarray:
+        """The camera motion of a body pitch of ``pitch_rad`` about the drive wheels (body y)."""
+        c, s = np.cos(pitch_rad), np.sin(pitch_rad)
+        P = np.eye(4)
+        P[:3, :3] = [[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]]
+        return inv(self.T_body_camera) @ P @ self.T_body_camera
 
     def commanded(self, t0_ns: int, t1_ns: int) -> tuple[float, float] | None:
         """(slide m, turn rad) commanded over the interval, or None (``CommandOdometry.integrate``)."""

@@ -322,3 +322,23 @@ def test_a_robot_standing_at_a_point_goal_has_reached_it_though_that_side_of_the
         out = h.set_goal("g", goal, 0)
         assert out.status.cause == expect, h.reason
         assert (h.state == "reached") == (expect == PlannerCause.GOAL_REACHED)
+
+
+def test_a_robot_off_the_map_above_a_point_goal_goes_back_down_not_on_up():
+    """Off the map past a point goal, the approach would climb on to the next mapped stem; the
+    robot came up that stem, so it retraces it towards the goal."""
+    _, trav, obs = gt_map("bench_16mm", RES)
+    cfg = PlannerConfig()
+    planner = Planner(cfg)
+    planner.set_map(trav[trav[:, 2] > 0.30], obs, RES)
+    node = planner.locate([0.0, -0.008, 0.35])
+    p, n, b = planner.state(node)
+    here = p + (0.20 - p[2]) * np.array([0.0, 0.0, 1.0])
+    pose = state_transform(here, n, [0.0, 0.0, 1.0]) @ state_camera(cfg.camera)
+    for goal_z, primitive in ((0.15, "DOWN"), (0.25, "UP")):
+        h = RecedingHorizon(planner, cfg)
+        h.on_map(0)
+        h.on_pose(0, pose, "ok", 0)
+        out = h.set_goal("g", StateGoal(here + [0.0, 0.0, goal_z - 0.20]), 0)
+        assert [a.primitive for a in out.actions] == [primitive], h.reason
+        assert out.status.cause == PlannerCause.EXPLORING

@@ -18,7 +18,7 @@ import numpy as np
 from services.semantics.mapper import keys as K
 from services.semantics.mapper.config import OctreeConfig
 from services.semantics.mapper.logodds import FREE, NONE, decide
-from services.semantics.mapper.rays import FrameUpdate, Scan, compute_update, weight_levels
+from services.semantics.mapper.rays import FrameUpdate, Scan, compute_update, level_weight, weight_levels
 
 
 SPARSE_BELOW = 64  # blocks with fewer observed leaves than this are updated leaf by leaf
@@ -142,7 +142,7 @@ class SemanticOctree:
 
     def _lut(self) -> np.ndarray:
         """Increment of class k for each observation code, indexed by the code's byte
-        (``c + K * level`` a hit of class c with weight ``w = 1 - level / levels``, 255 FREE, 254
+        (``c + K * level`` a hit of class c with weight ``w = level_weight(level)``, 255 FREE, 254
         NONE). A hit of weight w is the certain hit with chance w and no information otherwise:
         ``w * psi`` to its class, ``w * phi`` to the others."""
         k = self.nclasses
@@ -150,7 +150,7 @@ class SemanticOctree:
         lut = np.zeros((k, 256), np.float32)
         lut[:, FREE & 0xFF] = self._phi
         for level in range(n):
-            w = np.float32(1.0 - level / n)
+            w = np.float32(level_weight(level))
             lut[:, k * level: k * (level + 1)] = w * self._phi
             lut[np.arange(k), k * level + np.arange(k)] = w * self._psi
         return lut

@@ -87,7 +87,7 @@ class FrameUpdate:
 
     ``blocks`` (B,) sorted packed block keys; ``obs`` (B, 512) int8 per voxel: a hit code
     ``class + K * level`` >= 0 (class 0..K-1, ``level`` the weight step: the hit's weight is
-    ``1 - level / weight_levels(K)``, level 0 a certain hit), ``FREE`` (-1, pass-through) or
+    ``level_weight(level)``, level 0 a certain hit), ``FREE`` (-1, pass-through) or
     ``NONE`` (-2, not observed).
     """
 
@@ -119,10 +119,17 @@ def hit_weight(z: np.ndarray, sigma_per_m2: float, resolution: float) -> np.ndar
     return erf(resolution / (2.0 * np.sqrt(2.0) * np.maximum(sig, 1e-12)))
 
 
+def level_weight(level: np.ndarray | int) -> np.ndarray:
+    """The weight of a hit's step: ``2^(-level / 3)`` (steps of 26 %, 1 down to 1/32), so rounding a
+    far hit's small weight up to its step inflates it by at most 26 %, as it does a near one's."""
+    return np.exp2(-np.asarray(level, np.float64) / 3.0)
+
+
 def hit_levels(w: np.ndarray, nclasses: int) -> np.ndarray:
-    """Weight step of each hit (0: weight 1); rounded towards more weight, at least one step."""
+    """Weight step of each hit (0: weight 1); rounded towards more weight, the last step at least."""
     n = weight_levels(nclasses)
-    return np.clip(np.floor((1.0 - np.asarray(w)) * n), 0, n - 1).astype(np.int16)
+    lv = np.floor(-3.0 * np.log2(np.maximum(np.asarray(w, np.float64), 1e-12)) + 1e-9)
+    return np.clip(lv, 0, n - 1).astype(np.int16)
 
 
 def _level_table() -> np.ndarray:
