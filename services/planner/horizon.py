@@ -382,9 +382,9 @@ class RecedingHorizon:
             return _Step(result.primitives[0], float(result.magnitudes[0]),
                          f"{len(result.primitives)} actions to go, {result.planning_ms:.1f} ms", PlannerCause.EXECUTING,
                          radius_m=_radius(result), motion=_plan_motion(result), plan=result)
-        return self._explore(start, result, ahead)
+        return self._explore(start, result, ahead, p, b)
 
-    def _explore(self, start: int, failed: PlanResult, ahead: bool) -> "_Step | _Stop | None":
+    def _explore(self, start: int, failed: PlanResult, ahead: bool, p: np.ndarray, b: np.ndarray) -> "_Step | _Stop | None":
         """No plan to a goal state: move along the mapped manifold to where one may appear
         (``Planner.explore``), within the budget and while it makes progress; else stop."""
         assert self.goal is not None
@@ -398,6 +398,17 @@ class RecedingHorizon:
                                             PlannerCause.BUDGET_EXHAUSTED, plan=failed)
         result = self.planner.explore(start, self.goal, failed, bans=self._bans, keep=self._explore_keep)
         if result is None:
+            # goal states cut off across an unmapped band (no path) are for the camera to map first,
+            # unless the robot's own scrap of map is all it can reach (a handful of states)
+            isolated = failed.cause != PlannerCause.NO_PATH or failed.expansions <= ISOLATED_STATES
+            along = self._along_stem_to_point_goal(p, b) if isolated else None
+            if along is not None:
+                # nothing mapped leads nearer, but the robot stands on a stem that runs towards the
+                # goal (it climbs on a stem, whatever the map holds): follow it, within the budget
+                step = min(abs(along), self._max_step())
+                return _Step("UP" if along > 0 else "DOWN", step, f"{failed.reason}; following the stem "
+                             f"{abs(along) * 1000:.0f} mm {'up' if along > 0 else 'down'} towards the goal",
+                             PlannerCause.EXPLORING, explore_score=abs(along))
             cause = PlannerCause.NO_PATH if failed.cause == PlannerCause.NO_PATH else PlannerCause.NO_GOAL_STATE
             return None if ahead else _Stop("unreachable", f"{failed.reason}; no reachable mapped state is nearer "
                                             "to it than the robot's", cause, plan=failed)
@@ -475,6 +486,18 @@ class RecedingHorizon:
         out.actions.append(action)
         return out
 
+    def _along_stem_to_point_goal(self, p: np.ndarray, b: np.ndarray) -> float | None:
+        """Signed distance along the heading ``b`` to a point goal that lies on the robot's own
+        stem line (within ``approach_radius_m`` of it) and more than d_goal away; else None."""
+        if not isinstance(self.goal, StateGoal):
+            return None
+        d = np.asarray(self.goal.point) - p
+        along = float(np.dot(d, b))
+        off = float(np.linalg.norm(d - along * b))
+        if abs(along) <= self.config.search.d_goal or off > self.config.horizon.approach_radius_m:
+            return None
+        return along
+
     def _point_goal_behind(self, p: np.ndarray, b: np.ndarray) -> float | None:
         """How far back along the heading ``b`` a point goal lies, when the robot has passed it by
         more than d_goal (None otherwise, and for visibility goals)."""
@@ -540,6 +563,11 @@ class RecedingHorizon:
         if state != "executing":
             self.goal = None if state in ("reached", "unreachable", "stopped") else self.goal
         return out
+
+
+ISOLATED_STATES = 16
+"""A start whose search reaches no more states than this stands on a scrap of map (a few voxels of
+its own stem), not on a mapped stem cut off from the goal by a gap."""
 
 
 @dataclass

@@ -304,7 +304,7 @@ class FastBackend:
             self._follow = None  # a turn changes the face the wheels are on: the line is another
             return None
         if self._follow is None:
-            if self._registered_stamp != self._last_tracked_stamp or len(self.store) == 0:
+            if len(self.store) == 0:
                 return None
             step = self.slide_axis.correct(body_motion_in_camera(1e-3, 0.0, self.config.odometry.stem_radius_m,
                                                                  odometry.T_body_camera), odometry.pivot)

@@ -342,3 +342,26 @@ def test_a_robot_off_the_map_above_a_point_goal_goes_back_down_not_on_up():
         out = h.set_goal("g", StateGoal(here + [0.0, 0.0, goal_z - 0.20]), 0)
         assert [a.primitive for a in out.actions] == [primitive], h.reason
         assert out.status.cause == PlannerCause.EXPLORING
+
+
+def test_a_robot_on_an_isolated_scrap_of_map_follows_its_stem_towards_a_point_goal():
+    """A scrap of mapped stem round the robot and nothing else (the segmenter missed the rest): no
+    mapped state leads nearer, so the robot follows the stem it stands on, up or down."""
+    _, trav, obs = gt_map("bench_16mm", RES)
+    cfg = PlannerConfig()
+    planner = Planner(cfg)
+    planner.set_map(trav, obs, RES)
+    node = planner.locate([0.0, -0.008, 0.20])
+    p, n, b = planner.state(node)
+    near = np.linalg.norm(trav - p, axis=1) < 0.006  # the robot's own few voxels
+    planner.set_map(trav[near], obs, RES)
+    node = planner.locate(p)
+    p, n, b = planner.state(node)
+    pose = state_transform(p, n, b) @ state_camera(cfg.camera)
+    for dz, primitive in ((0.10, "UP"), (-0.10, "DOWN")):
+        h = RecedingHorizon(planner, cfg)
+        h.on_map(0)
+        h.on_pose(0, pose, "ok", 0)
+        out = h.set_goal("g", StateGoal(p + dz * np.asarray(b)), 0)
+        assert out.status.cause == PlannerCause.EXPLORING, h.reason
+        assert out.actions and out.actions[0].primitive == primitive, h.reason

@@ -57,7 +57,7 @@ class OctreeConfig:
     footprint_scale: float = 1.0
     """Width of a voxel's image footprint in units of its projected edge length. 1: the
     square footprint of the voxel face; larger frees more voxels near depth edges."""
-    prior: float = _logit(0.1192)
+    prior: float = -2.0 * _logit(0.7)
     """Log-odds a voxel starts from when it is first observed (the occupancy prior, -2.0, the lower
     clamp: an unseen voxel is as unlikely to be occupied as one that rays have cleared; most of what
     a stem camera sees is free). With noise-weighted hits (``Scan.sigma_per_m2``) a hit adds
