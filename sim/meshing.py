@@ -223,3 +223,15 @@ def box(lo, hi, material: str, label: int) -> MeshPart:
              quad(lo, ex, ez, 2, 2, material, label), quad(lo + ey, ex, ez, 2, 2, material, label),
              quad(lo, ey, ez, 2, 2, material, label), quad(lo + ex, ey, ez, 2, 2, material, label)]
     return merge(faces)
+
+
+def sample_triangles(tri: np.ndarray, n: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """``n`` points uniformly on triangles ``tri`` (T, 3, 3), area weighted, and the triangle each
+    came from: ground truth for the Chamfer figures, so its density must not follow the mesh's."""
+    area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
+    idx = rng.choice(len(tri), size=n, p=area / area.sum())
+    a, b = rng.random(n), rng.random(n)
+    flip = a + b > 1
+    a[flip], b[flip] = 1 - a[flip], 1 - b[flip]
+    t = tri[idx]
+    return t[:, 0] + a[:, None] * (t[:, 1] - t[:, 0]) + b[:, None] * (t[:, 2] - t[:, 0]), idx

@@ -6,7 +6,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .meshing import MeshPart
+from .meshing import MeshPart, sample_triangles
 from .skeleton import Protrusion, Skeleton
 
 LABEL_NONE, LABEL_STEM, LABEL_LEAF, LABEL_OTHER = 0, 1, 2, 3
@@ -74,13 +74,7 @@ class Plant:
             return np.zeros((0, 3)), np.zeros(0, np.uint8)
         tri = np.concatenate(tris)
         lab = np.concatenate(labs)
-        area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
-        idx = rng.choice(len(tri), size=n, p=area / area.sum())
-        a, b = rng.random(n), rng.random(n)
-        flip = a + b > 1
-        a[flip], b[flip] = 1 - a[flip], 1 - b[flip]
-        t = tri[idx]
-        pts = t[:, 0] + a[:, None] * (t[:, 1] - t[:, 0]) + b[:, None] * (t[:, 2] - t[:, 0])
+        pts, idx = sample_triangles(tri, n, rng)
         return pts, lab[idx]
 
     def stats(self) -> dict:

@@ -20,6 +20,7 @@ import numpy as np
 from .camera import CameraConfig, D405Camera
 from .depth_model import NOISE_PROFILES, noise_profile
 from .errors import SimError
+from .meshing import sample_triangles
 from .plant import LABEL_OTHER, Plant
 from .plants import make_plant
 from .robot import RobotState
@@ -170,16 +171,6 @@ def _split_long(tri: np.ndarray, h: float) -> np.ndarray:
     return tri
 
 
-def _sample_triangles(tri: np.ndarray, n: int, rng: np.random.Generator) -> np.ndarray:
-    area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
-    idx = rng.choice(len(tri), size=n, p=area / area.sum())
-    a, b = rng.random(n), rng.random(n)
-    flip = a + b > 1
-    a[flip], b[flip] = 1 - a[flip], 1 - b[flip]
-    t = tri[idx]
-    return t[:, 0] + a[:, None] * (t[:, 1] - t[:, 0]) + b[:, None] * (t[:, 2] - t[:, 0])
-
-
 def gt_points(spec: SceneSpec, n: int = 200000, plant: Plant | None = None,
               seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
     """Area-uniform labelled surface samples (points (N,3), labels uint8 1 stem/2 leaf/3 other).
@@ -208,7 +199,7 @@ def gt_points(spec: SceneSpec, n: int = 200000, plant: Plant | None = None,
     density = n / sum(q.area() for q in p.parts)
     rng = np.random.default_rng(seed + 1)
     area = float(0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1).sum())
-    cand = _sample_triangles(tri, int(round(area * density)), rng)
+    cand = sample_triangles(tri, int(round(area * density)), rng)[0]
     bg_pts = cand[(tree.query(cand, distance_upper_bound=reach)[0] <= reach) & (cand[:, 2] >= z0)]
     return (np.concatenate([pts, bg_pts]),
             np.concatenate([lab, np.full(len(bg_pts), LABEL_OTHER, np.uint8)]))
