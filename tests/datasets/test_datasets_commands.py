@@ -100,7 +100,9 @@ def test_offline_fusion_is_the_node_path():
         om.add(f, T, labels_from_ids(seq, seq, ids))
     assert (om.stats.fused, om.stats.no_pose) == (1, 1)
     snap = om.snapshot()
-    assert snap.classes == ["traversable", "obstacle"] and (snap.logodds[:, 1] > 0).any()
+    # the frame's leaf hits were fused (obstacle above traversable); one frame at 0.2 m and f = 40 px
+    # (sigma_z ~ 2 voxels) does not occupy a voxel under the noise-weighted hits (docs/mapper.md)
+    assert snap.classes == ["traversable", "obstacle"] and (snap.logodds[:, 1] > snap.logodds[:, 0]).any()
 
 
 def test_map_build_from_a_recording_with_a_segmenter(sim_folder, tmp_path, capsys):
@@ -199,7 +201,8 @@ def test_offline_fusion_equals_direct_insertion():
         depth, classes = direct.buffer.preprocess(f.depth, f.depth_scale, (k.fx, k.fy, k.cx, k.cy), f.T_world_camera,
                                                   lut[f.labels])
         direct.tree.insert_scan(Scan(depth.astype(np.float32) / np.float32(f.depth_scale), k.fx, k.fy, k.cx, k.cy,
-                                     f.T_world_camera, classes, f.seq), changes=False)
+                                     f.T_world_camera, classes, f.seq,
+                                     direct.buffer.preprocess.sigma_per_m2(k.fx, k.fy)), changes=False)
     om = build_map((Frame(seq=f.seq, stamp_ns=f.stamp_ns, intrinsics=f.intrinsics, depth_scale=f.depth_scale,
                           depth=f.depth), f.T_world_camera, labels_from_ids(f.seq, f.stamp_ns, f.labels))
                    for f in frames)

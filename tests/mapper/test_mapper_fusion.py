@@ -123,7 +123,9 @@ def _drift(i: int) -> np.ndarray:
 def test_reintegration_after_a_loop_closure_rebuilds_under_the_corrected_poses():
     gt = views(5)
     drifted = [_drift(i) @ T for i, T in enumerate(gt)]
-    m = mapper(store_min_motion=0.0)
+    # certain hits: with noise-weighted ones the drifted frames' inconsistent hits mostly do not
+    # add up, so the smear is smaller (that model: test_mapper_noise_model.py)
+    m = mapper(store_min_motion=0.0, noise_weighted_hits=False)
     replica = MapReplica()
     replica.apply_delta(wire(m.open_epoch()))
     for i, (T_gt, T_est) in enumerate(zip(gt, drifted)):
@@ -139,7 +141,7 @@ def test_reintegration_after_a_loop_closure_rebuilds_under_the_corrected_poses()
     (full,) = m.on_trajectory(wire(traj))
     assert full.full and full.epoch == epoch + 1 and full.seq == 0
     # the same as a map built with the true poses from the start
-    ref = mapper()
+    ref = mapper(noise_weighted_hits=False)
     for i, T in enumerate(gt):
         f, p, lab = messages(i, T)
         ref.on_frame(f), ref.on_labels(lab), ref.on_pose(p)

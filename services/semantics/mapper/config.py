@@ -57,14 +57,15 @@ class OctreeConfig:
     footprint_scale: float = 1.0
     """Width of a voxel's image footprint in units of its projected edge length. 1: the
     square footprint of the voxel face; larger frees more voxels near depth edges."""
-    prior: float = -2.0 * _logit(0.7)
-    """Log-odds a voxel starts from when it is first observed (the occupancy prior, -2.0, the lower
-    clamp: an unseen voxel is as unlikely to be occupied as one that rays have cleared; most of what
-    a stem camera sees is free). With noise-weighted hits (``Scan.sigma_per_m2``) a hit adds
-    ``w * psi``, ``w`` the chance that the surface lies in the hit voxel given the depth noise, so a
-    voxel needs the weight of ~2.4 certain hits (3 scans up close, ``3 / w`` noisy ones far away)
-    before it is occupied: one noisy far hit never is. Chosen on the tuning split over -0.42 and -1.27
-    and -1.69 (docs/mapper.md). 0: OctoMap's model (``binary()``)."""
+    prior: float = -_logit(0.7)
+    """Log-odds a voxel starts from when it is first observed (the occupancy prior, -psi = -0.85,
+    p = 0.3: most of what a stem camera sees is free). With noise-weighted hits
+    (``Scan.sigma_per_m2``) a hit adds ``w * psi``, ``w`` the chance that the surface lies in the
+    hit voxel given the depth noise, so a voxel is occupied once its hits' weights sum to one
+    certain hit: a sharp hit up close occupies in one scan, as in OctoMap; a far noisy one (w ~ 0.2
+    at 2 voxels of noise) never alone, only with ~5 consistent ones. -2.0 (the lower clamp,
+    2.4 certain hits: 3 scans even up close) is the accuracy-first choice (docs/mapper.md).
+    0: OctoMap's model (``binary()``)."""
     free_sigma_k: float = 0.0
     """Free space is carved only up to ``z - free_sigma_k * sigma_z`` of each ray (with
     ``Scan.sigma_per_m2`` > 0), so a ray whose noise threw it behind its surface does not free
