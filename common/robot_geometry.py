@@ -9,6 +9,11 @@ from __future__ import annotations
 import numpy as np
 
 
+WHEEL_BASE_M = 0.050
+"""Drive wheels (the body origin) to the pitch/yaw wheels along the stem: the chord the body
+rides on a bend or round a corner (the simulator's robot and SLAM's surface following)."""
+
+
 def default_T_body_camera(tilt: float = 0.2, offset: tuple[float, float, float] = (0.030, 0.0, 0.050)) -> np.ndarray:
     """The D405 mount: 3 cm off the stem surface, 5 cm up the stem, looking along it and tilted
     ``tilt`` rad towards it, so the stem ahead runs up the image from its bottom edge (the

@@ -280,23 +280,27 @@ SUPPORT_CLEARANCE_M = 0.015
 post (``meta["support_xy"]``): the robot's wheels need the room, and a goal in the gap is none."""
 
 
+GOAL_SIDES = {"quarter_turn": "a quarter turn round", "away_from_support": "on the face away from its support"}
+"""Where a point goal sits round the stem (``Mission.extra["goal_side"]``), and how notes say it."""
+
+
 def _clear_of_support(plant: Plant, start_s: float, s_goal: float, yaw_rad: float) -> tuple[float, float, str]:
-    """(start angle, goal angle, description) for a point goal: a quarter turn round from the
+    """(start angle, goal angle, ``GOAL_SIDES`` key) for a point goal: a quarter turn round from the
     start, unless that side lies against the plant's support (stake, string, post:
     ``meta["support_xy"]``); then the other quarter turn, else the face turned away from the
     support. The crops put their support behind the start face (angle 0), so the robot starts
     facing away from it."""
     xy = plant.meta.get("support_xy")
     if xy is None:
-        return 0.0, yaw_rad, "a quarter turn round"
+        return 0.0, yaw_rad, "quarter_turn"
     seg = plant.skeleton[0]
     away = _angle_of(seg, s_goal, seg.frame_at(s_goal)[0] - np.array([xy[0], xy[1], 0.0]))
     r_support = float(plant.meta.get("support_radius", 0.0))
     for angle in (yaw_rad, -yaw_rad):
         q = _surface_point(plant, 0, s_goal, angle)
         if np.hypot(q[0] - xy[0], q[1] - xy[1]) - r_support >= SUPPORT_CLEARANCE_M:
-            return 0.0, angle, "a quarter turn round"
-    return 0.0, away, "on the face away from its support"
+            return 0.0, angle, "quarter_turn"
+    return 0.0, away, "away_from_support"
 
 
 def mission_for(plant: Plant, *, climb_m: float | None = None, yaw_rad: float = np.pi / 2) -> Mission:
@@ -318,7 +322,8 @@ def mission_for(plant: Plant, *, climb_m: float | None = None, yaw_rad: float = 
         start_angle, goal_angle, side = _clear_of_support(plant, start_s, s_goal, yaw_rad)
         goal = _surface_point(plant, 0, s_goal, goal_angle)
         return Mission(name, "state", goal, 0, start_s, start_angle, d_tof, s_goal - start_s, paper,
-                       f"point on the main stem, {side} from the start")
+                       f"point on the main stem, {GOAL_SIDES[side]} from the start",
+                       {"goal_side": side})
     # visibility: a point beside the stem, out of the camera's range from the start
     target, seg, s = _visibility_target(plant, start_s, yaw_rad)
     d = float(np.linalg.norm(target - _start_camera(plant, 0, start_s, 0.0)))

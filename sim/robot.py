@@ -27,7 +27,7 @@ import numpy as np
 
 from .docking import docking_value, inner_corner, radial_direction
 from .errors import RobotError
-from common.robot_geometry import default_T_body_camera  # noqa: F401  (re-exported)
+from common.robot_geometry import WHEEL_BASE_M, default_T_body_camera  # noqa: F401  (re-exported)
 
 from .frames import cross3, make_T, normalize, rot_y, rotation_between, slerp_rotation, unit3
 from .plant import Plant
@@ -56,7 +56,7 @@ class RobotConfig:
     contact_lost_pitch: float = 0.45  # upper wheels leave the stem beyond this (about 26 deg)
     initial_pitch: float = 0.22  # about the pitch that gives a 20 mm ToF reading
     max_protrusion_m: float = 0.003  # torque limit expressed as the highest bump it can climb
-    wheel_base: float = 0.050  # drive wheels to pitch/yaw wheels along the stem (m)
+    wheel_base: float = WHEEL_BASE_M  # drive wheels to pitch/yaw wheels along the stem (m)
     wheel_sector: float = 1.3  # rad: bumps within this angle of the body are under a wheel
     branch_sector: float = np.pi / 2  # rad: a branch leaving within this angle is in the way
     docking_epsilon: float = 0.40  # the paper's branch switching threshold

@@ -19,6 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from common.robot_geometry import WHEEL_BASE_M
 from services.slam.geometry import inv
 
 
@@ -28,7 +29,7 @@ class SurfaceFollowConfig:
 
     enabled: bool = True
     """Follow the mapped surface in blind stretches; False: a straight slide along the learnt axis."""
-    wheel_base_m: float = 0.050
+    wheel_base_m: float = WHEEL_BASE_M
     """Drive wheels (the body origin) to upper wheels along the body: the chord the body rides."""
     step_m: float = 0.002
     """Marching step along the contact line (about the map's voxel)."""

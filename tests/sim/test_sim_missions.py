@@ -105,7 +105,7 @@ def test_a_supported_crop_starts_facing_away_from_its_support_and_its_goal_is_cl
         # the start contact lies on the far side of the stem from the support
         assert np.linalg.norm(start[:2] - xy) > np.linalg.norm(axis[:2] - xy)
         goal_gap = np.linalg.norm(mission.goal[:2] - xy) - r_support
-        if "quarter turn" in mission.notes:
+        if mission.extra["goal_side"] == "quarter_turn":
             assert goal_gap >= SUPPORT_CLEARANCE_M
         else:  # against the post, the goal is on the face turned away from it
             goal_axis = plant.skeleton[0].frame_at(plant.skeleton[0].closest(mission.goal)[0])[0]
