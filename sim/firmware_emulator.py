@@ -652,6 +652,7 @@ class FirmwareEmulator(_Base):
         self._t0 = time.monotonic()
         self._running = False
         self._thread: Optional[threading.Thread] = None
+        self.stalls = 0  # loop gaps excused from the watchdog (see ``_excuse_stall``)
         self.core = self._new_core()
 
     # Hal for the core
@@ -725,7 +726,18 @@ class FirmwareEmulator(_Base):
                 self.core.begin()
             self.pty.plug()
 
+    # A real Nano runs on its own chip; this thread shares a process (and the GIL) with the host.
+    # A gap in this loop far beyond its 1 ms period means the process was not scheduled, and the
+    # host was not either: that silence is the emulator's, so it does not count to the watchdog.
+    STALL_S = 0.05
+
+    def _excuse_stall(self, gap_s: float) -> None:
+        if gap_s > self.STALL_S and self.core.host_seen:
+            self.core.last_host_ms += int(gap_s * 1000)
+            self.stalls += 1
+
     def _loop(self) -> None:
+        last = time.monotonic()
         while self._running:
             with self._lock:
                 fd = self.pty.master
@@ -736,7 +748,10 @@ class FirmwareEmulator(_Base):
                     time.sleep(0.001)
             except (OSError, ValueError):
                 time.sleep(0.001)  # the fd closed under us (unplug): next round
+            now = time.monotonic()
             with self._lock:
+                self._excuse_stall(now - last)
+                last = now
                 data = self.pty.read()
                 if data:
                     self.core.feed(data)

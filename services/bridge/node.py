@@ -117,6 +117,8 @@ class BridgeNode:
 
     def start(self) -> None:
         cfg = self.cfg
+        if self.camera is not None and self.world is not None:
+            self.camera.open()  # the simulated camera's first render is slow: before the link starts
         if self.world is not None:
             port = self.world.start()
             cfg = dataclasses.replace(cfg, serial=dataclasses.replace(cfg.serial, port=port))

@@ -313,3 +313,23 @@ def test_stop_queue_limits_and_deadlines(py_nano, make_bridge):
     assert py_nano.wait_for(lambda: abs(unmix(*py_nano.motors)[0]) < 1e-9, 0.5)
     assert core.idle()
     assert py_nano.core.started == [1]  # nothing queued ran after the STOP
+
+
+def test_a_stall_of_the_whole_process_is_not_host_silence(py_nano, make_bridge):
+    """The Python Nano shares its process with the host: when neither is scheduled (a numba
+    compile, a loaded CI machine) the watchdog must not read that as a lost host. A real Nano's
+    watchdog is tested above against a host that really died."""
+    core, rec = make_bridge(py_nano.port)
+    core.submit(Action(id="long", primitive="UP", duration_s=1.5))
+    rec.wait("long", ("running",), timeout=5)
+    old = sys.getswitchinterval()
+    sys.setswitchinterval(2.0)  # no other thread runs while this one spins
+    try:
+        end = time.monotonic() + 0.45
+        while time.monotonic() < end:
+            pass
+    finally:
+        sys.setswitchinterval(old)
+    rec.wait("long", ("done", "failed"), timeout=5)
+    assert rec.states_of("long")[-1] == "done", [s.reason for s in rec.statuses if s.id == "long"]
+    assert py_nano.stalls >= 1 and py_nano.core.mode != 3

@@ -37,6 +37,12 @@ class SimCamera(CameraSource):
         self.camera = D405Camera(self.width, self.height, noise=self.noise, seed=self.seed)
         k = self.camera.intrinsics
         self.intrinsics = Intrinsics(fx=k.fx, fy=k.fy, cx=k.cx, cy=k.cy, width=k.width, height=k.height)
+        # The first render compiles (or loads) the numba kernels, which holds the GIL for up to
+        # seconds: do it here, before the node starts the Nano link, not mid-mission.
+        # A throwaway camera, so that the frames' noise sequence stays that of ``seed``.
+        with self.lock if self.lock is not None else nullcontext():
+            T = self.robot.camera_pose().copy()
+        D405Camera(64, 36, noise=self.noise, seed=self.seed).render(self.scene, T)
 
     def _do_read(self, timeout: float) -> Optional[CameraFrame]:
         with self.lock if self.lock is not None else nullcontext():
