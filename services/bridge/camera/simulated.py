@@ -42,7 +42,7 @@ class SimCamera(CameraSource):
         # A throwaway camera, so that the frames' noise sequence stays that of ``seed``.
         with self.lock if self.lock is not None else nullcontext():
             T = self.robot.camera_pose().copy()
-        D405Camera(64, 36, noise=self.noise, seed=self.seed).render(self.scene, T)
+        D405Camera(self.width, self.height, noise=self.noise, seed=self.seed).render(self.scene, T)
 
     def _do_read(self, timeout: float) -> Optional[CameraFrame]:
         with self.lock if self.lock is not None else nullcontext():
