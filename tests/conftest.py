@@ -131,3 +131,12 @@ def zh():
 
     return types.SimpleNamespace(wait_for=wait_for, client_bus=client_bus, start_router=start_router,
                                  port_open=port_open)
+
+
+def pytest_runtest_logreport(report) -> None:
+    """With ``STEMBOT_FAILED_FILE`` set (CI), every failed test's node id is appended to it, so
+    that CI can re-run exactly those once and report both attempts (.ci/run)."""
+    path = os.environ.get("STEMBOT_FAILED_FILE")
+    if path and report.failed:
+        with open(path, "a") as f:
+            f.write(report.nodeid + "\n")
