@@ -91,12 +91,14 @@ def bench_row(name: str, mission, figures, *, step_voxels: float, out_dir: str =
         "rule_verdict": None if rule is None else rule.verdict.value, "rule_detail": None if rule is None else rule.detail,
         "steps": int(figures.steps),
         "time_to_goal_s": _r(figures.time_to_goal_s, 1), "moving": _r(figures.moving_fraction, 3),
-        "ate_rmse_mm": _r(figures.ate_rmse_mm),
+        "ate_rmse_mm": _r(figures.ate_rmse_mm), "ate_aligned_rmse_mm": _r(figures.ate_aligned_mm),
     }
     for cat in CATEGORIES:
         vals = figures.chamfer.get(cat)
         for k, stat in enumerate(STATS):
             row[f"chamfer_{cat}_{stat}_mm"] = _r(vals[k]) if vals else None
+        aligned = figures.chamfer_aligned.get(cat)
+        row[f"chamfer_aligned_{cat}_mean_mm"] = _r(aligned[0]) if aligned else None
     for cls in ("traversable", "obstacle"):
         row[f"voxels_{cls}"] = int(figures.voxels.get(cls, 0))
     if out_dir:

@@ -10,7 +10,7 @@ paper's Fig. "mapping experiments"; timings per service (rates and latencies fro
 from __future__ import annotations
 
 import os
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -30,6 +30,10 @@ class MissionFigures:
     ate_rmse_mm: float
     chamfer: dict[str, tuple[float, float, float]]  # category -> (mean, std, median) mm
     voxels: dict[str, int]
+    # The same after one SE(3) alignment of the SLAM trajectory to the truth (Umeyama), also applied
+    # to the map: what SLAM's drift costs the map, as against the map's own error.
+    ate_aligned_mm: float = float("nan")
+    chamfer_aligned: dict[str, tuple[float, float, float]] = field(default_factory=dict)
 
     def as_row(self) -> dict[str, Any]:
         row: dict[str, Any] = {"reached": self.reached, "steps": self.steps,
@@ -39,6 +43,10 @@ class MissionFigures:
             row[f"chamfer_{cat}_mean_mm"] = round(m, 2)
             row[f"chamfer_{cat}_std_mm"] = round(s, 2)
             row[f"chamfer_{cat}_median_mm"] = round(med, 2)
+        row["ate_aligned_rmse_mm"] = round(self.ate_aligned_mm, 2)
+        for cat, (m, s, med) in self.chamfer_aligned.items():
+            row[f"chamfer_aligned_{cat}_mean_mm"] = round(m, 2)
+            row[f"chamfer_aligned_{cat}_median_mm"] = round(med, 2)
         return row
 
 
@@ -73,6 +81,26 @@ def ate_mm(result: MissionResult) -> float:
     return float(np.sqrt(np.mean(np.sum((P - Q) ** 2, axis=1))) * 1000)
 
 
+def alignment(result: MissionResult) -> np.ndarray | None:
+    """The rigid transform that best maps the SLAM camera positions onto the true ones (None with
+    fewer than 3 pairs)."""
+    from services.slam.evaluation import umeyama
+
+    P, Q = _pairs(result)
+    if len(P) < 3:
+        return None
+    return umeyama(P, Q)[0]
+
+
+def ate_aligned_mm(result: MissionResult) -> float:
+    """ATE RMSE after ``alignment``: the trajectory's shape error, without its frame's offset."""
+    A = alignment(result)
+    if A is None:
+        return float("nan")
+    P, Q = _pairs(result)
+    return float(np.sqrt(np.mean(np.sum((P @ A[:3, :3].T + A[:3, 3] - Q) ** 2, axis=1))) * 1000)
+
+
 def map_points(result: MissionResult) -> tuple[np.ndarray, np.ndarray]:
     from services.semantics.mapper.evaluate import occupied_voxels
 
@@ -82,13 +110,17 @@ def map_points(result: MissionResult) -> tuple[np.ndarray, np.ndarray]:
     return occupied_voxels(snap.keys, snap.logodds, snap.resolution, snap.classes)
 
 
-def chamfer(result: MissionResult, plant) -> tuple[dict[str, tuple[float, float, float]], np.ndarray, np.ndarray]:
-    """Per-category one-way Chamfer (mm) and, per map voxel, its distance to the ground truth."""
+def chamfer(result: MissionResult, plant, T: np.ndarray | None = None
+            ) -> tuple[dict[str, tuple[float, float, float]], np.ndarray, np.ndarray]:
+    """Per-category one-way Chamfer (mm) and, per map voxel, its distance to the ground truth;
+    ``T`` first moves the map (the trajectory's ``alignment``), else it is taken as built."""
     from scipy.spatial import cKDTree
 
     from services.semantics.mapper.evaluate import one_way_chamfer
 
     pts, names = map_points(result)
+    if T is not None and len(pts):
+        pts = pts @ T[:3, :3].T + T[:3, 3]
     gt_pts, gt_labels = plant.sample_surface(200_000, seed=1)
     out: dict[str, tuple[float, float, float]] = {}
     if len(pts):
@@ -102,11 +134,14 @@ def chamfer(result: MissionResult, plant) -> tuple[dict[str, tuple[float, float,
 
 def figures(result: MissionResult, plant) -> MissionFigures:
     ch, _, _ = chamfer(result, plant)
+    A = alignment(result)
+    ch_aligned = chamfer(result, plant, A)[0] if A is not None else {}
     pts, names = map_points(result)
     t_end = result.t_end
     return MissionFigures(result.reached, result.reason, result.steps, result.duration_s,
                           moving_fraction(result.log, result.t_goal_sent, t_end), ate_mm(result), ch,
-                          {str(c): int((names == c).sum()) for c in set(names.tolist())})
+                          {str(c): int((names == c).sum()) for c in set(names.tolist())},
+                          ate_aligned_mm(result), ch_aligned)
 
 
 def _views(ax_top, ax_side) -> None:
@@ -253,14 +288,20 @@ def write_report(result: MissionResult, plant=None, path: str | None = None) -> 
              f"- mission: {result.mission.describe()}" + (f" ({result.mission.notes})" if result.mission.notes else ""),
              f"- actions sent: {fig_.steps}; time from goal to end: {fig_.time_to_goal_s:.1f} s",
              f"- robot moving {fig_.moving_fraction:.0%} of that time (paper: 300 ms per 1.3 s = 23 %)",
-             f"- SLAM ATE (RMSE against the simulator's truth): {fig_.ate_rmse_mm:.2f} mm", "",
+             f"- SLAM ATE (RMSE against the simulator's truth): raw {fig_.ate_rmse_mm:.2f} mm (SLAM starts at the "
+             f"true pose: the error the planner lived with); after aligning the trajectory to the truth "
+             f"{fig_.ate_aligned_mm:.2f} mm", "",
              "## Trajectory", "", "![trajectory](trajectory.png)", "",
              "## Semantic map", "", "![map](map.png)", "",
              "voxels: " + ", ".join(f"{k} {v}" for k, v in sorted(fig_.voxels.items())), "",
              "## Mapping accuracy (one-way Chamfer, map voxels to ground truth)", "", "![chamfer](chamfer.png)", "",
-             "| category | mean mm | std mm | median mm |", "| --- | --- | --- | --- |"]
+             "Raw: the map as built, in SLAM's frame. Aligned: the map moved by the rigid transform that "
+             "aligns the SLAM trajectory to the truth (the heatmap shows the raw map).", "",
+             "| category | mean mm | std mm | median mm | aligned mean mm | aligned median mm |",
+             "| --- | --- | --- | --- | --- | --- |"]
     for cat, (m, s, med) in fig_.chamfer.items():
-        lines.append(f"| {cat} | {m:.2f} | {s:.2f} | {med:.2f} |")
+        am, _, amed = fig_.chamfer_aligned.get(cat, (float("nan"),) * 3)
+        lines.append(f"| {cat} | {m:.2f} | {s:.2f} | {med:.2f} | {am:.2f} | {amed:.2f} |")
     lines += ["", "## Services", "", "| service | output | rate Hz | dropped in | errors |", "| --- | --- | --- | --- | --- |"]
     with result.log.lock:
         infos = dict(result.log.infos)
