@@ -164,7 +164,10 @@ def test_the_report_of_a_synthetic_mission_has_its_figures_and_pictures(tmp_path
     from cli.report import write_report
 
     text = open(write_report(result)).read()
-    assert "**Goal reached**" in text and "ATE (RMSE against the simulator's truth): 3.00 mm" in text
+    assert "**Goal reached**" in text and "ATE (RMSE against the simulator's truth): raw 3.00 mm" in text
+    # the synthetic SLAM error is one offset of the whole frame: aligning removes it, from the map too
+    assert "after aligning the trajectory to the truth 0.00 mm" in text
+    assert "| aligned mean mm |" in text
     assert "robot moving 75%" in text and "| traversable |" in text and "a quarter turn round" in text
     for png in ("trajectory.png", "map.png", "chamfer.png"):
         assert (tmp_path / png).stat().st_size > 10_000, png
