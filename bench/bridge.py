@@ -30,6 +30,8 @@ from pathlib import Path
 
 import numpy as np
 
+from cli.format import table
+
 
 def _pct(xs: list[float], q: float) -> float:
     s = sorted(xs)
@@ -195,7 +197,7 @@ def bench_cameras(frames: int) -> list[dict]:
     from services.bridge.camera.realsense import RealSenseCamera
     from services.bridge.camera.simulated import SimCamera
     from services.bridge.camera.tum import TumFolder
-    from services.bridge.frames import FramePump
+    from services.bridge.camera_pump import FramePump
 
     rows = []
     tmp = Path(tempfile.mkdtemp(prefix="bench-bridge-"))
@@ -251,18 +253,6 @@ class _NullList(list):
         return None
 
 
-def print_table(rows: list[dict]) -> None:
-    cols = ["metric", "backend", "codecs", "n", "unit", "p50", "p95", "max", "mean", "fps", "kB_per_frame",
-            "bias_mm", "sd_mm", "note"]
-    cols = [c for c in cols if any(c in r for r in rows)]
-    cells = [[str(r.get(c, "")) if r.get(c) is not None else "-" for c in cols] for r in rows]
-    widths = [max(len(c), *(len(row[i]) for row in cells)) for i, c in enumerate(cols)]
-    print("  ".join(c.ljust(w) for c, w in zip(cols, widths)))
-    print("  ".join("-" * w for w in widths))
-    for row in cells:
-        print("  ".join(v.ljust(w) for v, w in zip(row, widths)))
-
-
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m bench.bridge", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -287,7 +277,9 @@ def main(argv: list[str] | None = None) -> int:
     if args.json:
         print(json.dumps(rows))
     else:
-        print_table(rows)
+        cols = ["metric", "backend", "codecs", "n", "unit", "p50", "p95", "max", "mean", "fps", "kB_per_frame",
+                "bias_mm", "sd_mm", "note"]
+        print(table(rows, [c for c in cols if any(c in r for r in rows)], missing="-"))
     return 0
 
 

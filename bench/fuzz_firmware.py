@@ -34,6 +34,8 @@ import sys
 import time
 from pathlib import Path
 
+from cli.format import table
+
 REPO = Path(__file__).resolve().parents[1]
 FIRMWARE = REPO / "firmware"
 FUZZ_DIR = FIRMWARE / "build" / "fuzz"
@@ -230,16 +232,6 @@ def source_coverage(corpus_dirs: list[Path]) -> dict:
     return {"line_cov": total[9], "branch_cov": total[12] if len(total) > 12 else ""}
 
 
-def _table(rows: list[dict]) -> str:
-    cols = ("seconds", "workers", "execs", "exec_per_s", "cov", "ft", "corpus", "crashes")
-    if any("line_cov" in r for r in rows):
-        cols += ("line_cov", "branch_cov")
-    head = "| " + " | ".join(cols) + " |"
-    sep = "|" + "|".join("---" for _ in cols) + "|"
-    body = ["| " + " | ".join(str(r.get(c, "")) for c in cols) + " |" for r in rows]
-    return "\n".join([head, sep, *body])
-
-
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--seconds", type=float, default=600, help="fuzzing time (default 600)")
@@ -261,7 +253,8 @@ def main(argv: list[str] | None = None) -> int:
     if a.json:
         print(json.dumps({k: v for k, v in row.items() if k != "log_tail"}, indent=1))
     else:
-        print(_table([row]))
+        cols = ["seconds", "workers", "execs", "exec_per_s", "cov", "ft", "corpus", "crashes"]
+        print(table([row], cols + (["line_cov", "branch_cov"] if "line_cov" in row else []), markdown=True))
         for f in row["crash_files"]:
             print(f"crash input: {f}   (reproduce: {BINARY} {f})")
         if row["report"]:

@@ -25,6 +25,7 @@ import numpy as np
 import scipy.sparse
 import scipy.sparse.csgraph
 
+from cli.format import table
 from services.planner.astar import have_compiled
 from services.planner.config import PlannerConfig
 from services.planner.groundtruth import plant_map
@@ -141,9 +142,7 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     cols = ["plant", "res_mm", "goal", "engine", "heuristic", "centroids", "actions", "replans", "median_ms",
             "p95_ms", "median_expansions", "expansions_per_s", "goal_setup_ms", "map_build_ms"]
-    print("  ".join(f"{c:>12s}" for c in cols))
-    for r in rows:
-        print("  ".join(f"{str(r.get(c, '-')):>12s}" for c in cols))
+    print(table(rows, cols, align="right", missing="-"))
     found = [r for r in rows if r.get("status") == "found"]
     if found:
         med = float(np.median([r["median_ms"] for r in found]))

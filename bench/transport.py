@@ -192,7 +192,7 @@ def make_sender(session: zenoh.Session, name: str, kind: str, path: str):
     msg = make_msg(name)
     msgs = [dataclasses.replace(msg, seq=i) for i in range(8)]  # built ahead: not part of the cost
     svc = Service("bench-pub", ZenohBus(session), KEYS, info_period_s=3600)
-    out = svc.output(topic_of(name), kind, key=key)
+    out = svc.output(topic_of(name), key=key, qos=kind)
     svc.start()
     return (lambda i: out.put(msgs[i % 8])), out.matching, svc.close
 

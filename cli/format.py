@@ -1,10 +1,12 @@
-"""Human-readable rendering of messages: arrays summarised by shape, dtype and range."""
+"""Human-readable rendering: messages (arrays summarised by shape, dtype and range) and the one
+table printer of the command line and the benches."""
 
 from __future__ import annotations
 
 import dataclasses
 import json
-from typing import Any
+import math
+from typing import Any, Mapping, Optional, Sequence
 
 import numpy as np
 
@@ -62,12 +64,38 @@ def human_bytes(n: float) -> str:
     return f"{n:.1f} GB"
 
 
-def table(rows: list[dict[str, Any]], columns: list[str] | None = None) -> str:
+def table(rows: Sequence[Mapping[str, Any] | Sequence[Any]], columns: Optional[Sequence[str]] = None, *,
+          titles: Optional[Mapping[str, str]] = None, align: str = "left", markdown: bool = False,
+          floats: Optional[str] = None, missing: str = "", max_width: Optional[int] = None) -> str:
+    """The one table printer of the command line and every bench: a row per dict, a column per key
+    (``columns``, else every key in the order first seen), headed by ``titles`` where given. A row
+    may also be a list of cells, one per column in order.
+
+    Plain tables pad to the widest cell (``align`` left or right) under a rule line; ``markdown``
+    writes a pipe table for the docs. ``floats`` is a format spec for float cells; a None, NaN or
+    absent cell prints ``missing``; ``max_width`` cuts long cells (free-text status columns)."""
+    if align not in ("left", "right"):
+        raise ValueError(f"align {align!r} must be 'left' or 'right'")
     if not rows:
         return "(nothing)"
-    columns = columns or list(rows[0].keys())
-    cells = [[str(r.get(c, "")) for c in columns] for r in rows]
-    widths = [max(len(c), *(len(row[i]) for row in cells)) for i, c in enumerate(columns)]
-    out = ["  ".join(c.ljust(w) for c, w in zip(columns, widths)), "  ".join("-" * w for w in widths)]
-    out += ["  ".join(v.ljust(w) for v, w in zip(row, widths)) for row in cells]
-    return "\n".join(out)
+    if columns is None:
+        columns = list(dict.fromkeys(k for r in rows if isinstance(r, Mapping) for k in r))
+    head = [(titles or {}).get(c, c) for c in columns]
+    cells = [[_cell(r.get(c) if isinstance(r, Mapping) else r[i], floats, missing, max_width)
+              for i, c in enumerate(columns)] for r in rows]
+    if markdown:
+        lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+        return "\n".join(lines + ["| " + " | ".join(row) + " |" for row in cells])
+    widths = [max(len(h), *(len(row[i]) for row in cells)) for i, h in enumerate(head)]
+
+    def line(values: Sequence[str]) -> str:
+        return "  ".join(v.rjust(w) if align == "right" else v.ljust(w) for v, w in zip(values, widths)).rstrip()
+
+    return "\n".join([line(head), "  ".join("-" * w for w in widths)] + [line(row) for row in cells])
+
+
+def _cell(value: Any, floats: Optional[str], missing: str, max_width: Optional[int]) -> str:
+    if value is None or (isinstance(value, float) and math.isnan(value)):
+        return missing
+    text = format(value, floats) if floats and isinstance(value, float) else str(value)
+    return text[:max_width] if max_width else text

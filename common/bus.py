@@ -22,8 +22,10 @@ from typing import Any, Callable, Protocol
 
 import zenoh
 
+from common.keys import QOS_KINDS
+
 Callback = Callable[[str, bytes], None]
-PUB_KINDS = ("stream", "command", "state")
+PUB_KINDS = QOS_KINDS  # the kinds of common.keys.TOPICS
 
 
 class Publisher(Protocol):
@@ -199,9 +201,7 @@ def _qos(kind: str) -> dict:
 class _ZenohPublisher:
     def __init__(self, pub: zenoh.Publisher) -> None:
         self._pub = pub
-
-    def put(self, payload: bytes) -> None:
-        self._pub.put(payload)
+        self.put = pub.put  # Zenoh's bound method itself: no Python frame of ours per message
 
     def matching(self) -> bool:
         return bool(self._pub.matching_status.matching)

@@ -67,41 +67,53 @@ def _buffer(data: bytes | bytearray | memoryview) -> bytes | bytearray | memoryv
 def read_map(data: bytes | bytearray | memoryview, what: str) -> tuple[dict[str, Any], int]:
     """The msgpack map at the start of ``data`` and where it ends, without touching what follows.
 
-    Small payloads are unpacked in one call (a tail after the map comes back as ``ExtraData``);
-    large ones are fed to a streaming unpacker a prefix at a time, so a 1.5 MB frame costs the
+    Small payloads are unpacked in one call (a tail after the map comes back as ``ExtraData``),
+    large ones first from their first ``SMALL`` bytes (where a frame's map ends), else fed to a
+    streaming unpacker a prefix at a time, so a 1.5 MB frame costs the
     map's few hundred bytes, not a copy of its arrays. Limits are the payload's own size, so a
     header that announces gigabytes fails before anything is allocated."""
     data = _buffer(data)
     n = len(data)
     if n == 0:
         raise DecodeError(f"{what}: empty payload")
-    limits = dict(raw=False, strict_map_key=True, max_bin_len=n, max_str_len=n, max_array_len=n, max_map_len=n,
-                  max_ext_len=n)
     if n <= SMALL:
-        try:
-            obj, end = msgpack.unpackb(data, **limits), n
+        try:  # unpackb's limits (max_bin_len, ...) default to len(data); raw=False, strict_map_key=True too
+            obj, end = msgpack.unpackb(data), n
         except msgpack.ExtraData as extra:
             obj, end = extra.unpacked, n - len(extra.extra)
         except Exception as exc:  # msgpack raises several unrelated types on garbage
             raise _unpacker_error(what, exc) from None
-    else:
-        view = memoryview(data)
-        up = msgpack.Unpacker(max_buffer_size=n, **limits)
-        fed, chunk = 0, SMALL
-        while True:
-            nxt = min(n, fed + chunk)
-            up.feed(view[fed:nxt])
-            fed, chunk = nxt, chunk * 4
-            try:
-                obj = up.unpack()
-                break
-            except msgpack.OutOfData:
-                if fed >= n:
-                    raise DecodeError(f"{what}: payload is not valid msgpack (truncated)") from None
-            except Exception as exc:
-                raise _unpacker_error(what, exc) from None
-        end = up.tell()
-    if not isinstance(obj, dict):
+        return _checked_map(obj, end, what)
+    view = memoryview(data)
+    limits = dict(max_bin_len=n, max_str_len=n, max_array_len=n, max_map_len=n, max_ext_len=n)
+    try:  # the map nearly always ends within the first SMALL bytes: one call, no streaming unpacker
+        obj = msgpack.unpackb(view[:SMALL], **limits)
+    except msgpack.ExtraData as extra:
+        return _checked_map(extra.unpacked, SMALL - len(extra.extra), what)
+    except Exception:  # the map runs on past the prefix, or is bad: the streaming path decides and says why
+        pass
+    else:  # a map of exactly SMALL bytes
+        return _checked_map(obj, SMALL, what)
+    up = msgpack.Unpacker(max_buffer_size=n, raw=False, strict_map_key=True, **limits)
+    fed, chunk = 0, SMALL
+    while True:
+        nxt = min(n, fed + chunk)
+        up.feed(view[fed:nxt])
+        fed, chunk = nxt, chunk * 4
+        try:
+            obj = up.unpack()
+            break
+        except msgpack.OutOfData:
+            if fed >= n:
+                raise DecodeError(f"{what}: payload is not valid msgpack (truncated)") from None
+        except Exception as exc:
+            raise _unpacker_error(what, exc) from None
+    end = up.tell()
+    return _checked_map(obj, end, what)
+
+
+def _checked_map(obj: Any, end: int, what: str) -> tuple[dict[str, Any], int]:
+    if type(obj) is not dict:
         raise DecodeError(f"{what}: payload is a {type(obj).__name__}, expected a map")
     return obj, end
 

@@ -24,6 +24,37 @@ from common.errors import ConfigError
 T = TypeVar("T")
 
 
+class ConfigSection:
+    """Base of every service's config dataclasses, so all check themselves the same way:
+    ``validate()`` runs this section's own ``check()``, then every nested section's ``validate()``.
+    A section overrides ``check()`` only; the top level is named ``<Service>Config``."""
+
+    def check(self) -> None:
+        """This section's own ranges (nested sections are checked by ``validate``)."""
+
+    def validate(self) -> None:
+        self.check()
+        for f in dataclasses.fields(self):  # type: ignore[arg-type]
+            value = getattr(self, f.name)
+            if isinstance(value, ConfigSection):
+                value.validate()
+
+
+def require_positive(name: str, value: float) -> None:
+    """``ConfigError`` unless ``value`` is a positive finite number (the commonest range check)."""
+    import math
+
+    if not (isinstance(value, (int, float)) and value > 0 and math.isfinite(value)):
+        raise ConfigError(f"{name} must be a positive finite number, got {value!r}")
+
+
+def require_one_of(name: str, value: Any, choices: typing.Iterable[Any]) -> None:
+    """``ConfigError`` unless ``value`` is one of ``choices``."""
+    choices = tuple(choices)
+    if value not in choices:
+        raise ConfigError(f"{name} {value!r} is not one of {', '.join(map(str, choices))}")
+
+
 def _parse_text(text: str, hint: Any, where: str) -> Any:
     origin = typing.get_origin(hint)
     if origin in (typing.Union, getattr(__import__("types"), "UnionType", None)):

@@ -12,25 +12,59 @@ from dataclasses import dataclass
 ROOT = "stembot"
 _ROBOT_RE = re.compile(r"^[A-Za-z0-9_\-]+$")
 
-# name -> (message schema, description). The single table that `stembot status`, the docs and
-# the services' interface declarations read.
-TOPICS: dict[str, tuple[str, str]] = {
-    "camera/rgbd": ("Frame", "RGB-D frames from the bridge (newest only, drop when slow)"),
-    "robot/tof": ("TofReading", "VL6180X distance readings from the Nano"),
-    "robot/state": ("RobotState", "motor commands, PID state, link and e-stop state"),
-    "cmd/action": ("Action", "action primitives for the robot (planner only)"),
-    "cmd/status": ("ActionStatus", "lifecycle of each action: accepted, running, done, failed, rejected"),
-    "cmd/estop": ("EStop", "emergency stop: engaged or released (operator only; the router latches the newest)"),
-    "slam/pose": ("Pose", "world-from-camera pose of each processed frame"),
-    "slam/trajectory": ("Trajectory", "corrected keyframe poses after a loop closure"),
-    "semantics/labels": ("Labels", "per-pixel class index and confidence (the segmenter contract)"),
-    "map/delta": ("MapDelta", "changed voxels with their full new state"),
-    "map/snapshot": ("MapSnapshot", "whole map at (epoch, seq); a queryable"),
-    "planner/goal": ("Goal", "a state goal or a visibility goal"),
-    "planner/plan": ("Plan", "the current plan, for viewers"),
-    "planner/status": ("PlannerStatus", "planner state and the reason for it"),
-    "sim/truth": ("Pose", "ground-truth camera pose from the simulator (evaluation only)"),
-    "info": ("ServiceInfo", "per-service interface and statistics, published periodically"),
+QOS_KINDS = ("stream", "state", "command")
+
+
+@dataclass(frozen=True)
+class Topic:
+    """One topic: the message type it carries (its schema name), its QoS kind and what it is for.
+
+    QoS kinds (``common.bus``): ``stream`` loses old samples rather than slow the producer,
+    ``state`` is reliable but may drop for a slow subscriber, ``command`` is reliable and blocks.
+    ``query`` marks a topic answered by a queryable rather than published."""
+
+    schema: str
+    qos: str
+    doc: str
+    query: bool = False
+
+    def __post_init__(self) -> None:
+        if self.qos not in QOS_KINDS:
+            raise ValueError(f"QoS kind {self.qos!r} is not one of {QOS_KINDS}")
+
+    @property
+    def message_class(self) -> type:
+        """The ``common.messages`` class of this topic (imported late: keys stays light)."""
+        from common.messages import REGISTRY
+
+        return REGISTRY[self.schema]
+
+
+# The single manifest of the key space: ``stembot status``, the runtime's checks of each node's
+# declared interface, the QoS of every output and the key tables of the docs all read it.
+TOPICS: dict[str, Topic] = {
+    "camera/rgbd": Topic("Frame", "stream", "RGB-D frames from the bridge (newest only, drop when slow)"),
+    "robot/tof": Topic("TofReading", "stream", "VL6180X distance readings from the Nano"),
+    "robot/state": Topic("RobotState", "state", "motor commands, PID state, link and e-stop state"),
+    "cmd/action": Topic("Action", "command", "action primitives for the robot (planner only)"),
+    "cmd/status": Topic("ActionStatus", "command",
+                        "lifecycle of each action: accepted, running, done, failed, rejected"),
+    "cmd/estop": Topic("EStop", "command",
+                       "emergency stop: engaged or released (operator only; the router latches the newest)"),
+    "slam/pose": Topic("Pose", "stream", "world-from-camera pose of each processed frame"),
+    "slam/trajectory": Topic("Trajectory", "state", "corrected keyframe poses after a loop closure"),
+    "semantics/labels": Topic("Labels", "stream", "per-pixel class index and confidence (the segmenter contract)"),
+    "map/delta": Topic("MapDelta", "state", "changed voxels with their full new state"),
+    "map/snapshot": Topic("MapSnapshot", "state", "whole map at (epoch, seq); a queryable", query=True),
+    "planner/goal": Topic("Goal", "command", "a state goal or a visibility goal"),
+    "planner/plan": Topic("Plan", "state", "the current plan, for viewers"),
+    "planner/status": Topic("PlannerStatus", "state", "planner state and the reason for it"),
+    "sim/truth": Topic("Pose", "stream", "ground-truth camera pose from the simulator (evaluation only)"),
+    "semantics/detections": Topic("Detections", "stream",
+                                  "pests found per frame: box, class, confidence, depth (the detector contract)"),
+    "semantics/pests": Topic("Pests", "state",
+                             "fused 3D pest positions with confidence, one per pest however often seen"),
+    "info": Topic("ServiceInfo", "state", "per-service interface and statistics, published periodically"),
 }
 
 

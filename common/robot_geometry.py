@@ -14,11 +14,21 @@ WHEEL_BASE_M = 0.050
 rides on a bend or round a corner (the simulator's robot and SLAM's surface following)."""
 
 
-def default_T_body_camera(tilt: float = 0.2, offset: tuple[float, float, float] = (0.030, 0.0, 0.050)) -> np.ndarray:
+MOUNT_OUT_M = 0.030
+"""The D405's optical centre out from the stem surface (body x, the surface normal)."""
+MOUNT_UP_M = 0.050
+"""... and up the stem (body z, the heading)."""
+MOUNT_TILT_RAD = 0.2
+"""... and its tilt towards the stem, so the stem ahead is in view."""
+
+
+def default_T_body_camera(tilt: float = MOUNT_TILT_RAD,
+                          offset: tuple[float, float, float] = (MOUNT_OUT_M, 0.0, MOUNT_UP_M)) -> np.ndarray:
     """The D405 mount: 3 cm off the stem surface, 5 cm up the stem, looking along it and tilted
     ``tilt`` rad towards it, so the stem ahead runs up the image from its bottom edge (the
     paper's Fig. "perception"); image down (camera +y) points towards the stem. The planner's
-    ``CameraConfig`` (offset_n, offset_b, pitch_deg) describes the same mount."""
+    ``CameraViewConfig`` (offset_n, offset_b, pitch_deg) describes the same mount in its state
+    frame, from the ``MOUNT_*`` constants above."""
     xb, zb = np.array([1.0, 0, 0]), np.array([0, 0, 1.0])
     zc = np.cos(tilt) * zb - np.sin(tilt) * xb
     yc = -(np.cos(tilt) * xb + np.sin(tilt) * zb)

@@ -7,6 +7,11 @@ worker thread, so commands run in order and never inside a Zenoh callback); publ
 once at start; periodic tasks; a ``ServiceInfo`` published every few seconds for
 ``stembot status``; and shutdown on SIGINT/SIGTERM within ``shutdown_timeout_s``.
 
+A node declares its ``Interface`` (the topics it reads and writes) once; the service then refuses
+an input or output outside it, or one whose message class is not the topic's in
+``common.keys.TOPICS``, takes each output's QoS kind from that table, and publishes the declared
+interface in its ``ServiceInfo``.
+
 A payload that does not decode is logged (rate-limited), counted and dropped; an exception in a
 handler is logged with its traceback and the service goes on. Both counts are in the service's
 stats.
@@ -25,13 +30,31 @@ from typing import Any, Callable, Generic, Optional, TypeVar
 
 from common.bus import Bus, Fifo, Slot, fifo, latest_slot
 from common.config import config_dict
-from common.errors import DecodeError
-from common.keys import TOPICS, Keys
+from common.errors import DecodeError, StembotError
+from common.keys import QOS_KINDS, TOPICS, Keys
 from common.log import RateLimitedLog, log_event
 from common.messages import Message, ServiceInfo, now_ns
 
 M = TypeVar("M", bound=Message)
 VERSION = "0.1.0"
+
+
+class InterfaceError(StembotError):
+    """A node used a topic outside its declared interface, or with another message class."""
+
+
+@dataclass(frozen=True)
+class Interface:
+    """The topics (names of ``common.keys.TOPICS``) a node reads and writes: declared once in its
+    module, checked by the runtime, published in ``ServiceInfo``."""
+
+    inputs: tuple[str, ...] = ()
+    outputs: tuple[str, ...] = ()
+
+    def __post_init__(self) -> None:
+        unknown = [t for t in (*self.inputs, *self.outputs) if t not in TOPICS]
+        if unknown:
+            raise InterfaceError(f"unknown topic(s) {', '.join(unknown)}; known: {', '.join(sorted(TOPICS))}")
 
 
 @dataclass
@@ -48,7 +71,7 @@ class TopicStats:
     def hit(self, nbytes: int) -> None:
         self.count += 1
         self.bytes += nbytes
-        self.last_ns = now_ns()
+        self.last_ns = time.time_ns()  # (now_ns, without its call: this runs once per message)
 
     def as_dict(self) -> dict[str, Any]:
         dt = max(time.monotonic() - self._t0, 1e-6)
@@ -95,11 +118,12 @@ class Output(Generic[M]):
     def __init__(self, service: "Service", topic: str, key: str, kind: str) -> None:
         self.topic, self.key, self.kind = topic, key, kind
         self._pub = service.bus.publisher(key, kind)
+        self._put = self._pub.put
         self.stats = TopicStats()
 
     def put(self, msg: Message) -> None:
         data = msg.encode()
-        self._pub.put(data)
+        self._put(data)
         self.stats.hit(len(data))
 
     def put_bytes(self, data: bytes) -> None:
@@ -133,6 +157,22 @@ class Service:
         self.extra_stats: Callable[[], dict[str, Any]] | None = None
         self._token: object | None = None
         self._closed = False
+        self.interface: Interface | None = None
+
+    def declare(self, interface: Interface) -> None:
+        """Fix the topics this service may read and write (once; a node calls it first)."""
+        if self.interface is not None and self.interface != interface:
+            raise InterfaceError(f"service {self.name} already declared {self.interface}")
+        self.interface = interface
+
+    def _check(self, topic: str, side: str, cls: type | None = None) -> None:
+        declared = None if self.interface is None else getattr(self.interface, side)
+        if declared is not None and topic not in declared:
+            raise InterfaceError(f"service {self.name}: {topic!r} is not among its declared {side} "
+                                 f"({', '.join(declared) or 'none'})")
+        if cls is not None and topic in TOPICS and getattr(cls, "SCHEMA", None) != TOPICS[topic].schema:
+            raise InterfaceError(f"service {self.name}: {topic!r} carries {TOPICS[topic].schema}, "
+                                 f"not {getattr(cls, 'SCHEMA', cls)}")
 
     # -- declaration -------------------------------------------------------------------------
     def add_handle(self, handle: object) -> None:
@@ -140,6 +180,7 @@ class Service:
         self._handles.append(handle)
 
     def latest(self, topic: str, cls: type[M], *, key: str | None = None) -> LatestInput[M]:
+        self._check(topic, "inputs", cls)
         slot = latest_slot(self.bus, key or self.keys.topic(topic))
         inp: LatestInput[M] = LatestInput(self, topic, cls, slot)
         self._handles.append(slot)
@@ -154,6 +195,7 @@ class Service:
         Fed by the bus's ``Fifo``: the callback only appends the sample (no copy); beyond
         ``maxsize`` waiting messages new ones are dropped and counted, so a stuck handler never
         blocks Zenoh's receive path (Zenoh's own FIFO channel would block it when full)."""
+        self._check(topic, "inputs", cls)
         q = fifo(self.bus, key or self.keys.topic(topic), maxsize)
         stats = TopicStats()
 
@@ -171,13 +213,26 @@ class Service:
         self.spawn(drain, name=f"in:{topic}")
         self._handles.append(q)
 
-    def output(self, topic: str, kind: str = "stream", *, key: str | None = None) -> Output:
-        out = Output(self, topic, key or self.keys.topic(topic), kind)
+    def output(self, topic: str, kind: str | None = None, *, key: str | None = None,
+               qos: str | None = None) -> Output:
+        """A publisher of ``topic`` with the topic's QoS kind from ``common.keys.TOPICS``.
+
+        ``kind``, if given, must agree with the table (a node's statement of what it expects);
+        ``qos`` replaces the table's kind, for a bench or test that measures another kind."""
+        self._check(topic, "outputs")
+        table = TOPICS[topic].qos if topic in TOPICS else None
+        if kind is not None and table is not None and kind != table:
+            raise InterfaceError(f"{topic!r} is a {table} topic (common.keys.TOPICS), not {kind}")
+        chosen = qos or table or kind or "stream"
+        if chosen not in QOS_KINDS:
+            raise InterfaceError(f"QoS kind {chosen!r} is not one of {QOS_KINDS}")
+        out = Output(self, topic, key or self.keys.topic(topic), chosen)
         self._outputs[topic] = out
         return out
 
     def queryable(self, topic: str, handler: Callable[[str], Optional[Message]]) -> None:
         """Answer queries on ``topic``; ``handler(parameters)`` returns a message or None."""
+        self._check(topic, "outputs")
         def answer(key: str, params: str) -> bytes | None:
             msg = self._guard(f"query on {topic}", handler, params)
             return msg.encode() if msg is not None else None
@@ -253,8 +308,10 @@ class Service:
             stats.update(self._guard("extra_stats", self.extra_stats) or {})
         return ServiceInfo(
             name=self.name, stamp_ns=now_ns(), pid=os.getpid(), host=socket.gethostname(), version=VERSION,
-            inputs=[self.keys.topic(t) if t in TOPICS else t for t in self._inputs],
-            outputs=[o.key for o in self._outputs.values()],
+            inputs=([self.keys.topic(t) for t in self.interface.inputs] if self.interface is not None
+                    else [self.keys.topic(t) if t in TOPICS else t for t in self._inputs]),
+            outputs=([self.keys.topic(t) for t in self.interface.outputs] if self.interface is not None
+                     else [o.key for o in self._outputs.values()]),
             settings=config_dict(self.settings) if self.settings is not None else {},
             stats=stats, started_ns=self.started_ns,
         )
@@ -264,7 +321,7 @@ class Service:
         """Declare the liveliness token and start workers (``run`` calls this)."""
         if self._token is not None:
             return
-        info_out = Output(self, "info", self.keys.info(self.name), "state")
+        info_out = Output(self, "info", self.keys.info(self.name), TOPICS["info"].qos)
         self._token = self.bus.token(self.keys.alive(self.name))
         for t in self._threads:
             if not t.is_alive() and t.ident is None:
@@ -322,6 +379,18 @@ class Service:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+def backend_shorthand(argv: list[str] | None, setting: str, choices) -> list[str]:
+    """``argv`` with ``--backend NAME`` turned into ``--set <setting>=NAME``: the swappable
+    services' one-word way to pick a backend, checked against ``choices`` before any bus opens."""
+    import argparse
+    import sys
+
+    pre = argparse.ArgumentParser(add_help=False)
+    pre.add_argument("--backend", choices=sorted(choices))
+    known, rest = pre.parse_known_args(sys.argv[1:] if argv is None else argv)
+    return rest + (["--set", f"{setting}={known.backend}"] if known.backend else [])
 
 
 def run_service(name: str, config_cls: type, build: Callable[[Service, Any], Optional[Callable[[], None]]],

@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from common import d405
 from common.messages import Intrinsics  # noqa: F401  (re-exported: sim.camera.Intrinsics)
 
 from .depth_model import DepthNoiseConfig, degrade, ideal, min_z
@@ -22,33 +23,20 @@ from .materials import MATERIALS, MATERIAL_ID
 from .scene import Scene
 from . import shading
 
-# fx at 1280x720 gives 2*atan(640/650) = 89 x 58 degrees, the D405's published field of view.
-FX_FULL = 650.0
-# Resolution -> scale from the 1280x720 calibration. Lower 16:9 modes are binned/scaled; 640x480
-# is a 4:3 crop of the scaled sensor (same pixel pitch as 960x720), as on the D4xx family.
-D405_MODES: dict[tuple[int, int], float] = {
-    (1280, 720): 1.0,
-    (848, 480): 848 / 1280,
-    (640, 480): 480 / 720,
-    (640, 360): 0.5,
-    (480, 270): 0.375,
-    (424, 240): 424 / 1280,
-}
-D405_DEPTH_SCALE = 10000.0  # depth units per metre (0.1 mm), the D405's default depth unit
+FX_FULL, D405_MODES, D405_DEPTH_SCALE = d405.FX_FULL, d405.MODES, d405.DEPTH_SCALE  # common/d405.py
 
 
 def d405_intrinsics(width: int, height: int) -> Intrinsics:
-    if (width, height) not in D405_MODES:
-        modes = ", ".join(f"{w}x{h}" for w, h in D405_MODES)
-        raise CameraError(f"the D405 has no {width}x{height} mode; choose one of {modes}")
-    s = D405_MODES[(width, height)]
-    # A small principal-point offset as on real units (the optical axis is never dead centre).
-    return Intrinsics(FX_FULL * s, FX_FULL * s, (width - 1) / 2 + 1.5 * s, (height - 1) / 2 - 1.0 * s,
-                      width, height)
+    try:
+        return d405.intrinsics(width, height)
+    except d405.D405ModeError as exc:
+        raise CameraError(str(exc)) from None
 
 
 @dataclass
-class CameraConfig:
+class D405SensorConfig:
+    """The D405 sensor model beyond geometry: depth noise, depth units, colour noise and exposure."""
+
     depth: DepthNoiseConfig = field(default_factory=DepthNoiseConfig)
     depth_scale: float = D405_DEPTH_SCALE
     rgb_noise_dn: float = 2.0  # sensor read noise in 8-bit counts
@@ -71,9 +59,9 @@ class D405Camera:
     """Ray-casting D405. ``noise=False`` gives exact depth (range limits still apply)."""
 
     def __init__(self, width: int = 424, height: int = 240, noise: bool = True, seed: int = 0,
-                 config: CameraConfig | None = None):
+                 config: D405SensorConfig | None = None):
         self.intrinsics = d405_intrinsics(int(width), int(height))
-        self.config = config or CameraConfig()
+        self.config = config or D405SensorConfig()
         self.noise = bool(noise)
         self.depth_scale = float(self.config.depth_scale)
         self.rng = np.random.default_rng(seed)

@@ -18,6 +18,8 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from common import d405
+
 from . import shading
 
 
@@ -26,7 +28,7 @@ class DepthNoiseConfig:
     baseline_m: float = 0.018  # D405 stereo baseline
     subpixel_sigma: float = 0.08  # disparity RMS (px): Intel's typical figure for textured targets
     max_disparity_px: float = 167.0  # chosen so that z_min = 7 cm at 1280x720 (D405 datasheet)
-    max_range_m: float = 0.50  # the D405's ideal range ends at 50 cm
+    max_range_m: float = d405.FAR_M  # the D405's ideal range ends at 50 cm
     correlated_fraction: float = 0.4  # share of the noise that is smooth over ~8 px patches
     dropout_prob: float = 0.004  # isolated invalid pixels anywhere
     edge_rel: float = 0.03  # a 3x3 depth step above this fraction of range marks an edge
@@ -51,13 +53,13 @@ NOISE_PROFILES: dict[str, DepthNoiseConfig] = {
     # Tuning-side harsh model: every artifact of "d405_harsh", milder, with other parameters, so
     # filters can be tuned against the kinds of artifact without seeing the held-out values.
     "d405_rough": DepthNoiseConfig(subpixel_sigma=0.12, correlated_fraction=0.5, dropout_prob=0.006,
-                                   edge_dropout_prob=0.3, flying_prob=0.4, min_range_m=0.07, edge_px=2,
+                                   edge_dropout_prob=0.3, flying_prob=0.4, min_range_m=d405.NEAR_M, edge_px=2,
                                    fly_beyond_range=True, stereo_shadow=True, cluster_dropout=0.02,
                                    cluster_px=10),
     # Held-out model (issue 20): z^2 noise, mostly correlated; many flying pixels at every depth
     # jump (background in or beyond range); stereo shadow; blob dropouts; 7 cm .. 0.5 m only.
     "d405_harsh": DepthNoiseConfig(subpixel_sigma=0.15, correlated_fraction=0.6, dropout_prob=0.008,
-                                   edge_dropout_prob=0.2, flying_prob=0.55, min_range_m=0.07, edge_px=2,
+                                   edge_dropout_prob=0.2, flying_prob=0.55, min_range_m=d405.NEAR_M, edge_px=2,
                                    fly_beyond_range=True, stereo_shadow=True, cluster_dropout=0.03,
                                    cluster_px=14),
 }

@@ -1,4 +1,4 @@
-"""File output: ground-truth PLY, TUM trajectories and TUM RGB-D folders.
+"""File output: ground-truth PLY and TUM RGB-D folders (trajectories: ``common.datasets.trajectory``).
 
 TUM RGB-D layout (as the public benchmark): ``rgb/<t>.png``, ``depth/<t>.png`` (16-bit, by
 default 5000 units per metre, the TUM convention, so stock TUM readers work), ``rgb.txt``,
@@ -15,7 +15,6 @@ from typing import Callable, Iterable
 
 import numpy as np
 
-from .frames import matrix_to_quaternion
 from .plant import Plant
 from .skeleton import Skeleton
 
@@ -88,33 +87,6 @@ def export_ground_truth(plant: Plant, out_dir, n_points: int = 200_000, seed: in
         paths["skeleton"] = out / "skeleton.ply"
         write_skeleton_ply(paths["skeleton"], plant.skeleton)
     return paths
-
-
-def tum_line(stamp_ns: int, T: np.ndarray) -> str:
-    q = matrix_to_quaternion(T[:3, :3])
-    t = T[:3, 3]
-    return (f"{stamp_ns / 1e9:.9f} {t[0]:.9f} {t[1]:.9f} {t[2]:.9f} "
-            f"{q[0]:.9f} {q[1]:.9f} {q[2]:.9f} {q[3]:.9f}")
-
-
-def write_tum_trajectory(path, stamps_ns: Iterable[int], poses: Iterable[np.ndarray]) -> None:
-    with open(path, "w") as f:
-        f.write("# timestamp tx ty tz qx qy qz qw\n")
-        for s, T in zip(stamps_ns, poses):
-            f.write(tum_line(int(s), np.asarray(T)) + "\n")
-
-
-def read_tum_trajectory(path):
-    """(stamps_ns int64 array, poses (N,4,4)) from a TUM trajectory file."""
-    from scipy.spatial.transform import Rotation
-
-    rows = [l.split() for l in Path(path).read_text().splitlines() if l.strip() and not l.startswith("#")]
-    a = np.array(rows, float).reshape(-1, 8)
-    poses = np.tile(np.eye(4), (len(a), 1, 1))
-    if len(a):
-        poses[:, :3, :3] = Rotation.from_quat(a[:, 4:8]).as_matrix()
-        poses[:, :3, 3] = a[:, 1:4]
-    return np.rint(a[:, 0] * 1e9).astype(np.int64), poses
 
 
 def write_tum_rgbd(out_dir, frames: Iterable, depth_scale: float = 5000.0,

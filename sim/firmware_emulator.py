@@ -40,6 +40,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable, Optional, Protocol
 
+from common.motor_mix import mix, unmix
 from services.bridge import protocol as P
 
 log = logging.getLogger("sim.firmware_emulator")
@@ -125,22 +126,6 @@ class Pid:
         out = min(max(out, -self.limit), self.limit)
         self.last_error, self.last_out = err, out
         return out
-
-
-def _clamp_pm(v: int) -> int:
-    return 1000 if v > 1000 else (-1000 if v < -1000 else v)
-
-
-def mix(vertical: int, yaw: int, pitch: int) -> tuple[int, int, int, int]:
-    """``firmware/src/motion.h``: permille commands of the four motors (UL, UR, LL, LR)."""
-    return (_clamp_pm(vertical + yaw + pitch), _clamp_pm(vertical - yaw + pitch),
-            _clamp_pm(vertical + yaw - pitch), _clamp_pm(vertical - yaw - pitch))
-
-
-def unmix(m: tuple[int, int, int, int] | list[int]) -> tuple[float, float, float]:
-    """Motor permilles -> (vertical, yaw, pitch) in [-1, 1], the ``SimRobot.step`` arguments."""
-    return ((m[0] + m[1] + m[2] + m[3]) / 4000.0, (m[0] - m[1] + m[2] - m[3]) / 4000.0,
-            (m[0] + m[1] - m[2] - m[3]) / 4000.0)
 
 
 # ------------------------------------------------------------------------------------- core
@@ -600,7 +585,7 @@ class _Base:
             dt = now - self._last_step
             self._last_step = now
             if dt > 0:
-                self.robot.step(min(dt, 0.05), *unmix(self.motors))
+                self.robot.step(min(dt, 0.05), *unmix(*self.motors))
 
     def _set_motors(self, m: tuple[int, int, int, int], now: float) -> None:
         self._step_robot(now)

@@ -79,6 +79,17 @@ for _k in range(STEM_LEVELS):
     MATERIALS[f"stem_crop_{_k}"] = Material(tuple(g + _w * (b - g) for g, b in zip(STEM_GREEN, STEM_BROWN)),
                                             "bark", (0.02, 0.06), 0.20, 0.08, 0.15, 20, segment_class="trunk")
 
+# pests (issue 25, sim/pests.py), appended so the ids above stay what they were: pale yellow-green
+# and glossy black aphids, white whiteflies, yellow beetles with black stripes along the body,
+# green caterpillars
+MATERIALS.update({
+    "pest_aphid_green": Material((0.42, 0.60, 0.14), "noise", (0.002, 0.002), 0.10, 0.05, 0.20, 30),
+    "pest_aphid_black": Material((0.035, 0.030, 0.030), "noise", (0.002, 0.002), 0.10, 0.05, 0.35, 40),
+    "pest_whitefly": Material((0.90, 0.90, 0.86), "plain", contrast=0.0, tint=0.03, specular=0.10),
+    "pest_beetle": Material((0.55, 0.45, 0.05), "stripes", (0.0016, 1.0), 0.90, 0.03, 0.30, 30),
+    "pest_caterpillar": Material((0.22, 0.48, 0.10), "noise", (0.004, 0.004), 0.12, 0.10, 0.25, 25),
+})
+
 MATERIAL_NAMES: list[str] = ["none"] + list(MATERIALS)
 MATERIAL_ID: dict[str, int] = {n: i for i, n in enumerate(MATERIAL_NAMES)}
 

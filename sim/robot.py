@@ -28,8 +28,9 @@ import numpy as np
 from .docking import docking_value, inner_corner, radial_direction
 from .errors import RobotError
 from common.robot_geometry import WHEEL_BASE_M, default_T_body_camera  # noqa: F401  (re-exported)
+from common.se3 import make_T
 
-from .frames import cross3, make_T, normalize, rot_y, rotation_between, slerp_rotation, unit3
+from .frames import cross3, normalize, rot_y, rotation_between, slerp_rotation, unit3
 from .plant import Plant
 from .scene import Scene, make_scene
 from .tof import ToFConfig, VL6180X

@@ -13,7 +13,7 @@ from typing import Iterator
 
 import numpy as np
 
-from .camera import CameraConfig, D405Camera, Intrinsics
+from .camera import D405SensorConfig, D405Camera, Intrinsics
 from .depth_model import noise_profile as noise_profile_config
 from .plant import Plant
 from .plants import make_plant
@@ -135,7 +135,7 @@ def climb_sequence(plant: str | Plant, n_frames: int = 100, width: int = 424, he
     robot = SimRobot(p, start=start or RobotState(0, 0.04, 0.0, None), config=robot_config,
                      seed=seed, scene=scene)
     cam = D405Camera(width, height, noise=noise, seed=seed,
-                     config=CameraConfig(depth=noise_profile_config(noise_profile)))
+                     config=D405SensorConfig(depth=noise_profile_config(noise_profile)))
     ctl = controller or ClimbController(setpoint_m=float(p.meta.get("d_tof_m", 0.020)))
     substeps = max(1, int(round(rate_hz / fps)))
     dt = 1.0 / (fps * substeps)

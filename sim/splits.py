@@ -17,7 +17,7 @@ from typing import Iterator, Sequence
 
 import numpy as np
 
-from .camera import CameraConfig, D405Camera
+from .camera import D405SensorConfig, D405Camera
 from .depth_model import NOISE_PROFILES, noise_profile
 from .errors import SimError
 from .meshing import sample_triangles
@@ -55,7 +55,7 @@ class SceneSpec:
     def camera(self, width: int = 424, height: int = 240) -> D405Camera:
         """A D405 with this spec's noise profile, seeded by the spec."""
         return D405Camera(width, height, noise=True, seed=self.seed,
-                          config=CameraConfig(depth=noise_profile(self.noise)))
+                          config=D405SensorConfig(depth=noise_profile(self.noise)))
 
 
 def _spec(plant: str, seed: int, bg: str, noise: str, split: str, overrides: tuple = ()) -> SceneSpec:

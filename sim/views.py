@@ -7,8 +7,10 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from common.se3 import make_T
+
 from .camera import D405Camera
-from .frames import make_T, normalize
+from .frames import normalize
 from .plant import Plant
 from .scene import make_scene
 

@@ -1,5 +1,6 @@
-"""Fixtures shared by the real-Zenoh and CLI tests: processes that are always reaped, a router on a
-free loopback port, and a client session of the test process itself.
+"""Fixtures shared by the real-Zenoh and CLI tests, the one process-test scaffold: processes that
+are always reaped (``Procs``, also each service's own process), a router on a free loopback port,
+and sessions of the test process itself (a client, or a listener the service connects to).
 
 Every process runs with multicast scouting off and explicit loopback endpoints, so tests running
 side by side on one machine never discover each other.
@@ -12,6 +13,7 @@ import signal
 import socket
 import subprocess
 import sys
+import threading
 import time
 from contextlib import contextmanager
 from pathlib import Path
@@ -65,6 +67,17 @@ class Procs:
         """Run a command to completion (stdout and stderr captured as text)."""
         return subprocess.run([PY, "-m", module, *args], cwd=ROOT, env={**self.env, **(env or {})},
                               capture_output=True, text=True, timeout=timeout)
+
+    def service(self, module: str, port: int, robot: str, *args: str, env: dict | None = None) -> subprocess.Popen:
+        """A service process (``python -m MODULE``) connecting to the test's own listening
+        session on loopback ``port`` (``listening_bus``), multicast off."""
+        return self.start("-e", f"tcp/127.0.0.1:{port}", "--no-multicast", "--robot", robot, *args,
+                          module=module, env=env)
+
+    def finish(self, p: subprocess.Popen, timeout: float = 20.0) -> tuple[int, str]:
+        """SIGTERM ``p`` and wait; its exit code and the end of its output (for assert messages)."""
+        rc, _ = self.stop(p, timeout)
+        return rc, self.output(p)[-3000:]
 
     @staticmethod
     def stop(p: subprocess.Popen, timeout: float = 10.0) -> tuple[int, float]:
@@ -124,13 +137,48 @@ def client_bus(endpoint: str, robot: str = "stembot"):
         yield ZenohBus(session)
 
 
+@contextmanager
+def listening_bus(robot: str):
+    """A ZenohBus on a session of this test process listening on a free loopback port, for a
+    service process to connect to (``Procs.service``); yields ``(bus, keys, port)``."""
+    from common.bus import ZenohBus
+    from common.session import free_port, loopback, open_session
+
+    port = free_port()
+    settings = loopback(port, listen=True, robot=robot)
+    with open_session(settings) as session:
+        yield ZenohBus(session), settings.keys, port
+
+
+class Received:
+    """A subscriber callback that decodes each payload as ``cls`` and keeps it (thread-safe)."""
+
+    def __init__(self, cls) -> None:
+        self.cls = cls
+        self._items: list = []
+        self._lock = threading.Lock()
+
+    def __call__(self, key: str, payload: bytes) -> None:
+        msg = self.cls.decode(payload)
+        with self._lock:
+            self._items.append(msg)
+
+    def __len__(self) -> int:
+        with self._lock:
+            return len(self._items)
+
+    def items(self) -> list:
+        with self._lock:
+            return list(self._items)
+
+
 @pytest.fixture
 def zh():
     """The helpers above, for test modules (which cannot import this conftest by name)."""
     import types
 
     return types.SimpleNamespace(wait_for=wait_for, client_bus=client_bus, start_router=start_router,
-                                 port_open=port_open)
+                                 port_open=port_open, listening_bus=listening_bus, Received=Received)
 
 
 def pytest_runtest_logreport(report) -> None:

@@ -35,7 +35,7 @@ import numpy as np
 from cli.viewer import scene as S
 from cli.viewer.scene import Entity, Scene
 from common.codec import encode_image
-from sim.frames import matrix_to_quaternion
+from common.se3 import matrix_to_quaternion
 
 WORLD_FRAME, CAMERA_FRAME = "world", "camera"
 JSON = "json"  # the schema of the plottable records: a JSON object of numbers

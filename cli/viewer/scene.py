@@ -161,7 +161,7 @@ class Scene:
             return []
         try:
             msg = decode_any(payload)
-            want = TOPICS[topic][0]
+            want = TOPICS[topic].schema
             if msg.SCHEMA != want:
                 raise DecodeError(f"{topic}: a {msg.SCHEMA} where {want} is expected")
         except DecodeError as exc:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+from common.config import ConfigSection, require_one_of
 from common.errors import ConfigError
 
 CAMERA_SOURCES = ("realsense", "sim", "mcap", "tum", "none")
@@ -11,7 +12,7 @@ MODES = ("hardware", "sim")
 
 
 @dataclass
-class SerialConfig:
+class SerialConfig(ConfigSection):
     """The link to the Nano. ``port`` is a pyserial URL: ``/dev/ttyUSB0``, a pty path or symlink,
     ``loop://``, ``socket://host:port``, ``spy:///dev/ttyUSB0`` to dump the traffic in the field."""
 
@@ -24,9 +25,13 @@ class SerialConfig:
     reconnect_initial_s: float = 0.05
     reconnect_max_s: float = 1.0   # back-off cap: a replugged Nano is found within a second
 
+    def check(self) -> None:
+        if self.heartbeat_s <= 0 or self.heartbeat_s > 0.1:
+            raise ConfigError("serial.heartbeat_s must be within (0, 0.1] s: the Nano's watchdog is 250 ms")
+
 
 @dataclass
-class ActionConfig:
+class ActionConfig(ConfigSection):
     """How ``cmd/action`` becomes a timed motion. Open loop (the 700:1 gearmotors have no
     encoders): effort = magnitude / (duration x speed at full command)."""
 
@@ -50,9 +55,17 @@ class ActionConfig:
     #: cmd/estop, so one sent while the bridge was away or cut off is applied when it is back
     estop_latch_poll_s: float = 1.0
 
+    def check(self) -> None:
+        if not (0 < self.motion_s <= self.max_motion_s <= 5.0):
+            raise ConfigError("actions: need 0 < motion_s <= max_motion_s <= 5 s (the Nano's limit)")
+        if self.settle_s < 0 or not (0 < self.min_effort <= self.default_effort <= 1):
+            raise ConfigError("actions: settle_s >= 0 and 0 < min_effort <= default_effort <= 1")
+        if not 0 <= self.estop_latch_poll_s <= 10:
+            raise ConfigError("actions.estop_latch_poll_s must be within [0, 10] s (0: never ask the latch)")
+
 
 @dataclass
-class PidConfig:
+class PidConfig(ConfigSection):
     """Sent to the Nano at every (re)connect. Gains as in the paper, per mm and per 90 Hz tick."""
 
     kp: float = 20.0
@@ -61,9 +74,13 @@ class PidConfig:
     setpoint_m: float = 0.020      # d_ToF: 16-21 mm per plant in the paper
     enabled: bool = True
 
+    def check(self) -> None:
+        if not 0 < self.setpoint_m < 0.2:
+            raise ConfigError("pid.setpoint_m must be within (0, 0.2) m (VL6180X range)")
+
 
 @dataclass
-class CameraConfig:
+class CameraSourceConfig(ConfigSection):
     """Where frames come from, and how they are published on ``camera/rgbd``."""
 
     source: str = "realsense"      # realsense | sim (needs mode=sim) | mcap | tum | none
@@ -78,9 +95,16 @@ class CameraConfig:
     realsense_serial: str = ""     # pick one D405 when several are plugged in
     mcap_topic: str = ""           # key of the frames in the MCAP file ("" = any camera/rgbd)
 
+    def check(self) -> None:
+        require_one_of("camera.source", self.source, CAMERA_SOURCES)
+        if self.source in ("mcap", "tum") and not self.path:
+            raise ConfigError(f"camera.source={self.source} needs camera.path")
+        if not 0 < self.rate_hz <= 120:
+            raise ConfigError("camera.rate_hz must be within (0, 120]")
+
 
 @dataclass
-class SimConfig:
+class SimConfig(ConfigSection):
     """``mode = "sim"``: the bridge process hosts the simulated world and a Nano emulator on a
     pty, and talks to it through pyserial exactly as to the real Nano."""
 
@@ -95,40 +119,24 @@ class SimConfig:
     stem_mesh: str = ""            # a lab's own scanned plant (sim.importer.load_plant): stem and leaf
     leaf_mesh: str = ""            # mesh files (PLY/OBJ/GLB/STL/OFF); when set they replace ``plant``
 
+    def check(self) -> None:
+        if self.firmware not in ("python", "native"):
+            raise ConfigError("sim.firmware must be python or native")
+        if bool(self.stem_mesh) != bool(self.leaf_mesh):
+            raise ConfigError("an imported plant needs both sim.stem_mesh and sim.leaf_mesh")
+
 
 @dataclass
-class BridgeConfig:
+class BridgeConfig(ConfigSection):
     mode: str = "hardware"         # hardware | sim
     serial: SerialConfig = field(default_factory=SerialConfig)
     actions: ActionConfig = field(default_factory=ActionConfig)
     pid: PidConfig = field(default_factory=PidConfig)
-    camera: CameraConfig = field(default_factory=CameraConfig)
+    camera: CameraSourceConfig = field(default_factory=CameraSourceConfig)
     sim: SimConfig = field(default_factory=SimConfig)
     state_hz: float = 10.0         # robot/state publication (the Nano sends state at 10 Hz)
 
-    def validate(self) -> None:
-        if self.mode not in MODES:
-            raise ConfigError(f"mode {self.mode!r} is not one of {', '.join(MODES)}")
-        if self.camera.source not in CAMERA_SOURCES:
-            raise ConfigError(f"camera.source {self.camera.source!r} is not one of {', '.join(CAMERA_SOURCES)}")
+    def check(self) -> None:
+        require_one_of("mode", self.mode, MODES)
         if self.camera.source == "sim" and self.mode != "sim":
             raise ConfigError("camera.source=sim needs mode=sim (the simulated world lives in the bridge)")
-        if self.camera.source in ("mcap", "tum") and not self.camera.path:
-            raise ConfigError(f"camera.source={self.camera.source} needs camera.path")
-        if not 0 < self.camera.rate_hz <= 120:
-            raise ConfigError("camera.rate_hz must be within (0, 120]")
-        if self.sim.firmware not in ("python", "native"):
-            raise ConfigError("sim.firmware must be python or native")
-        if bool(self.sim.stem_mesh) != bool(self.sim.leaf_mesh):
-            raise ConfigError("an imported plant needs both sim.stem_mesh and sim.leaf_mesh")
-        a = self.actions
-        if not (0 < a.motion_s <= a.max_motion_s <= 5.0):
-            raise ConfigError("actions: need 0 < motion_s <= max_motion_s <= 5 s (the Nano's limit)")
-        if a.settle_s < 0 or not (0 < a.min_effort <= a.default_effort <= 1):
-            raise ConfigError("actions: settle_s >= 0 and 0 < min_effort <= default_effort <= 1")
-        if not 0 <= a.estop_latch_poll_s <= 10:
-            raise ConfigError("actions.estop_latch_poll_s must be within [0, 10] s (0: never ask the latch)")
-        if self.serial.heartbeat_s <= 0 or self.serial.heartbeat_s > 0.1:
-            raise ConfigError("serial.heartbeat_s must be within (0, 0.1] s: the Nano's watchdog is 250 ms")
-        if not 0 < self.pid.setpoint_m < 0.2:
-            raise ConfigError("pid.setpoint_m must be within (0, 0.2) m (VL6180X range)")

@@ -18,6 +18,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from common.motor_mix import unmix  # noqa: F401  (the core and tests read the motors back with it)
 from services.bridge.config import ActionConfig
 from services.bridge.protocol import Primitive
 
@@ -73,9 +74,3 @@ def plan_motion(primitive: str, magnitude: float, duration_s: float, cfg: Action
         raise MotionRejected(f"needs {duration:.2f} s of motion, more than max_motion_s={cfg.max_motion_s:g}")
     duration_ms = max(1, int(round(duration * 1000)))
     return Motion(prim, int(round(effort * 1000)), duration_ms, rate)
-
-
-def unmix(m0: int, m1: int, m2: int, m3: int) -> tuple[float, float, float]:
-    """Four motor permilles (upper-left, upper-right, lower-left, lower-right) -> (vertical, yaw,
-    pitch) in [-1, 1]; the inverse of ``firmware/src/motion.h`` when no motor saturates."""
-    return ((m0 + m1 + m2 + m3) / 4000.0, (m0 - m1 + m2 - m3) / 4000.0, (m0 + m1 - m2 - m3) / 4000.0)

@@ -1,36 +1,35 @@
 """The bridge's Zenoh side: the only module of the bridge that talks to the bus.
 
-Inputs:  ``cmd/action`` (Action, ordered), ``cmd/estop`` (EStop, ordered, its own worker so an
-         e-stop never waits behind actions).
-Outputs: ``cmd/status`` (ActionStatus, command QoS), ``robot/tof`` (TofReading, stream),
-         ``robot/state`` (RobotState, state), ``camera/rgbd`` (Frame, stream), and in sim mode
-         ``sim/truth`` (Pose, ground-truth camera pose of each frame).
-Everything else is in ``BridgeCore`` (serial side) and ``FramePump`` (camera side).
-"""
+Its topics are ``INTERFACE`` (message classes and QoS in ``common.keys.TOPICS``); ``cmd/estop``
+has its own worker so an e-stop never waits behind actions, and ``sim/truth`` is published in sim
+mode only. Everything else is in ``BridgeCore`` (serial side) and ``FramePump`` (camera side)."""
 
 from __future__ import annotations
 
 import dataclasses
 import logging
 import threading
+import time
 from typing import Callable, Optional
 
 from common.errors import DecodeError
 from common.messages import Action, EStop
-from common.runtime import Service, run_service
+from common.runtime import Interface, Service, run_service
 from services.bridge.camera import make_camera
 from services.bridge.config import BridgeConfig
 from services.bridge.core import BridgeCore, BridgeOutputs
-from services.bridge.frames import FramePump
+from services.bridge.camera_pump import FramePump
 from services.bridge.simhost import SimWorld
 
 log = logging.getLogger("bridge")
 
-INTERFACE = {
-    "inputs": {"cmd/action": "Action", "cmd/estop": "EStop"},
-    "outputs": {"cmd/status": "ActionStatus", "robot/tof": "TofReading", "robot/state": "RobotState",
-                "camera/rgbd": "Frame", "sim/truth": "Pose (sim mode only)"},
-}
+# Frames wait (this long at most) for the first robot/state: SLAM dead-reckons a view with too
+# little geometry (a bare stem) on the commanded motion, which it can integrate only from a
+# state sample before the frame; a first frame ahead of every state left it lost at frame 1.
+FIRST_STATE_WAIT_S = 5.0
+
+INTERFACE = Interface(inputs=("cmd/action", "cmd/estop"),
+                      outputs=("cmd/status", "robot/tof", "robot/state", "camera/rgbd", "sim/truth"))  # truth: sim mode
 
 
 class BridgeNode:
@@ -39,15 +38,22 @@ class BridgeNode:
 
     def __init__(self, svc: Service, cfg: BridgeConfig):
         self.svc, self.cfg = svc, cfg
+        svc.declare(INTERFACE)
         self.world: Optional[SimWorld] = None
         if cfg.mode == "sim":
             self.world = SimWorld(cfg.sim)
-        status = svc.output("cmd/status", "command")
-        tof = svc.output("robot/tof", "stream")
-        state = svc.output("robot/state", "state")
-        self.frames = svc.output("camera/rgbd", "stream")
-        self.truth = svc.output("sim/truth", "stream") if self.world is not None and cfg.sim.truth else None
-        self._outputs = BridgeOutputs(status=status.put, tof=tof.put, state=state.put)
+        status = svc.output("cmd/status")
+        tof = svc.output("robot/tof")
+        state = svc.output("robot/state")
+        self.frames = svc.output("camera/rgbd")
+        self.truth = svc.output("sim/truth") if self.world is not None and cfg.sim.truth else None
+        self._state_seen = threading.Event()
+
+        def put_state(msg) -> None:
+            state.put(msg)
+            self._state_seen.set()
+
+        self._outputs = BridgeOutputs(status=status.put, tof=tof.put, state=put_state)
         self.core: Optional[BridgeCore] = None
         self.camera = make_camera(cfg.camera, self.world)
         self.pump: Optional[FramePump] = None
@@ -131,7 +137,19 @@ class BridgeNode:
                                   on_truth=self.truth.put if self.truth is not None else None,
                                   rgb_codec=cfg.camera.rgb_codec, depth_codec=cfg.camera.depth_codec)
             pump = self.pump
-            self.svc.spawn(lambda: pump.run(self._stop), name="camera")
+
+            def run_camera() -> None:
+                deadline = time.monotonic() + FIRST_STATE_WAIT_S
+                while not self._state_seen.wait(0.05):
+                    if self._stop.is_set():
+                        return
+                    if time.monotonic() > deadline:
+                        log.warning("no robot/state from the Nano within %.0f s; the camera starts anyway "
+                                    "(SLAM has no commanded motion until it comes)", FIRST_STATE_WAIT_S)
+                        break
+                pump.run(self._stop)
+
+            self.svc.spawn(run_camera, name="camera")
 
     def close(self) -> None:
         self._stop.set()

@@ -16,8 +16,8 @@ from services.bridge.camera import CameraError, CameraUnavailable, make_camera
 from services.bridge.camera.mcap_source import McapFrames
 from services.bridge.camera.realsense import RealSenseCamera
 from services.bridge.camera.tum import TumFolder, associate
-from services.bridge.config import CameraConfig
-from services.bridge.frames import FramePump
+from services.bridge.config import CameraSourceConfig
+from services.bridge.camera_pump import FramePump
 
 
 def _tum_folder(root, n=5, with_intrinsics=False, w=64, h=48):
@@ -111,10 +111,10 @@ def test_realsense_without_pyrealsense2_says_what_to_install():
 
 
 def test_make_camera_registry(tmp_path):
-    assert make_camera(CameraConfig(source="none")) is None
-    assert isinstance(make_camera(CameraConfig(source="tum", path=str(tmp_path))), TumFolder)
+    assert make_camera(CameraSourceConfig(source="none")) is None
+    assert isinstance(make_camera(CameraSourceConfig(source="tum", path=str(tmp_path))), TumFolder)
     with pytest.raises(CameraError, match="mode=sim"):
-        make_camera(CameraConfig(source="sim"))
+        make_camera(CameraSourceConfig(source="sim"))
 
 
 def test_frame_pump_paces_and_encodes(tmp_path):

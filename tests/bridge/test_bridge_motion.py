@@ -12,7 +12,7 @@ from common.config import load_config
 from services.bridge.config import ActionConfig, BridgeConfig
 from services.bridge.motion import MotionRejected, plan_motion, unmix
 from services.bridge.protocol import Primitive
-from sim.firmware_emulator import mix
+from common.motor_mix import mix
 
 CFG = ActionConfig()  # 0.015 m/s and 1.25 rad/s at full command, 300 ms default motion
 

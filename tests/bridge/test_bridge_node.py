@@ -3,24 +3,17 @@ over real Zenoh on loopback."""
 
 from __future__ import annotations
 
-import os
-import subprocess
-import sys
 import threading
 import time
-from pathlib import Path
 
 import numpy as np
 
-from common.bus import MemoryBus, ZenohBus
+from common.bus import MemoryBus
 from common.keys import Keys
 from common.messages import Action, ActionStatus, EStop, Frame, Pose, RobotState, TofReading
 from common.runtime import Service
-from common.session import free_port, loopback, open_session
-from services.bridge.config import BridgeConfig, CameraConfig, SimConfig
+from services.bridge.config import BridgeConfig, CameraSourceConfig, SimConfig
 from services.bridge.node import BridgeNode
-
-REPO = Path(__file__).resolve().parents[2]
 
 
 def _decoded(bus: MemoryBus, keys: Keys, topic: str, cls):
@@ -40,7 +33,7 @@ def _wait(pred, timeout=15.0):
 def test_node_in_sim_mode_over_the_memory_bus():
     bus, keys = MemoryBus(), Keys("nodetest")
     cfg = BridgeConfig(mode="sim", sim=SimConfig(plant="bench_16mm"),
-                       camera=CameraConfig(source="sim", rate_hz=5.0, rgb_codec="jpeg", depth_codec="png"))
+                       camera=CameraSourceConfig(source="sim", rate_hz=5.0, rgb_codec="jpeg", depth_codec="png"))
     cfg.actions.settle_s = 0.05
     svc = Service("bridge", bus, keys, settings=cfg)
     node = BridgeNode(svc, cfg)
@@ -81,55 +74,36 @@ def test_node_in_sim_mode_over_the_memory_bus():
         svc.close()
 
 
-def test_service_process_over_zenoh():
-    port = free_port()
-    settings = loopback(port, listen=True, robot="bridgetest")
-    keys = settings.keys
-    got: list[ActionStatus] = []
-    lock = threading.Lock()
-    with open_session(settings) as session:
-        bus = ZenohBus(session)
-
-        def on_status(key, payload):
-            with lock:
-                got.append(ActionStatus.decode(payload))
-
-        sub = bus.subscribe(keys.topic("cmd/status"), on_status)
+def test_service_process_over_zenoh(procs, zh):
+    got = zh.Received(ActionStatus)
+    with zh.listening_bus("bridgetest") as (bus, keys, port):
+        sub = bus.subscribe(keys.topic("cmd/status"), got)
         tof_seen = threading.Event()
         sub2 = bus.subscribe(keys.topic("robot/tof"), lambda k, p: tof_seen.set())
         pub = bus.publisher(keys.topic("cmd/action"), "command")
-        env = {**os.environ, "PYTHONPATH": str(REPO), "STEMBOT_LOG": "WARNING"}
-        proc = subprocess.Popen(
-            [sys.executable, "-m", "services.bridge", "-e", f"tcp/127.0.0.1:{port}", "--no-multicast",
-             "--robot", "bridgetest", "--set", "mode=sim", "--set", "camera.source=none",
-             "--set", "actions.settle_s=0.1"],
-            cwd=REPO, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+        proc = procs.service("services.bridge", port, "bridgetest", "--set", "mode=sim", "--set", "camera.source=none",
+                             "--set", "actions.settle_s=0.1")
         try:
             assert tof_seen.wait(60), "no robot/tof from the bridge process"
             deadline = time.monotonic() + 30
-            while time.monotonic() < deadline:
+            while time.monotonic() < deadline and not any(s.id == "z1" and s.state == "done" for s in got.items()):
                 pub.put(Action(id="z1", primitive="UP", magnitude=0.002).encode())
                 time.sleep(0.5)
-                with lock:
-                    if any(s.id == "z1" and s.state == "done" for s in got):
-                        break
         finally:
-            proc.terminate()
-            out, _ = proc.communicate(timeout=20)
+            rc, text = procs.finish(proc)
             sub.undeclare()
             sub2.undeclare()
-    text = out.decode(errors="replace")[-3000:]
-    states = [s.state for s in got if s.id == "z1"]
+    states = [s.state for s in got.items() if s.id == "z1"]
     # Re-published ids are rejected as duplicates: the action ran once.
     assert states[:3] == ["accepted", "running", "done"], (states, text)
     assert set(states[3:]) <= {"rejected"}
-    assert proc.returncode == 0, text
+    assert rc == 0, text
 
 
 def _sim_bridge_with_planner(robot: str):
     """A started sim-mode bridge (no camera) on the memory bus, and a planner's token on it."""
     bus, keys = MemoryBus(), Keys(robot)
-    cfg = BridgeConfig(mode="sim", sim=SimConfig(plant="bench_16mm"), camera=CameraConfig(source="none"))
+    cfg = BridgeConfig(mode="sim", sim=SimConfig(plant="bench_16mm"), camera=CameraSourceConfig(source="none"))
     cfg.actions.settle_s = 0.05
     svc = Service("bridge", bus, keys, settings=cfg)
     node = BridgeNode(svc, cfg)
@@ -189,3 +163,4 @@ def test_motion_stops_when_the_link_to_the_router_goes():
         planner.undeclare()
         svc.stop()
         node.close()
+

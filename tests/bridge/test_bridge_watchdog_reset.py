@@ -10,7 +10,7 @@ from pathlib import Path
 
 from services.bridge.core import BridgeCore
 
-from conftest import Recorder, bridge_config
+from bridge_recorder import Recorder, bridge_config
 from test_bridge_node import _wait
 
 

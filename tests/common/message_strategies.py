@@ -161,9 +161,27 @@ def _action(kw: dict, draw, dims) -> None:
         kw["magnitude"] = min(kw["magnitude"], MAX_CLIMB_M)
 
 
+def _detection(kw: dict, draw, dims) -> None:
+    b = np.asarray(kw["box"], np.float64)
+    kw["box"] = np.array([min(b[0], b[2]), min(b[1], b[3]), max(b[0], b[2]), max(b[1], b[3])])
+
+
+def _detections(kw: dict, draw, dims) -> None:
+    """Every label among the classes, every box inside the image (the Detections rules)."""
+    k = kw["intrinsics"]
+    kw["classes"] = list(kw["classes"]) + [d.label for d in kw["detections"] if d.label not in kw["classes"]]
+    kw["detections"] = [dataclasses.replace(d, box=np.clip(d.box, 0, [k.width, k.height] * 2).astype(np.float64))
+                        for d in kw["detections"]]
+
+
+def _pests(kw: dict, draw, dims) -> None:
+    kw["classes"] = list(kw["classes"]) + [e.label for e in kw["pests"] if e.label not in kw["classes"]]
+
+
 REPAIRS: dict[str, Callable[[dict, Any, tuple[int, int]], None]] = {
     "Intrinsics": _intrinsics, "Frame": _frame, "Labels": _labels, "MapDelta": _map,
-    "MapSnapshot": _map, "Action": _action,
+    "MapSnapshot": _map, "Action": _action, "Detection": _detection, "Detections": _detections,
+    "Pests": _pests,
 }
 
 
@@ -202,6 +220,10 @@ def assert_same(a: Any, b: Any, where: str = "") -> None:
                 assert err.mean() <= 4.0 and err.max() <= 40, f"{where}.{f.name}: JPEG error {err.mean():.2f}/{err.max()}"
             else:
                 assert_same(va, vb, f"{where}.{f.name}")
+    elif isinstance(a, list) and any(isinstance(x, Message) for x in a):  # a list of messages
+        assert isinstance(b, list) and len(a) == len(b), where
+        for i, (x, y) in enumerate(zip(a, b)):
+            assert_same(x, y, f"{where}[{i}]")
     elif isinstance(a, np.ndarray):
         assert a.dtype == b.dtype and a.shape == b.shape and a.tobytes() == b.tobytes(), where
     else:

@@ -35,8 +35,8 @@ def test_round_trip(name, data):
 
 
 def test_every_topic_names_a_registered_schema():
-    for topic, (schema, _) in TOPICS.items():
-        assert schema in REGISTRY, f"topic {topic} names {schema}, which is not a message type"
+    for topic, t in TOPICS.items():
+        assert t.schema in REGISTRY, f"topic {topic} names {t.schema}, which is not a message type"
 
 
 def test_every_registered_type_declares_a_decodable_strategy():

@@ -274,7 +274,7 @@ def test_latest_input_over_zenoh_takes_the_newest_of_a_flood():
     with open_session(loopback(port, listen=True)) as sa, open_session(loopback(port)) as sb:
         with Service("sub", ZenohBus(sb), KEYS, info_period_s=60) as sub, Service("pub", ZenohBus(sa), KEYS, info_period_s=60) as pub:
             inp = sub.latest("camera/rgbd", Frame)
-            out = pub.output("camera/rgbd", "command")  # reliable: every frame arrives, so the last one is 39
+            out = pub.output("camera/rgbd", qos="command")  # reliable: every frame arrives, so the last one is 39
             sub.start()
             pub.start()
             wait_until(out.matching)

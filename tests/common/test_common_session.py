@@ -200,22 +200,17 @@ def test_lease_setting_and_its_errors():
         BusSettings(lease_ms=5)
 
 
-def test_a_short_router_lease_makes_clients_notice_a_silent_router(tmp_path):
+def test_a_short_router_lease_makes_clients_notice_a_silent_router(procs):
     """The robot host's link-loss path, with real processes: the rig's router runs with a short
     lease (deploy/zenoh/router.json5); when it goes silent (frozen here, as a cut cable looks)
     a client sees the planner's liveliness token go long before Zenoh's default 10 s lease."""
-    import os
     import signal
-    import subprocess
-    import sys
     import time
 
     from common.bus import ZenohBus
 
     port = free_port()
-    env = dict(os.environ, ZENOH_LEASE_MS="400")
-    router = subprocess.Popen([sys.executable, "-m", "cli.main", "router", "-l", f"tcp/127.0.0.1:{port}"],
-                              env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    router = procs.start("router", "-l", f"tcp/127.0.0.1:{port}", env={"ZENOH_LEASE_MS": "400"})
     buses = []
     try:
         ep = [f"tcp/127.0.0.1:{port}"]
@@ -237,9 +232,7 @@ def test_a_short_router_lease_makes_clients_notice_a_silent_router(tmp_path):
         assert any(not alive for _, alive in events), "the token never went away: the router's lease was not applied"
         del token
     finally:
-        router.send_signal(signal.SIGCONT)
-        router.terminate()
-        router.wait(timeout=20)
+        router.send_signal(signal.SIGCONT)  # procs stops it at teardown
         for b in buses:
             try:
                 b.close()

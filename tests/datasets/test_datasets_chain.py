@@ -41,9 +41,10 @@ def test_chain_on_an_exported_folder(tmp_path, capsys):
 
     rc, text, err = stembot(capsys, "map", "eval", "--snapshot", snap, "--gt", data / "cloud.ply", "--json")
     rows = {r["category"]: r for r in json.loads(text)}
-    # olea's leaves are 0.35 m and more away: under the noise-weighted hits (docs/mapper.md) six
-    # frames of them make tens of obstacle voxels, not hundreds; more views make more
-    assert rc == 0 and rows["traversable"]["voxels"] > 100 and rows["obstacle"]["voxels"] > 30
+    # olea's leaves are 0.35 m and more away: under the noise-weighted hits and the hit limit (a
+    # pixel whose depth noise exceeds a voxel only clears free space; docs/mapper.md) six frames
+    # of them make a few tens of obstacle voxels, not hundreds; more views make more
+    assert rc == 0 and rows["traversable"]["voxels"] > 100 and rows["obstacle"]["voxels"] > 20
     assert rows["all"]["median_mm"] < 4.0 and rows["traversable"]["median_mm"] < 4.0  # about one 3 mm voxel
 
     trav = _traversable(snap)
@@ -91,7 +92,8 @@ def test_chain_on_the_living_room(tmp_path, capsys):
                             "--set", "max_range=4.0", "--set", "fusion.min_confidence=0",
                             # three views of a room 1-4 m away (sigma_z ~ 2 voxels at 2 m) are too few
                             # for noise-weighted hits to occupy voxels (docs/mapper.md): OctoMap's model here
-                            "--set", "fusion.noise_weighted_hits=false", "--set", "octree.prior=0", "--out", snap)
+                            "--set", "fusion.noise_weighted_hits=false", "--set", "fusion.max_hit_sigma_voxels=0",
+                            "--set", "octree.prior=0", "--out", snap)
     assert rc == 0, err
     assert "ground-truth poses" in text and "3 of 3 frames fused" in text  # trajectory.log
 

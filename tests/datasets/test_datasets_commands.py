@@ -92,7 +92,7 @@ def test_offline_fusion_is_the_node_path():
     from common.messages import Intrinsics
     from services.semantics.mapper.offline import OfflineMapper
 
-    k = Intrinsics(fx=40, fy=40, cx=15.5, cy=11.5, width=32, height=24)
+    k = Intrinsics(fx=400, fy=400, cx=15.5, cy=11.5, width=32, height=24)
     ids = np.full((24, 32), 2, np.uint8)
     om = OfflineMapper()
     for seq, T in ((0, np.eye(4)), (1, None)):
@@ -100,8 +100,9 @@ def test_offline_fusion_is_the_node_path():
         om.add(f, T, labels_from_ids(seq, seq, ids))
     assert (om.stats.fused, om.stats.no_pose) == (1, 1)
     snap = om.snapshot()
-    # the frame's leaf hits were fused (obstacle above traversable); one frame at 0.2 m and f = 40 px
-    # (sigma_z ~ 2 voxels) does not occupy a voxel under the noise-weighted hits (docs/mapper.md)
+    # the frame's leaf hits were fused (obstacle above traversable): at 0.2 m and f = 400 px the
+    # stereo noise fits in a voxel, so the pixels add hits (a noisier one only clears free space,
+    # fusion.max_hit_sigma_voxels; docs/mapper.md)
     assert snap.classes == ["traversable", "obstacle"] and (snap.logodds[:, 1] > snap.logodds[:, 0]).any()
 
 

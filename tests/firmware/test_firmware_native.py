@@ -11,7 +11,8 @@ from pathlib import Path
 
 import pytest
 
-from sim.firmware_emulator import FirmwareParams, NativeFirmwareMissing, Pid, ensure_native_built, mix
+from common.motor_mix import mix
+from sim.firmware_emulator import FirmwareParams, NativeFirmwareMissing, Pid, ensure_native_built
 
 FIRMWARE = Path(__file__).resolve().parents[2] / "firmware"
 

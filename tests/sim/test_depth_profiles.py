@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from sim import shading
-from sim.camera import CameraConfig, D405Camera, d405_intrinsics
+from sim.camera import D405SensorConfig, D405Camera, d405_intrinsics
 from sim.depth_model import NOISE_PROFILES, degrade, noise_profile, stereo_shadow
 from sim.errors import CameraError
 from sim.plants import make_plant
@@ -106,7 +106,7 @@ def test_rendered_stem_before_wall_has_a_left_shadow_band():
     """A 16 mm stem 12 cm in front of the camera, the wall25 backdrop behind it (~0.37 m)."""
     plant = make_plant("bench_16mm")
     scene = make_scene(plant, BACKGROUNDS["wall25"])
-    cam = D405Camera(424, 240, seed=0, config=CameraConfig(depth=noise_profile("d405_harsh")))
+    cam = D405Camera(424, 240, seed=0, config=D405SensorConfig(depth=noise_profile("d405_harsh")))
     T = np.eye(4)
     T[:3, :3] = np.array([[0, 0, -1], [1, 0, 0], [0, -1, 0]], float)  # columns: x=+y, y=-z, z=-x
     T[:3, 3] = [0.12, 0.0, 0.25]

@@ -4,8 +4,9 @@ import cv2
 import numpy as np
 import open3d as o3d
 
-from sim.export import export_ground_truth, read_tum_trajectory, write_tum_rgbd, write_tum_trajectory
-from sim.frames import make_T
+from common.datasets import read_trajectory, write_trajectory
+from common.se3 import make_T
+from sim.export import export_ground_truth, write_tum_rgbd
 from sim.sequence import climb_sequence
 
 
@@ -15,10 +16,10 @@ def test_tum_trajectory_round_trip(tmp_path):
 
     poses = [make_T(Rotation.from_rotvec(rng.normal(size=3)).as_matrix(), rng.normal(size=3)) for _ in range(5)]
     stamps = [1_700_000_000_000_000_000 + i * 33_333_333 for i in range(5)]
-    write_tum_trajectory(tmp_path / "t.txt", stamps, poses)
-    s2, p2 = read_tum_trajectory(tmp_path / "t.txt")
-    assert np.allclose(p2, np.array(poses), atol=1e-7)
-    assert np.all(np.abs(s2 - np.array(stamps)) < 1000)  # TUM stamps are seconds (ns kept to ~us)
+    assert write_trajectory(tmp_path / "t.txt", zip(stamps, poses)) == 5
+    back = read_trajectory(tmp_path / "t.txt")
+    assert np.allclose([T for _, T in back], np.array(poses), atol=1e-7)
+    assert [s for s, _ in back] == stamps  # seconds with 9 decimals: nanoseconds survive
 
 
 def test_climb_sequence_frames_and_ground_truth():

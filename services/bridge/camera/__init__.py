@@ -10,13 +10,13 @@ from typing import Any, Optional
 
 from services.bridge.camera.base import (CameraError, CameraFrame, CameraSource, CameraUnavailable,
                                          default_T_body_camera)
-from services.bridge.config import CameraConfig
+from services.bridge.config import CameraSourceConfig
 
 __all__ = ["CameraError", "CameraFrame", "CameraSource", "CameraUnavailable", "default_T_body_camera",
            "make_camera"]
 
 
-def make_camera(cfg: CameraConfig, world: Any = None) -> Optional[CameraSource]:
+def make_camera(cfg: CameraSourceConfig, world: Any = None) -> Optional[CameraSource]:
     """The source ``cfg.source`` names; ``world`` (a ``SimWorld``) is needed for ``sim``.
     Returns None for ``none``."""
     if cfg.source == "none":

@@ -1,9 +1,9 @@
 """Simulator throughput: scene build, render rate per D405 resolution, robot step rate.
 
 examples:
-  python -m bench.sim
-  python -m bench.sim --json
-  python -m bench.sim --plants olea ficus --frames 60 --resolutions 424x240 848x480
+  python -m bench.simulator
+  python -m bench.simulator --json
+  python -m bench.simulator --plants olea ficus --frames 60 --resolutions 424x240 848x480
 
 Each row is flat (JSON list with --json). Rates are wall-clock on this machine, single process;
 the renderer's ray casting uses every core Embree is given, the shading is numba (or numpy).
@@ -25,6 +25,8 @@ if __package__ in (None, ""):  # run as a file: make the repository root importa
     sys.path.insert(0, os.path.dirname(here))
 
 import numpy as np  # noqa: E402
+
+from cli.format import table  # noqa: E402
 
 
 def bench_render(plant_name: str, modes, frames: int, seed: int = 0) -> list[dict]:
@@ -85,16 +87,6 @@ def bench_render(plant_name: str, modes, frames: int, seed: int = 0) -> list[dic
     return rows
 
 
-def print_table(rows: list[dict]) -> None:
-    keys = []
-    for r in rows:
-        keys += [k for k in r if k not in keys]
-    width = {k: max(len(k), *(len(str(r.get(k, ""))) for r in rows)) for k in keys}
-    print("  ".join(k.ljust(width[k]) for k in keys))
-    for r in rows:
-        print("  ".join(str(r.get(k, "")).ljust(width[k]) for k in keys))
-
-
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--plants", nargs="+", default=["olea", "bench_junction90"])
@@ -109,7 +101,7 @@ def main(argv=None) -> int:
     if args.json:
         print(json.dumps(rows))
     else:
-        print_table(rows)
+        print(table(rows))
     return 0
 
 

@@ -18,7 +18,7 @@ from typing import Callable, Optional
 from common.messages import Frame, Pose
 from services.bridge.camera.base import CameraError, CameraFrame, CameraSource, CameraUnavailable
 
-log = logging.getLogger("bridge.frames")
+log = logging.getLogger("bridge.camera_pump")
 
 
 def frame_message(cf: CameraFrame, seq: int, source: str, rgb_codec: str = "raw", depth_codec: str = "raw") -> Frame:
