@@ -46,6 +46,7 @@ from typing import Callable, Iterable
 
 import numpy as np
 
+from cli.format import table
 from common.errors import StembotError
 from services.slam.config import SlamConfig, preset_config
 from services.slam.evaluation import EvaluationError, evaluate
@@ -231,15 +232,6 @@ def split_sequences(split: str, crops: list[str] | None) -> list[str]:
     return [f"scene:{s.name}" for s in splits.scenes(split, crops)]
 
 
-def print_table(rows: list[dict]) -> None:
-    cols = ["sequence", "split", "method", "frames", "matched", "cpu_fps", "ate_mm", "ate_vs_sg", "ate_vs_fast",
-            "rpe_mm", "rpe_deg", "tracked", "loops"]
-    widths = [max(len(c), *(len(str(r.get(c, ""))) for r in rows)) for c in cols]
-    print("  ".join(c.ljust(w) for c, w in zip(cols, widths)))
-    for r in rows:
-        print("  ".join(str(r.get(c, "")).ljust(w) for c, w in zip(cols, widths)))
-
-
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--sequences", nargs="+", help="source specs (default: plants, bench stems, living room)")
@@ -270,7 +262,8 @@ def main(argv: list[str] | None = None) -> int:
     if args.json:
         print(json.dumps(rows))
     else:
-        print_table(rows)
+        print(table(rows, ["sequence", "split", "method", "frames", "matched", "cpu_fps", "ate_mm", "ate_vs_sg",
+                           "ate_vs_fast", "rpe_mm", "rpe_deg", "tracked", "loops"]))
     return 0
 
 

@@ -113,6 +113,9 @@ class PoseEstimate:
     keyframe: bool = False  # this frame became a keyframe
     loop_closed: bool = False  # a loop closure was accepted while processing this frame
     reason: str = ""  # why the state is what it is (for logs; empty when ok)
+    dead_reckoning: bool = False
+    """``ok`` from the commanded motion alone (nothing in range to register): consumers and logs
+    tell such a stretch by this flag, never by the wording of ``reason``."""
 
 
 @dataclass(frozen=True)
@@ -149,6 +152,30 @@ class SlamBackend(Protocol):
     def trajectory(self) -> list[tuple[int, int, np.ndarray]]: ...  # (seq, stamp_ns, T_world_camera)
 
     def reset(self) -> None: ...
+
+
+class BackendBase:
+    """Defaults for what the node may ask of a backend beyond ``SlamBackend``: a backend states
+    what it supports here instead of the node probing it by name or ``getattr``."""
+
+    name: str = "base"
+    uses_odometry: bool = False
+    """``process`` takes ``odometry=`` (the commanded motion, ``services.slam.odometry``)."""
+    slide_axis = None
+    """The learnt slide axis (``odometry.SlideAxis``, ``angle_rad``) where the backend learns one."""
+
+    def reanchor(self, T_world_camera: np.ndarray) -> None:
+        """Before the first frame: the world pose of the first tracked frame. Default: ignored
+        (the backend keeps ``initial_pose``)."""
+
+    def local_map_points(self) -> np.ndarray | None:
+        """World-frame points of the tracking window, for the resume file; None: nothing to save."""
+        return None
+
+    def resume(self, T_world_camera: np.ndarray, points_world: np.ndarray) -> bool:
+        """Start again after a crash from a saved pose and map; False: not supported (the node
+        then starts a new map at the saved pose)."""
+        return False
 
 
 BackendFactory = Callable[["SlamConfig"], SlamBackend]

@@ -19,6 +19,8 @@ examples:
   stembot slam eval --est est.txt --gt gt.txt --delta 5 --json
   stembot slam run --source sim:dracaena --backend pin --limit 30 --out est.txt --gt-out gt.txt --mesh-out mesh.ply
   stembot slam eval --est est.txt --gt gt.txt --mesh mesh.ply --surface-gt dracaena
+  stembot record run.mcap camera/rgbd robot/state sim/truth slam/pose   # during a mission, then:
+  stembot slam replay run.mcap
 """
 
 
@@ -67,6 +69,15 @@ def add_arguments(subparsers: argparse._SubParsersAction) -> None:
     ev.add_argument("--gt-samples", type=int, default=400000, help="points sampled on a plant's surface")
     ev.add_argument("--coverage-mm", type=float, default=5.0, help="distance for the coverage share")
     ev.set_defaults(func=cmd_eval)
+
+    rp = sub.add_parser("replay", help="a live mission's recording: the live SLAM's poses against the same "
+                                       "frames processed offline (ATE raw and aligned, heading)",
+                        description=EXAMPLES, formatter_class=argparse.RawDescriptionHelpFormatter)
+    rp.add_argument("recording", help="MCAP with camera/rgbd, robot/state, sim/truth and slam/pose")
+    rp.add_argument("--preset", choices=("d405", "room"), default="d405", help="settings preset (default d405)")
+    rp.add_argument("--set", action="append", metavar="KEY=VALUE", help="override one setting")
+    rp.add_argument("--json", action="store_true", help="print the rows as one JSON list")
+    rp.set_defaults(func=cmd_replay)
 
 
 def cmd_run(args: argparse.Namespace) -> int:
@@ -132,6 +143,30 @@ def cmd_run(args: argparse.Namespace) -> int:
                   f"RPE {e.rpe_trans_rmse_m * 1e3:.3f} mm, {e.rpe_rot_rmse_deg:.3f} deg per frame")
         except EvaluationError as exc:
             print(f"no evaluation: {exc}", file=sys.stderr)
+    return 0
+
+
+def cmd_replay(args: argparse.Namespace) -> int:
+    from cli.format import table
+    from common.config import parse_sets
+    from common.errors import StembotError
+    from services.slam.config import resolve_config
+    from services.slam.live_replay import compare, load_live_recording
+
+    try:
+        cfg = resolve_config(args.preset, overrides=parse_sets(args.set))
+        rec = load_live_recording(args.recording)
+        rows = [r.as_dict() for r in compare(rec, cfg)]
+    except StembotError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 1
+    if args.json:
+        print(json.dumps(rows))
+        return 0
+    print(f"{len(rec.frames)} frames recorded, {len(rec.live)} live poses, {len(rec.states)} robot/state samples, "
+          f"{len(rec.truth)} truths")
+    print(table(rows, ["run", "poses", "raw_ate_mm", "aligned_ate_mm", "heading_max_deg", "heading_last_deg",
+                       "states"]))
     return 0
 
 

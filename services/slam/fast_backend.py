@@ -21,6 +21,7 @@ from dataclasses import replace
 import numpy as np
 
 from services.slam.backend import (
+    BackendBase,
     DepthFrameLike,
     KeyframePose,
     PoseEstimate,
@@ -39,10 +40,11 @@ from services.slam.surface_follow import SurfacePath
 from services.slam.tracking import LossCause, TrackingMonitor
 
 
-class FastBackend:
+class FastBackend(BackendBase):
     """CPU backend for D405-range depth (see the module docstring). Implements ``SlamBackend``."""
 
     name = "fast"
+    uses_odometry = True
 
     def __init__(self, config: SlamConfig | None = None,
                  initial_pose: np.ndarray | None = None) -> None:
@@ -106,7 +108,7 @@ class FastBackend:
             return np.zeros((0, 3))
         return self.store.local_model().points.copy()
 
-    def resume(self, T_world_camera: np.ndarray, points_world: np.ndarray) -> None:
+    def resume(self, T_world_camera: np.ndarray, points_world: np.ndarray) -> bool:
         """Start again after a crash: the saved local map becomes keyframe 0 at the saved pose,
         and the first frame relocalises against it (``relocalised``), so the new trajectory is
         in the old map's frame even when the robot moved after the last saved pose. When
@@ -117,13 +119,14 @@ class FastBackend:
         self.reset()
         pts = np.asarray(points_world, float).reshape(-1, 3)
         if len(pts) < c.tracking.min_inliers:
-            return
+            return False  # too few points to relocalise against: a new map at the saved pose
         local = (inv(self.initial_pose)[:3, :3] @ pts.T).T + inv(self.initial_pose)[:3, 3]
         source = voxel_downsample(local, c.preprocess.voxel_m, c.registration.num_threads)
         kf = self.store.add(-1, 0, self.initial_pose, local, source)
         self._ref = kf.id
         self._lost = True
         self._resume_left = c.relocalisation.resume_attempts
+        return True
 
     def trajectory_updates(self) -> TrajectoryUpdate | None:
         update, self._update = self._update, None
@@ -230,6 +233,7 @@ class FastBackend:
                        if T_surface is not None and self._follow is not None
                        else f"{self._blind_m * 1e3:.0f} mm straight")
                 return self._estimate(seq, stamp, self._T, TrackingState.OK, result, keyframe=new_view,
+                                      dead_reckoning=True,
                                       reason=f"dead reckoning ({verdict.reason}; "
                                              f"{how} since the last registered frame"
                                              f"{'; new view mapped' if new_view else ''})")
@@ -428,7 +432,8 @@ class FastBackend:
 
     def _estimate(self, seq: int, stamp: int, T: np.ndarray, state: TrackingState,
                   result: RegistrationResult, keyframe: bool = False, loop_closed: bool = False,
-                  reason: str = "") -> PoseEstimate:
+                  reason: str = "", dead_reckoning: bool = False) -> PoseEstimate:
         residual = float(result.residual) if np.isfinite(result.residual) else -1.0
         return PoseEstimate(seq, stamp, T.copy(), state, int(result.inliers), residual,
-                            conditioning=float(result.min_eigenvalue), keyframe=keyframe, loop_closed=loop_closed, reason=reason)
+                            conditioning=float(result.min_eigenvalue), keyframe=keyframe, loop_closed=loop_closed, reason=reason,
+                            dead_reckoning=dead_reckoning)

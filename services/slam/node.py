@@ -14,7 +14,7 @@ A malformed frame is logged (rate-limited) and dropped; an exception inside the 
 with its traceback and counted; the service never dies of either.
 
 Resume files (``resume_file``: the last pose, and ``<resume_file>.map.npz``: the tracking window's
-points) are written atomically (a temporary file, fsynced, renamed over the old one, the folder
+points; ``resume.py`` reads and writes them) are written atomically (a temporary file, fsynced, renamed over the old one, the folder
 fsynced), so a crash or power cut leaves the previous file or the new one, never a torn one. A
 write that fails (a full disk, a read-only or vanished folder) is logged, rate-limited, and the
 service goes on publishing; a file that is torn, empty or not rigid anyway (written by something
@@ -24,30 +24,23 @@ that compose would restart into again.
 
 from __future__ import annotations
 
-import json
-import logging
-import os
 import time
 from dataclasses import dataclass, field, replace
 from typing import Callable
 
 import numpy as np
 
-from common.durable import write_atomic
 from common.errors import EncodeError
-from common.messages import Frame, Pose, RobotState, Trajectory, rigid_error
-from common.runtime import Service
+from common.messages import Frame, Pose, RobotState, Trajectory
+from common.runtime import Interface, Service
 from services.slam.backend import FrameError, PoseEstimate, SlamBackend, TrajectoryUpdate, make_backend
 from services.slam.config import SlamConfig
 from services.slam.geometry import pose_distance
 from services.slam.odometry import CommandMotion, CommandOdometry
+from services.slam.resume import load_resume_map, load_resume_pose, save_resume_map, save_resume_pose
 
-INPUTS = {"camera/rgbd": "Frame: depth (uint16) + intrinsics + depth scale; newest only",
-          "robot/state": "RobotState: commanded vertical / yaw, integrated into the motion prior (odometry)"}
-OUTPUTS = {
-    "slam/pose": "Pose of every processed frame (state ok | lost | relocalised, inliers, residual, latency)",
-    "slam/trajectory": "Trajectory: corrected keyframe poses after each loop closure (new epoch)",
-}
+INTERFACE = Interface(inputs=("camera/rgbd", "robot/state", "sim/truth"),  # sim/truth: anchor = "sim_truth"
+                      outputs=("slam/pose", "slam/trajectory"))
 
 
 @dataclass
@@ -77,6 +70,7 @@ class SlamNode:
     def __init__(self, service: Service, config: SlamConfig,
                  backend: SlamBackend | None = None) -> None:
         self.service = service
+        service.declare(INTERFACE)
         self.config = config
         self.backend = backend or make_backend(config)
         self.frames = service.latest("camera/rgbd", Frame)
@@ -88,7 +82,7 @@ class SlamNode:
             service.ordered("sim/truth", Pose, lambda m: truth.__setitem__(int(m.seq), np.array(m.T_world_camera))
                             if len(truth) < 1000 else None)
         self.odometry: CommandOdometry | None = None
-        if config.odometry.enabled and getattr(self.backend, "name", "") == "fast":
+        if config.odometry.enabled and self.backend.uses_odometry:
             self.odometry = CommandOdometry(config.odometry)
             odo = self.odometry
             service.ordered("robot/state", RobotState, lambda m: odo.add(m.stamp_ns, m.vertical, m.yaw,
@@ -119,9 +113,7 @@ class SlamNode:
                 time.sleep(0.01)
             if T is None:
                 return None  # its sim/truth has not arrived: the next frame will be the first
-            reanchor = getattr(self.backend, "reanchor", None)
-            if reanchor is not None:
-                reanchor(T)
+            self.backend.reanchor(T)
             self._anchored = True
             self._truth.clear()
             self.service.log.info("world frame anchored at the simulator's pose of frame %s", frame.seq)
@@ -168,7 +160,7 @@ class SlamNode:
             self.service.log.info("tracking %s at frame %s%s", est.state.value, est.seq,
                                   f": {est.reason}" if est.reason else "")
             self._last_state = est.state.value
-        blind = est.state.value == "ok" and (est.reason or "").startswith("dead reckoning")
+        blind = est.state.value == "ok" and est.dead_reckoning
         if blind != self._blind:  # an "ok" stretch carried by the commanded motion alone: worth a line
             if blind:
                 self.service.log.info("dead reckoning from frame %s: %s", est.seq, est.reason)
@@ -177,7 +169,7 @@ class SlamNode:
             self._blind = blind
         if blind:
             self._blind_reason = est.reason
-        axis = getattr(self.backend, "slide_axis", None)
+        axis = self.backend.slide_axis
         if axis is not None and abs(axis.angle_rad - self._axis_logged) > 0.05:
             self._axis_logged = axis.angle_rad
             self.service.log.info("slide axis learnt: %.3f rad from body z (the body's lean)", axis.angle_rad)
@@ -203,11 +195,12 @@ class SlamNode:
             if time.monotonic() - self._saved_t > 0.1:
                 self._saved_t = time.monotonic()
                 save_resume_pose(path, est.T_world_camera, est.stamp_ns)
-            local = getattr(self.backend, "local_map_points", None)
-            if local is not None and (est.keyframe or est.loop_closed or not self._map_saved):
-                self._map_saved = False  # until this write is through
-                save_resume_map(path, local())
-                self._map_saved = True
+            if est.keyframe or est.loop_closed or not self._map_saved:
+                local = self.backend.local_map_points()
+                if local is not None:
+                    self._map_saved = False  # until this write is through
+                    save_resume_map(path, local)
+                    self._map_saved = True
         except (OSError, ValueError) as exc:
             self.stats.resume_write_errors += 1
             self.service._warn.warning("slam:resume-write", "could not write the resume files; going on without",
@@ -242,57 +235,6 @@ class SlamNode:
                 self.handle(frame)
 
 
-def save_resume_pose(path: str, T: np.ndarray, stamp_ns: int) -> None:
-    """The latest pose, as JSON (atomic: a crash mid-write leaves the previous pose)."""
-    doc = {"stamp_ns": int(stamp_ns), "T_world_camera": np.asarray(T, float).ravel().tolist()}
-    write_atomic(path, lambda fh: fh.write(json.dumps(doc).encode()))
-
-
-def save_resume_map(path: str, points: np.ndarray) -> None:
-    """The tracking window's world-frame points, next to the resume pose (atomic like it)."""
-    pts = np.asarray(points, np.float32).reshape(-1, 3)
-    write_atomic(f"{path}.map.npz", lambda fh: np.savez(fh, points=pts))
-
-
-def load_resume_map(path: str) -> np.ndarray | None:
-    """The points saved by ``save_resume_map``, or None (absent, or unreadable in any way: one
-    warning). A torn or empty archive raises whatever zipfile or numpy meet first (BadZipFile,
-    EOFError, ...): any failure here means a fresh start, never a crash."""
-    name = f"{path}.map.npz"
-    if not path or not os.path.isfile(name):
-        return None
-    try:
-        with np.load(name, allow_pickle=False) as data:
-            pts = np.asarray(data["points"], float).reshape(-1, 3)
-        if not np.isfinite(pts).all():
-            raise ValueError("non-finite points")
-    except Exception as exc:
-        logging.getLogger("slam").warning("ignoring resume map %s (%s: %s); starting a new map", name,
-                                          type(exc).__name__, exc)
-        return None
-    return pts
-
-
-def load_resume_pose(path: str) -> tuple[float, ...] | None:
-    """The pose saved by a previous run of the service, or None (absent, or unreadable, torn,
-    empty or not a rigid transform: one warning, and a fresh start)."""
-    if not path or not os.path.isfile(path):
-        return None
-    try:
-        with open(path, "rb") as fh:
-            T = [float(v) for v in json.loads(fh.read())["T_world_camera"]]
-        if len(T) != 16 or not np.isfinite(T).all():
-            raise ValueError("not 16 finite numbers")
-        bad = rigid_error(np.array(T).reshape(4, 4))
-        if bad:
-            raise ValueError(f"not a rigid transform: {bad}")
-    except Exception as exc:
-        logging.getLogger("slam").warning("ignoring resume file %s (%s: %s); starting fresh", path,
-                                          type(exc).__name__, exc)
-        return None
-    return tuple(T)
-
-
 def build(service: Service, config: SlamConfig) -> Callable[[], None]:
     """``run_service`` hook: declare inputs and outputs, return the worker loop."""
     resumed = load_resume_pose(config.resume_file)
@@ -301,9 +243,7 @@ def build(service: Service, config: SlamConfig) -> Callable[[], None]:
     config = replace(config, initial_pose=resumed, anchor="initial_pose")  # the old run's frame
     node = SlamNode(service, config)
     points = load_resume_map(config.resume_file)
-    resume = getattr(node.backend, "resume", None)
-    if points is not None and resume is not None:
-        resume(np.array(resumed).reshape(4, 4), points)
+    if points is not None and node.backend.resume(np.array(resumed).reshape(4, 4), points):
         service.log.info("resuming from the pose in %s; relocalising against %d saved map points",
                          config.resume_file, len(points))
     else:

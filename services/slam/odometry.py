@@ -158,7 +158,12 @@ class CommandOdometry:
         if t1_ns <= t0_ns:
             return 0.0, 0.0
         i = bisect.bisect_right(self._t, t0_ns) - 1
-        if i < 0 or (t0_ns - self._t[i]) * 1e-9 > self.config.max_gap_s:
+        if i < 0 and self._t and (self._t[0] - t0_ns) * 1e-9 <= self.config.max_gap_s:
+            # t0 a little before the first sample (the first frames after SLAM subscribed): the
+            # first command is taken as held from t0, as the newest is held to t1 below; without
+            # it a view too bare to register (a straight stem) had no motion prior and was lost.
+            i = 0
+        elif i < 0 or (t0_ns - self._t[i]) * 1e-9 > self.config.max_gap_s:
             return None
         s = a = 0.0
         t = t0_ns

@@ -87,3 +87,23 @@ def test_no_map_until_there_is_geometry():
     assert est.state is TrackingState.LOST and not backend.keyframes()
     backend.reset()
     assert backend.process(_frame(1, 10)).state is TrackingState.OK
+
+
+def test_the_base_class_says_what_a_backend_does_not_support():
+    """The node asks the backend (``BackendBase``), never probes it by name or ``getattr``."""
+    from services.slam.backend import BackendBase
+    from services.slam.fast_backend import FastBackend
+
+    base = BackendBase()
+    assert base.uses_odometry is False and base.slide_axis is None
+    assert base.local_map_points() is None
+    assert base.resume(np.eye(4), np.zeros((500, 3))) is False
+    base.reanchor(np.eye(4))  # ignored: such a backend keeps its initial pose
+    fast = FastBackend(SlamConfig())
+    assert fast.uses_odometry is True and fast.slide_axis is not None
+    assert fast.resume(np.eye(4), np.zeros((3, 3))) is False  # too few points: a new map at the pose
+    rng = np.random.default_rng(0)
+    pts = np.column_stack([rng.uniform(-0.05, 0.05, 4000), rng.uniform(-0.05, 0.05, 4000),
+                           0.2 + 0.02 * np.sin(rng.uniform(0, 6, 4000))])
+    assert fast.resume(np.eye(4), pts) is True
+    assert len(fast.local_map_points()) > 0

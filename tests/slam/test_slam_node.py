@@ -9,7 +9,7 @@ from common.bus import MemoryBus
 from common.keys import Keys
 from common.messages import Frame, Intrinsics, Pose, Trajectory
 from common.runtime import Service
-from services.slam.backend import KeyframePose, PoseEstimate, TrackingState, TrajectoryUpdate
+from services.slam.backend import BackendBase, KeyframePose, PoseEstimate, TrackingState, TrajectoryUpdate
 from services.slam.config import SlamConfig
 from services.slam.node import SlamNode
 
@@ -44,7 +44,7 @@ def test_publishes_a_pose_per_frame_and_drops_bad_frames():
     assert node.stats.bad_frames == 1 and node.stats.lost == 1
 
 
-class _LoopingBackend:
+class _LoopingBackend(BackendBase):
     """A backend double that reports a loop closure on its third frame."""
 
     name = "double"
@@ -150,12 +150,14 @@ class _BlindBackend(_LoopingBackend):
     registered again; then blind once more and lost."""
 
     def process(self, frame):
-        state, reason = TrackingState.OK, ""
+        state, reason, blind = TrackingState.OK, "", False
         if 2 <= frame.seq <= 4 or frame.seq >= 6:
+            blind = True
             reason = f"dead reckoning (too few inliers (0 < 40); {10 * frame.seq} mm since the last registered frame)"
         if frame.seq == 8:
-            state, reason = TrackingState.LOST, "too few inliers (0 < 40)"
-        return PoseEstimate(frame.seq, frame.stamp_ns, np.eye(4), state, 0, 0.001, reason=reason)
+            state, reason, blind = TrackingState.LOST, "too few inliers (0 < 40)", False
+        return PoseEstimate(frame.seq, frame.stamp_ns, np.eye(4), state, 0, 0.001, reason=reason,
+                            dead_reckoning=blind)
 
 
 def _logged(caplog, backend, frames: int) -> list[str]:
@@ -248,6 +250,7 @@ def test_a_resume_write_error_is_logged_and_the_poses_go_on(tmp_path, caplog, mo
     import os
 
     from services.slam import node as slam_node
+    from services.slam import resume as slam_resume
 
     for path in (str(tmp_path / "gone" / "resume.json"), _resume_files(tmp_path)):
         before = {p.name: p.read_bytes() for p in tmp_path.iterdir() if p.is_file()}
@@ -258,7 +261,7 @@ def test_a_resume_write_error_is_logged_and_the_poses_go_on(tmp_path, caplog, mo
                 raise OSError(errno.ENOSPC, "No space left on device")
             return _real(fd)
 
-        monkeypatch.setattr(slam_node.os, "fsync", full_disk)
+        monkeypatch.setattr(slam_resume.os, "fsync", full_disk)
         bus, keys = MemoryBus(), Keys()
         caplog.clear()
         with caplog.at_level(logging.WARNING, logger="slam"):
@@ -266,7 +269,7 @@ def test_a_resume_write_error_is_logged_and_the_poses_go_on(tmp_path, caplog, mo
                 node = SlamNode(svc, SlamConfig(resume_file=path))
                 for i in range(4):
                     node.handle(_frame(i, 1_000_000 + i * 33_000_000))
-        monkeypatch.setattr(slam_node.os, "fsync", real_fsync)
+        monkeypatch.setattr(slam_resume.os, "fsync", real_fsync)
         assert [p.seq for p in _sent(bus, keys, "slam/pose", Pose)] == [0, 1, 2, 3]
         assert node.stats.resume_write_errors >= 1
         assert any("could not write the resume files" in m for m in caplog.messages), caplog.messages
@@ -278,11 +281,12 @@ def test_resume_files_are_fsynced_and_renamed_into_place(tmp_path, monkeypatch):
     import os
 
     from services.slam import node as slam_node
+    from services.slam import resume as slam_resume
 
     synced, renamed = [], []
     real_fsync, real_replace = os.fsync, os.replace
-    monkeypatch.setattr(slam_node.os, "fsync", lambda fd: (synced.append(fd), real_fsync(fd))[1])
-    monkeypatch.setattr(slam_node.os, "replace", lambda a, b: (renamed.append((a, b)), real_replace(a, b))[1])
+    monkeypatch.setattr(slam_resume.os, "fsync", lambda fd: (synced.append(fd), real_fsync(fd))[1])
+    monkeypatch.setattr(slam_resume.os, "replace", lambda a, b: (renamed.append((a, b)), real_replace(a, b))[1])
     path = str(tmp_path / "resume.json")
     slam_node.save_resume_pose(path, np.eye(4), 5)
     slam_node.save_resume_map(path, np.zeros((10, 3)))

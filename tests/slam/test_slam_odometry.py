@@ -59,7 +59,12 @@ def test_integration_is_sample_and_hold_and_says_none_without_samples():
     o.add(500_000_000, 0.0, 1.0)
     s, a = o.integrate(0, 1_000_000_000)
     assert s == pytest.approx(0.5 * 0.015) and a == pytest.approx(0.5 * 1.25)
-    assert o.integrate(-1, 10) is None  # before the first sample: no prior
+    # a frame just before the first sample (SLAM subscribed a moment after the bridge's frames):
+    # the first command is held back to it, so a bare first view still has a motion prior ...
+    assert o.integrate(-100_000_000, 0) == pytest.approx((0.1 * 0.015, 0.0))
+    # ... but not from further back than a gap the stream may have (no prior: None)
+    far = -int((o.config.max_gap_s + 0.1) * 1e9)
+    assert o.integrate(far, 0) is None
     # a turn about the stem axis 8 mm behind the contact moves the contact sideways by r sin(a)
     D = body_motion_in_camera(0.0, 0.3, 0.008, np.eye(4))
     assert D[1, 3] == pytest.approx(0.008 * np.sin(0.3))
@@ -183,7 +188,7 @@ def test_a_climb_under_a_branch_is_carried_through_the_blind_stretch_and_maps_th
     assert ctl.phase == "done"
     states = [e.state.value for _, e, _ in rows]
     assert "lost" not in states, [(e.seq, e.reason) for _, e, _ in rows if e.state.value == "lost"][:3]
-    blind = [(ph, err) for ph, e, err in rows if (e.reason or "").startswith("dead reckoning")]
+    blind = [(ph, err) for ph, e, err in rows if e.dead_reckoning]
     assert sum(ph == "up" for ph, _ in blind) >= 20  # the stretch under the branch was blind
     top = [err for ph, _, err in rows if ph == "up"][-1]
     assert top < 0.005, top  # 5 cm of dead reckoning along the learnt axis

@@ -26,6 +26,7 @@ import numpy as np
 import torch
 
 from services.slam.backend import (
+    BackendBase,
     DepthFrameLike,
     KeyframePose,
     PoseEstimate,
@@ -49,7 +50,7 @@ _RESIDUAL_HISTORY = 10
 """Tracked frames whose residuals set the bar a relocalisation must meet."""
 
 
-class PinBackend:
+class PinBackend(BackendBase):
     """Neural-implicit SLAM backend (see the module docstring)."""
 
     name = "pin"
