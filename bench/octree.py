@@ -48,6 +48,8 @@ import time
 
 import numpy as np
 
+from cli.format import table as format_table
+
 
 def sim_frames(plant: str, n: int, width: int, height: int, seed: int = 0, stride: int = 3) -> list:
     """``n`` frames of a simulated climb (every ``stride``-th, so the views differ)."""
@@ -170,10 +172,16 @@ def accuracy(args) -> int:
     from sim import splits
 
     specs = splits.scenes(args.split, crops=args.crops.split(",") if args.crops else None)
+    if args.scenes:
+        want = [n.strip() for n in args.scenes.split(",") if n.strip()]
+        missing = sorted(set(want) - {s.name for s in specs})
+        if missing:
+            raise SystemExit(f"--scenes: {', '.join(missing)} not in split {args.split!r}")
+        specs = [s for s in specs if s.name in want]
     if args.limit:
         specs = specs[: args.limit]
     # on: the defaults (artifacts removed, noise averaged, measured sigma_d)
-    filters = {"on": ServiceConfig()}
+    filters = {"on": _defaults_with(args.set)}
     if not args.no_peer:
         # the defaults before the noise-aware sensor model: every hit certain, no occupancy prior
         filters["certain"] = ServiceConfig(octree=OctreeConfig(prior=0.0), fusion=FusionConfig(noise_weighted_hits=False))
@@ -187,7 +195,7 @@ def accuracy(args) -> int:
     for spec in specs:
         rows.extend(accuracy_case(spec, args.frames, args.every, filters))
         if not args.json:
-            print(table(rows[-len(filters):], ACC_COLS).split("\n", 1)[1] if len(rows) > len(filters)
+            print(table(rows[-len(filters):], ACC_COLS).split("\n", 2)[2] if len(rows) > len(filters)
                   else table(rows, ACC_COLS), flush=True)
     if args.json:
         print(json.dumps(rows))
@@ -204,13 +212,20 @@ def accuracy(args) -> int:
     return 0
 
 
+def _defaults_with(sets: list[str] | None):
+    """The mapper's defaults with ``--set KEY=VALUE`` overrides (bare keys are the tree's, as in
+    ``stembot map build``), so a setting is measured through the same resolution of the config."""
+    from common.config import load_config, parse_sets
+    from services.semantics.mapper.config import ServiceConfig
+
+    overrides = {(k if "." in k else f"octree.{k}"): v for k, v in parse_sets(sets).items()}
+    return load_config(ServiceConfig, overrides=overrides)
+
+
 def table(rows: list[dict], cols: list[str] | None = None) -> str:
-    cols = cols or ["size", "res_mm", "impl", "frames", "fps", "points_per_s", "cpu_ms_per_frame", "wall_ms_per_frame",
-            "memory_mb", "known_voxels", "speedup", "wall_speedup"]
-    w = {c: max(len(c), *(len(str(r[c])) for r in rows)) for c in cols}
-    lines = ["  ".join(c.rjust(w[c]) for c in cols)]
-    lines += ["  ".join(str(r[c]).rjust(w[c]) for c in cols) for r in rows]
-    return "\n".join(lines)
+    return format_table(rows, cols or ["size", "res_mm", "impl", "frames", "fps", "points_per_s", "cpu_ms_per_frame",
+                                       "wall_ms_per_frame", "memory_mb", "known_voxels", "speedup", "wall_speedup"],
+                        align="right")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -227,6 +242,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--crops", help="--accuracy: comma-separated crops (default all)")
     ap.add_argument("--limit", type=int, default=0, help="--accuracy: first N scenes only")
     ap.add_argument("--every", type=int, default=1, help="--accuracy: fuse every n-th frame")
+    ap.add_argument("--scenes", help="--accuracy: comma-separated scene names of the split (default all)")
+    ap.add_argument("--set", action="append", metavar="KEY=VALUE",
+                    help="--accuracy: override a setting of the 'on' map, e.g. --set octree.prior=-2.0")
     ap.add_argument("--no-peer", action="store_true", help="--accuracy: skip the unfiltered map")
     args = ap.parse_args(argv)
     if args.accuracy:
@@ -247,7 +265,7 @@ def main(argv: list[str] | None = None) -> int:
         for r in (float(x) for x in args.res.split(",")):
             rows.extend(run_case(frames, r * 1e-3, args.max_range))
             if not args.json:
-                print(table(rows[-3:]).split("\n", 1)[1] if len(rows) > 3 else table(rows), flush=True)
+                print(table(rows[-3:]).split("\n", 2)[2] if len(rows) > 3 else table(rows), flush=True)
     if args.json:
         print(json.dumps(rows))
     else:

@@ -9,7 +9,7 @@ from conftest import intrinsics, pose
 from common.depth_artifacts import (DepthArtifactConfig, DepthArtifactError, artifact_mask, clean_depth,
                                     jump_mask, sigma_z, smooth_depth)
 from common.messages import SEGMENTER_CLASSES, Frame, Intrinsics, Labels, Pose
-from services.semantics.mapper import keys as K
+from services.semantics.mapper import octree_keys as K
 from services.semantics.mapper.config import FusionConfig, OctreeConfig, ServiceConfig
 from services.semantics.mapper.logodds import decide
 from services.semantics.mapper.mapper import Mapper

@@ -12,6 +12,9 @@ from services.semantics.mapper.fusion import (FusionBuffer, Observation, Observa
 from services.semantics.mapper.logodds import decide
 from services.semantics.mapper.mapper import Mapper
 from services.semantics.mapper.replica import MapReplica
+from services.semantics.mapper.temporal import TemporalConfig
+
+NO_TEMPORAL = TemporalConfig(max_frames=0)
 
 CLASSES = ("traversable", "obstacle")
 
@@ -124,8 +127,10 @@ def test_reintegration_after_a_loop_closure_rebuilds_under_the_corrected_poses()
     gt = views(5)
     drifted = [_drift(i) @ T for i, T in enumerate(gt)]
     # certain hits: with noise-weighted ones the drifted frames' inconsistent hits mostly do not
-    # add up, so the smear is smaller (that model: test_mapper_noise_model.py)
-    m = mapper(store_min_motion=0.0, noise_weighted_hits=False)
+    # add up, so the smear is smaller (that model: test_mapper_noise_model.py); no temporal depth
+    # filter: it averages each frame with the previous one under the poses of the moment, so the
+    # stored depth itself would differ between drifted and true poses (test_mapper_temporal.py)
+    m = mapper(store_min_motion=0.0, noise_weighted_hits=False, temporal=NO_TEMPORAL)
     replica = MapReplica()
     replica.apply_delta(wire(m.open_epoch()))
     for i, (T_gt, T_est) in enumerate(zip(gt, drifted)):
@@ -141,7 +146,7 @@ def test_reintegration_after_a_loop_closure_rebuilds_under_the_corrected_poses()
     (full,) = m.on_trajectory(wire(traj))
     assert full.full and full.epoch == epoch + 1 and full.seq == 0
     # the same as a map built with the true poses from the start
-    ref = mapper(noise_weighted_hits=False)
+    ref = mapper(noise_weighted_hits=False, temporal=NO_TEMPORAL)
     for i, T in enumerate(gt):
         f, p, lab = messages(i, T)
         ref.on_frame(f), ref.on_labels(lab), ref.on_pose(p)

@@ -52,7 +52,7 @@ def test_tree_applies_the_same_rule_as_the_formula():
     occupancy prior: the prior and weighted hits are in test_mapper_noise_model.py)."""
     cfg = OctreeConfig(resolution=0.01, psi=PSI, phi=PHI, clamp_min=LO, clamp_max=HI, prior=0.0)
     tree = SemanticOctree(cfg)
-    from services.semantics.mapper import keys as K
+    from services.semantics.mapper import octree_keys as K
 
     block, local = K.split(np.array([[3, -4, 5]]))
     expected = [[-0.4, 0.85], [0.45, 0.45], [0.05, 0.05], [0.9, -0.35], [0.5, -0.75]]

@@ -1,27 +1,19 @@
 """The mapper service: through the in-process bus (a fake of Zenoh), and as its own process over
 real Zenoh on loopback."""
 
-import os
-import subprocess
-import sys
-import threading
 import time
-from pathlib import Path
 
 import numpy as np
 from conftest import pose, rot_y
 from test_mapper_sharing import messages
 
-from common.bus import MemoryBus, ZenohBus
+from common.bus import MemoryBus
 from common.keys import Keys
 from common.messages import MapDelta, MapSnapshot, Trajectory
 from common.runtime import Service
-from common.session import free_port, loopback, open_session
 from services.semantics.mapper.config import OctreeConfig, ServiceConfig
 from services.semantics.mapper.node import MapperNode, fetch_snapshot
 from services.semantics.mapper.replica import MapReplica
-
-REPO = Path(__file__).resolve().parents[2]
 
 
 def test_node_on_the_memory_bus_publishes_deltas_a_replica_can_follow():
@@ -67,48 +59,29 @@ def test_node_on_the_memory_bus_publishes_deltas_a_replica_can_follow():
         assert info.stats["inputs"]["camera/rgbd"]["bad"] == 1
 
 
-def test_service_process_over_zenoh_answers_snapshots_and_streams_deltas():
-    port = free_port()
-    settings = loopback(port, listen=True, robot="maptest")
-    keys = settings.keys
-    deltas: list[MapDelta] = []
-    lock = threading.Lock()
-    with open_session(settings) as session:
-        bus = ZenohBus(session)
-
-        def on_delta(key, payload):
-            with lock:
-                deltas.append(MapDelta.decode(payload))
-
-        sub = bus.subscribe(keys.topic("map/delta"), on_delta)
+def test_service_process_over_zenoh_answers_snapshots_and_streams_deltas(procs, zh):
+    deltas = zh.Received(MapDelta)
+    with zh.listening_bus("maptest") as (bus, keys, port):
+        sub = bus.subscribe(keys.topic("map/delta"), deltas)
         pubs = {t: bus.publisher(keys.topic(t), "state") for t in ("camera/rgbd", "slam/pose", "semantics/labels")}
-        env = {**os.environ, "PYTHONPATH": str(REPO), "STEMBOT_LOG": "WARNING"}
-        proc = subprocess.Popen(
-            [sys.executable, "-m", "services.semantics.mapper", "-e", f"tcp/127.0.0.1:{port}", "--no-multicast",
-             "--robot", "maptest", "--set", "octree.resolution=0.006"],
-            cwd=REPO, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+        proc = procs.service("services.semantics.mapper", port, "maptest", "--set", "octree.resolution=0.006")
         try:
             deadline = time.monotonic() + 60
             seq = 0
-            while time.monotonic() < deadline:
+            while time.monotonic() < deadline and sum(not d.full for d in deltas.items()) < 2:
                 f, p, lab = messages(seq, pose(rot_y(0.02 * (seq % 5))))
                 pubs["semantics/labels"].put(lab.encode())
                 pubs["camera/rgbd"].put(f.encode())
                 pubs["slam/pose"].put(p.encode())
                 seq += 1
                 time.sleep(0.1)
-                with lock:
-                    if sum(not d.full for d in deltas) >= 2:
-                        break
             snap = fetch_snapshot(bus, keys, timeout=10)
         finally:
-            proc.terminate()
-            out, _ = proc.communicate(timeout=20)
+            rc, text = procs.finish(proc)
             sub.undeclare()
-    text = out.decode(errors="replace")[-3000:]
-    assert sum(not d.full for d in deltas) >= 2, text
+    assert sum(not d.full for d in deltas.items()) >= 2, text
     assert snap.resolution == 0.006 and len(snap.keys) > 0, text
-    assert proc.returncode == 0, text
+    assert rc == 0, text
 
 
 def _fuse(bus, keys, node, n):

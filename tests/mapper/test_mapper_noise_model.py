@@ -116,3 +116,25 @@ def test_bad_noise_model_is_one_clear_error():
         one_ray(Z, -1.0)
     with pytest.raises(ScanError, match="sigma_per_m2"):
         one_ray(Z, float("nan"))
+
+
+def test_a_depth_averaged_over_views_counts_as_less_noisy():
+    """A pixel whose depth averages n views (the temporal filter's count) has sigma_z / sqrt(n):
+    its hit weighs as a sensor with that noise; an unconfirmed pixel keeps one frame's weight."""
+    z = np.array([0.2, 0.4])
+    np.testing.assert_allclose(hit_weight(z, SIGMA_2VOX, RES, np.array([4, 4])), hit_weight(z, SIGMA_2VOX / 2, RES))
+    np.testing.assert_allclose(hit_weight(z, SIGMA_2VOX, RES, np.array([1, 0])), hit_weight(z, SIGMA_2VOX, RES))
+
+    def scans_to_occupy(views: int) -> int:
+        tree = SemanticOctree(OctreeConfig(resolution=RES))
+        for n in range(1, 60):
+            scan = one_ray(Z, SIGMA_2VOX)
+            scan.views = np.array([[views]], np.uint8)
+            tree.insert_scan(scan)
+            if occupied_along_axis(tree):
+                return n
+        return 0
+
+    assert 0 < scans_to_occupy(8) < scans_to_occupy(1)
+    with pytest.raises(ScanError):
+        Scan(np.zeros((2, 2), np.float32), 100.0, 100.0, 0.0, 0.0, pose(), views=np.ones((3, 2), np.uint8))

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 from conftest import intrinsics, pose, render, rot_y
 
-from services.semantics.mapper import keys as K
+from services.semantics.mapper import octree_keys as K
 from services.semantics.mapper.config import OctreeConfig
 from services.semantics.mapper.octree import SemanticOctree
 from services.semantics.mapper.rays import Scan

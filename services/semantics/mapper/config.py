@@ -14,6 +14,7 @@ from typing import Any
 from common.depth_artifacts import DepthArtifactConfig
 from common.errors import ConfigError
 from services.semantics.mapper.noise import NoiseEstimateConfig
+from services.semantics.mapper.temporal import TemporalConfig
 
 
 def _logit(p: float) -> float:
@@ -142,26 +143,34 @@ class FusionConfig:
     smooth: bool = True
     """Average each kept pixel with its neighbours on the same surface before fusion: the
     uncorrelated part of the stereo noise drops by up to 1/9 in variance; no pair across a jump mixes."""
+    temporal: TemporalConfig = field(default_factory=TemporalConfig)
+    """Each kept pixel is averaged with the previous frames' fused depth of the same surface point,
+    moved into this camera by the poses (``temporal.py``): the stereo noise is independent from
+    frame to frame but mostly correlated within one, so only time averages it away; far leaves
+    then land in their voxel instead of a shell 2-3 sigma thick. A pixel that the previous view
+    contradicts (a mixed depth at an edge) is left out of the frame. ``temporal.max_frames=0``: off."""
     noise_weighted_hits: bool = True
     """Each hit is weighted by the chance that its surface lies in the hit voxel given the stereo
     noise at its depth, ``w = erf(resolution / (2 sqrt(2) sigma_z))``, ``sigma_z = z^2 sigma_d / (f B)``
     with the measured ``sigma_d`` (the inverse sensor model in docs/mapper.md): one far noisy hit
     cannot occupy a voxel, many consistent ones do. False: every hit counts fully (OctoMap)."""
-    max_hit_sigma_voxels: float = 0.0
-    """If > 0, a pixel adds a class hit only where the stereo noise at its depth, ``sigma_z = z^2
-    sigma_d / (f B)``, is at most this many voxel edges; farther pixels only clear free space.
-    Why it exists: an occupancy map has no negative evidence behind a surface, so every hit that
-    the noise throws behind it stays, and the surface thickens to 2-3 sigma (held-out p95 13-18 mm,
-    carried by views from 0.3-0.5 m). 0.75 (a surface's hits still fall in its own voxel about
-    half the time; ~0.24-0.3 m at 424x240) brings the p95 under 6 mm, but halves the coverage and
-    left the olea preset with no obstacle voxel at all, so it is off by default: the planner must
-    see leaves before the robot is on them (docs/mapper.md). 0: no limit."""
+    max_hit_sigma_voxels: float = 1.0
+    """A pixel adds a class hit only where the noise of its depth, ``sigma_z / sqrt(n)`` with
+    ``sigma_z = z^2 sigma_d / (f B)`` and ``n`` the views the temporal filter averaged into it, is at
+    most this many voxel edges; other pixels only clear free space. Why: an occupancy map has no
+    negative evidence behind a surface, so every hit that the noise throws behind it stays and the
+    surface thickens. On one frame's noise (before the temporal filter) 0.75 halved the coverage
+    and left the olea preset with no obstacle voxel; on the fused noise a far leaf seen in 8 views
+    keeps its hits to 1.7x the depth. 1 (the noise fits the voxel) was chosen on the tuning scenes
+    (pepper s10 wall30 / cucumber s5 wall40, d405_rough: mean 1.83 -> 1.70 / 1.84 -> 1.71 mm,
+    p95 4.04 -> 3.67 / 4.17 -> 3.60, coverage -8 %; 1.5: 1.73 / 1.80 mm). 0: no limit."""
 
     def validate(self) -> None:
         if not (0.0 <= self.min_confidence <= 1.0):
             raise ConfigError("min_confidence must be within 0..1")
         if not self.max_hit_sigma_voxels >= 0:
             raise ConfigError("max_hit_sigma_voxels must be >= 0 (0: no limit)")
+        self.temporal.validate()
         if self.buffer_frames < 1 or self.buffer_meta < 1 or self.store_max < 2:
             raise ConfigError("buffer sizes must be >= 1 and store_max >= 2")
 

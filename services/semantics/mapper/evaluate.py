@@ -18,7 +18,7 @@ from dataclasses import asdict, dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
-from services.semantics.mapper import keys as K
+from services.semantics.mapper import octree_keys as K
 from services.semantics.mapper.logodds import decide
 
 GT_LABEL = {"traversable": 1, "obstacle": 2}  # map class -> ground-truth label id

@@ -41,15 +41,17 @@ class Observation:
     T_world_camera: np.ndarray
     pose_epoch: int = 0  # the SLAM trajectory epoch the pose was tracked in
     sigma_per_m2: float = 0.0  # depth noise sigma_z = this * z^2 when fused (0: hits are certain)
+    views: np.ndarray | None = None  # uint8 HxW measurements each depth averages (None: one each)
 
     def scan(self, T_world_camera: np.ndarray | None = None) -> Scan:
         T = self.T_world_camera if T_world_camera is None else T_world_camera
         depth = self.depth.astype(np.float32) / np.float32(self.depth_scale)
-        return Scan(depth, self.fx, self.fy, self.cx, self.cy, T, self.classes, self.seq, self.sigma_per_m2)
+        return Scan(depth, self.fx, self.fy, self.cx, self.cy, T, self.classes, self.seq, self.sigma_per_m2,
+                    self.views)
 
     @property
     def nbytes(self) -> int:
-        return int(self.depth.nbytes + self.classes.nbytes)
+        return int(self.depth.nbytes + self.classes.nbytes + (0 if self.views is None else self.views.nbytes))
 
 
 class BoundedBySeq:
@@ -147,7 +149,9 @@ class FusionBuffer:
         T = np.asarray(pose.T_world_camera, np.float64)
         depth, classes = self.preprocess(depth, scale, (fx, fy, cx, cy), T, self.map_classes_of(labels))
         sig = self.preprocess.sigma_per_m2(fx, fy) if self.cfg.noise_weighted_hits else 0.0
-        return [Observation(seq, stamp, depth, scale, fx, fy, cx, cy, classes, T, int(getattr(pose, "epoch", 0)), sig)]
+        views = self.preprocess.views if sig > 0 else None
+        return [Observation(seq, stamp, depth, scale, fx, fy, cx, cy, classes, T, int(getattr(pose, "epoch", 0)), sig,
+                            views)]
 
 
 def _moved(a: np.ndarray, b: np.ndarray, dist: float, angle_rad: float) -> bool:

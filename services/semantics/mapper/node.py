@@ -21,20 +21,12 @@ from typing import Callable
 from common.durable import write_atomic
 from common.errors import DecodeError, StembotError
 from common.messages import Frame, Labels, MapSnapshot, Pose, Trajectory
-from common.runtime import Service
+from common.runtime import Interface, Service
 from services.semantics.mapper.config import ServiceConfig
 from services.semantics.mapper.mapper import Mapper
 
-INPUTS = {
-    "camera/rgbd": "Frame: depth + intrinsics (kept until its pose and labels arrive)",
-    "slam/pose": "Pose of each tracked frame (lost frames are never fused)",
-    "semantics/labels": "Labels: class index + confidence per pixel (the segmenter contract)",
-    "slam/trajectory": "Trajectory: corrected keyframe poses -> re-integration into a new epoch",
-}
-OUTPUTS = {
-    "map/delta": "MapDelta: changed voxels with their full new state (epoch, seq; full opens an epoch)",
-    "map/snapshot": "queryable MapSnapshot: the whole map at (epoch, seq); ?occupied=1 for occupied only",
-}
+INTERFACE = Interface(inputs=("camera/rgbd", "slam/pose", "semantics/labels", "slam/trajectory"),
+                      outputs=("map/delta", "map/snapshot"))
 QUEUE = 4  # complete observations waiting for the fusion worker
 
 
@@ -47,6 +39,7 @@ class MapperNode:
 
     def __init__(self, service: Service, config: ServiceConfig, mapper: Mapper | None = None) -> None:
         self.service = service
+        service.declare(INTERFACE)
         self.mapper = mapper or Mapper(config)
         self.lock = threading.Lock()
         self.jobs: deque = deque()

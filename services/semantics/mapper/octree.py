@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from services.semantics.mapper import keys as K
+from services.semantics.mapper import octree_keys as K
 from services.semantics.mapper.config import OctreeConfig
 from services.semantics.mapper.logodds import FREE, NONE, decide
 from services.semantics.mapper.rays import FrameUpdate, Scan, compute_update, level_weight, weight_levels

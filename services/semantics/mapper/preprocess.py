@@ -1,8 +1,8 @@
-"""Each depth image as the map may use it: artifacts removed, noise averaged, hits limited to
-depths whose noise fits a voxel (``FusionConfig``; the reasons are in ``common.depth_artifacts``
-and ``noise.py``).
+"""Each depth image as the map may use it: artifacts removed, noise averaged in the image and
+over the previous posed views (``temporal.py``), hits limited to depths whose noise fits a voxel
+(``FusionConfig``; the reasons are in ``common.depth_artifacts``, ``noise.py`` and ``temporal.py``).
 
-A removed pixel's ray is dropped whole: it neither hits nor clears (its depth says nothing
+A removed pixel's ray (masked, or contradicted by the previous view) is dropped whole: it neither hits nor clears (its depth says nothing
 reliable about where the ray ended; the rays around it still clear the space in front). A pixel
 beyond the hit limit keeps its ray for free space but adds no class hit. The result is stored in
 the observation, so re-integration after a loop closure fuses the same depth again.
@@ -18,6 +18,7 @@ import numpy as np
 from common.depth_artifacts import artifact_mask, depth_for_sigma, smooth_depth
 from services.semantics.mapper.config import FusionConfig
 from services.semantics.mapper.noise import DisparityNoise
+from services.semantics.mapper.temporal import TemporalDepthFilter
 
 
 @dataclasses.dataclass
@@ -26,6 +27,7 @@ class PreprocessStats:
     valid_px: int = 0
     removed_px: int = 0  # valid depth masked as an artifact
     no_hit_px: int = 0  # labelled pixels beyond the hit limit (they only clear)
+    contradicted_px: int = 0  # pixels the previous view contradicted (left out of their frame)
 
     def as_dict(self) -> dict:
         return dataclasses.asdict(self)
@@ -38,7 +40,12 @@ class DepthPreprocessor:
         self.cfg = cfg
         self.resolution = float(resolution)
         self.noise = DisparityNoise(cfg.artifacts.subpixel_sigma_px, cfg.artifacts.baseline_m, cfg.noise)
+        self.temporal = TemporalDepthFilter(cfg.temporal)
         self.stats = PreprocessStats()
+        self.views: np.ndarray | None = None
+        """uint8 (H, W) of the last frame with ``temporal.weight_hits``: independent measurements its
+        depth averages per pixel (0 where removed), the hits' noise is ``sigma_z / sqrt(views)``;
+        None otherwise (one measurement each)."""
 
     @property
     def sigma_px(self) -> float:
@@ -65,9 +72,17 @@ class DepthPreprocessor:
             self.noise.update(np.where(mask, np.float32(0), z), intrinsics, T_world_camera)
         out = smooth_depth(z, mask, fx, fy, cx, cy, art) if (self.cfg.smooth and art.enabled) \
             else np.where(mask & art.enabled, np.float32(0), z)
+        if art.enabled:  # averaged over time only where artifacts are out (else the gate sees them)
+            out = self.temporal(out, intrinsics, T_world_camera, self.sigma_per_m2(fx, fy))
+            self.stats.contradicted_px = self.temporal.contradicted_px
+        self.views = None  # (one measurement each: nothing to store per observation)
+        if art.enabled and self.cfg.temporal.weight_hits and self.temporal.views is not None:
+            self.views = np.clip(self.temporal.views, 0, 255).astype(np.uint8)
         classes = np.array(classes, copy=True)
         if self.cfg.max_hit_sigma_voxels > 0:
             z_max = depth_for_sigma(self.cfg.max_hit_sigma_voxels * self.resolution, math.sqrt(fx * fy), art)
+            if self.temporal.views is not None:  # a depth of n views has sigma_z / sqrt(n): z_max n^(1/4)
+                z_max = z_max * np.sqrt(np.sqrt(np.maximum(self.temporal.views, 1.0)))
             far = (out > z_max) & (classes >= 0)
             self.stats.no_hit_px += int(far.sum())
             classes[far] = -1

@@ -26,7 +26,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from services.semantics.mapper import keys as K
+from services.semantics.mapper import octree_keys as K
 from services.semantics.mapper.config import OctreeConfig
 from services.semantics.mapper.logodds import FREE, NONE
 
@@ -61,6 +61,9 @@ class Scan:
     """Depth noise model ``sigma_z = sigma_per_m2 * z^2`` [1/m] (stereo: ``sigma_d / (f B)``). > 0
     weights each hit by the chance that its surface lies in the hit voxel (``hit_weight``) and lets
     ``OctreeConfig.free_sigma_k`` stop free space short of the noise band; 0: every hit is certain."""
+    views: np.ndarray | None = None
+    """(H, W) independent measurements each depth averages (the temporal filter's count; None or
+    0: one): a pixel's noise is ``sigma_per_m2 * z^2 / sqrt(views)``."""
 
     def __post_init__(self) -> None:
         d = np.asarray(self.depth)
@@ -79,6 +82,8 @@ class Scan:
             raise ScanError(f"sigma_per_m2 must be finite and >= 0, got {self.sigma_per_m2}")
         if self.classes is not None and np.asarray(self.classes).shape != d.shape:
             raise ScanError(f"classes {np.asarray(self.classes).shape} and depth {d.shape} differ")
+        if self.views is not None and np.asarray(self.views).shape != d.shape:
+            raise ScanError(f"views {np.asarray(self.views).shape} and depth {d.shape} differ")
 
 
 @dataclass
@@ -107,15 +112,18 @@ def weight_levels(nclasses: int) -> int:
     return max(1, min(16, 127 // max(1, nclasses)))
 
 
-def hit_weight(z: np.ndarray, sigma_per_m2: float, resolution: float) -> np.ndarray:
+def hit_weight(z: np.ndarray, sigma_per_m2: float, resolution: float, views: np.ndarray | None = None) -> np.ndarray:
     """The chance that a surface measured at depth ``z`` lies within the half voxel around the
     measurement along the ray, ``erf(res / (2 sqrt(2) sigma_z))``: 1 for a sharp sensor, about
-    ``res / (sqrt(2 pi) sigma_z)`` where the noise spans several voxels."""
+    ``res / (sqrt(2 pi) sigma_z)`` where the noise spans several voxels. ``views``: measurements
+    averaged into each depth (``sigma_z / sqrt(views)``)."""
     from scipy.special import erf
 
     if sigma_per_m2 <= 0:
         return np.ones(np.shape(z))
     sig = sigma_per_m2 * np.square(np.asarray(z, np.float64))
+    if views is not None:
+        sig = sig / np.sqrt(np.maximum(np.asarray(views, np.float64), 1.0))
     return erf(resolution / (2.0 * np.sqrt(2.0) * np.maximum(sig, 1e-12)))
 
 
@@ -319,7 +327,8 @@ def compute_update(scan: Scan, cfg: OctreeConfig, skip=None) -> FrameUpdate:
         eidx[:, i] = np.floor((xc * R[i, 0] + yc * R[i, 1] + z * R[i, 2] + t[i]) / res)
     ok = K.in_range(eidx)
     ecls = np.zeros(len(vv), np.int16) if scan.classes is None else np.asarray(scan.classes)[vv, uu].astype(np.int16)
-    elev = hit_levels(hit_weight(z, scan.sigma_per_m2, res), len(cfg.classes)) if scan.sigma_per_m2 > 0 \
+    views = None if scan.views is None else np.asarray(scan.views)[vv, uu]
+    elev = hit_levels(hit_weight(z, scan.sigma_per_m2, res, views), len(cfg.classes)) if scan.sigma_per_m2 > 0 \
         else np.zeros(len(z), np.int16)
     if not ok.all():
         eidx, ecls, elev = eidx[ok], ecls[ok], elev[ok]

@@ -16,7 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from services.semantics.mapper import keys as K
+from services.semantics.mapper import octree_keys as K
 from services.semantics.mapper.logodds import decide
 
 APPLIED, DUPLICATE, STALE, GAP = "applied", "duplicate", "stale", "gap"
