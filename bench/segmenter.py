@@ -19,6 +19,7 @@ scene; (issue 6) traversable IoU >= 0.85 on dracaena and olea, >= 0.7 on monster
     python -m bench.segmenter --json               # JSON list of flat rows
     python -m bench.segmenter --quick              # fewer frames (CI smoke)
     python -m bench.segmenter --plants tomato --split tuning      # one crop, its tuning scenes
+    python -m bench.segmenter --plants tomato pepper cucumber --per-scene   # a row per scene too
     python -m bench.segmenter --samclip-weights /weights       # also the paper's SAM + CLIP
     python -m bench.segmenter --samclip-random     # SAM + CLIP code path, random weights: rate only
 
@@ -84,14 +85,22 @@ def _frame_sets(args, plant: str) -> list[tuple[str, str, list]]:
         from sim import splits
 
         specs = splits.scenes(args.split, [plant])[:args.scenes]
-        frames = [f for spec in specs for f in scene_frames(spec, args.scene_frames, args.every)]
-        return [(f"climb x{len(specs)}", args.split, frames)]
+        per = [(spec, list(scene_frames(spec, args.scene_frames, args.every))) for spec in specs]
+        sets = [(f"climb x{len(specs)}", args.split, [f for _, fr in per for f in fr])]
+        if args.per_scene:   # the targets hold per scene: one more row for each
+            sets += [(_scene_label(spec), args.split, fr) for spec, fr in per]
+        return sets
     sets = []
     if args.inspect_views:
         sets.append(("inspect", "tuning", list(render_frames(plant, args.seeds, args.inspect_views))))
     if args.climb_frames:
         sets.append(("climb", "tuning", list(climb_frames(plant, args.seeds[:1], args.climb_frames))))
     return sets
+
+
+def _scene_label(spec) -> str:
+    """A scene's row label: its seed, background and variant (the plant and split have columns)."""
+    return "-".join([f"s{spec.seed}", spec.background] + [f"{k}={v}" for k, v in spec.overrides])
 
 
 def run(args) -> list[dict]:
@@ -122,22 +131,6 @@ def run(args) -> list[dict]:
     return rows
 
 
-def _table(rows: list[dict]) -> str:
-    head = f"{'backend':16s} {'plant':9s} {'views':9s} {'split':9s} {'frames':>6s} {'trav IoU':>9s} {'obst IoU':>9s} " \
-           f"{'other IoU':>9s} {'trav valid':>10s} {'obst valid':>10s} {'frames/s':>9s}  status"
-    lines = [head, "-" * len(head)]
-    for r in rows:
-        def f(x, n=9):
-            return f"{x:{n}.3g}" if isinstance(x, float) and not math.isnan(x) else f"{'-':>{n}s}"
-        lines.append(f"{r['backend']:16s} {r['plant']:9s} {r['views']:9s} {r['split']:9s} {r['frames']:6d} "
-                     f"{f(r['iou_traversable'])} {f(r['iou_obstacle'])} {f(r['iou_other'])} "
-                     f"{f(r['iou_valid_traversable'], 10)} {f(r['iou_valid_obstacle'], 10)} {f(r['fps'])}  "
-                     f"{r['status'][:90]}")
-    lines.append("valid: IoU over the pixels with valid depth (those the map fuses); "
-                 "split: held_out rows were never tuned on")
-    return "\n".join(lines)
-
-
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m bench.segmenter", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -146,6 +139,8 @@ def main(argv: list[str] | None = None) -> int:
                    help="which scenes of sim.splits the crop rows use (default held_out)")
     p.add_argument("--scenes", type=int, default=99, help="at most this many scenes per crop")
     p.add_argument("--scene-frames", type=int, default=60, help="frames of each crop scene's climb (default 60)")
+    p.add_argument("--per-scene", action="store_true",
+                   help="also one row per crop scene (the targets hold on every scene)")
     p.add_argument("--every", type=int, default=15, help="score every n-th of them (default 15: 4 per scene)")
     p.add_argument("--backends", nargs="+", default=["geometric", "colour", "samclip"])
     p.add_argument("--seeds", default="20,21,22", help="plant seeds (comma-separated; default 20,21,22)")
@@ -166,7 +161,14 @@ def main(argv: list[str] | None = None) -> int:
         print(json.dumps([{k: None if isinstance(v, float) and math.isnan(v) else v for k, v in r.items()}
                           for r in rows]))
     else:
-        print(_table(rows))
+        from cli.format import table
+
+        print(table(rows, ["backend", "plant", "views", "split", "frames", "iou_traversable", "iou_obstacle", "iou_other",
+                           "iou_valid_traversable", "iou_valid_obstacle", "fps", "status"],
+                    titles={"iou_traversable": "trav IoU", "iou_obstacle": "obst IoU", "iou_other": "other IoU",
+                            "iou_valid_traversable": "trav valid", "iou_valid_obstacle": "obst valid",
+                            "fps": "frames/s"}, floats=".3g", missing="-", max_width=90))
+        print("valid: IoU over the pixels with valid depth (those the map fuses); split: held_out rows were never tuned on")
     return 0
 
 

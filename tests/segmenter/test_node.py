@@ -1,20 +1,15 @@
 """The segmenter node over the in-process bus, and the service as its own process over Zenoh."""
 
-import os
-import subprocess
-import sys
 import threading
 import time
-from pathlib import Path
 
 import numpy as np
 import pytest
 
-from common.bus import MemoryBus, ZenohBus
+from common.bus import MemoryBus
 from common.keys import Keys
 from common.messages import Frame, Intrinsics, Labels
 from common.runtime import Service
-from common.session import free_port, loopback, open_session
 from services.semantics.segmenter.base import SegmenterError
 from services.semantics.segmenter.config import SegmenterServiceConfig
 from services.semantics.segmenter.node import SegmenterNode, build
@@ -22,7 +17,6 @@ from services.semantics.segmenter.vocabulary import VOCABULARY
 
 from segmenter_scenes import BARK, LEAF, Cylinder, Rect, Scene
 
-REPO = Path(__file__).resolve().parents[2]
 SCENE = Scene([Cylinder((0, 0, 0.15), (0.1, 1, 0), 0.01, colour=BARK),
                Rect((0.05, 0.0, 0.13), (0.02, 0, 0.006), (0, 0.04, 0.01), colour=LEAF)])
 K = Intrinsics(fx=SCENE.intrinsics.fx, fy=SCENE.intrinsics.fy, cx=SCENE.intrinsics.cx, cy=SCENE.intrinsics.cy,
@@ -105,49 +99,31 @@ def test_samclip_without_weights_is_a_configuration_error():
             build(svc, cfg)
 
 
-def test_main_refuses_samclip_without_weights_and_names_the_files(tmp_path):
-    env = {**os.environ, "PYTHONPATH": str(REPO)}
-    p = subprocess.run([sys.executable, "-m", "services.semantics.segmenter", "--backend", "samclip",
-                        "--no-multicast", "--set", f"segmenter.samclip.weights_dir={tmp_path}"],
-                       cwd=REPO, env=env, capture_output=True, text=True, timeout=120)
+def test_main_refuses_samclip_without_weights_and_names_the_files(tmp_path, procs):
+    p = procs.run("--backend", "samclip", "--no-multicast", "--set", f"segmenter.samclip.weights_dir={tmp_path}",
+                  module="services.semantics.segmenter", timeout=120)
     assert p.returncode == 2, p.stdout + p.stderr
     text = p.stdout + p.stderr
     assert "sam_vit_b_01ec64.pth" in text and "open_clip_pytorch_model.bin" in text
 
 
-def test_service_process_publishes_labels_over_zenoh():
-    port = free_port()
-    settings = loopback(port, listen=True, robot="segtest")
-    keys = settings.keys
-    got: list[Labels] = []
-    lock = threading.Lock()
+def test_service_process_publishes_labels_over_zenoh(procs, zh):
+    got = zh.Received(Labels)
     frame = _frame(0).encode()
-    with open_session(settings) as session:
-        bus = ZenohBus(session)
-
-        def on_labels(key, payload):
-            with lock:
-                got.append(Labels.decode(payload))
-
-        sub = bus.subscribe(keys.topic("semantics/labels"), on_labels)
+    with zh.listening_bus("segtest") as (bus, keys, port):
+        sub = bus.subscribe(keys.topic("semantics/labels"), got)
         pub = bus.publisher(keys.topic("camera/rgbd"), "stream")
-        env = {**os.environ, "PYTHONPATH": str(REPO)}
-        proc = subprocess.Popen(
-            [sys.executable, "-m", "services.semantics.segmenter", "--backend", "geometric",
-             "-e", f"tcp/127.0.0.1:{port}", "--no-multicast", "--robot", "segtest", "--set", "max_rate_hz=20"],
-            cwd=REPO, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+        proc = procs.service("services.semantics.segmenter", port, "segtest", "--backend", "geometric",
+                             "--set", "max_rate_hz=20")
         try:
             deadline = time.monotonic() + 60
-            while time.monotonic() < deadline:
+            while time.monotonic() < deadline and len(got) < 2:
                 pub.put(frame)
                 time.sleep(0.1)
-                with lock:
-                    if len(got) >= 2:
-                        break
         finally:
-            proc.terminate()
-            out, _ = proc.communicate(timeout=20)
+            rc, out = procs.finish(proc)
             sub.undeclare()
-    assert len(got) >= 2, out.decode(errors="replace")[-3000:]
-    assert got[0].backend == "geometric" and got[0].classes == list(VOCABULARY)
-    assert proc.returncode == 0, out.decode(errors="replace")[-3000:]
+    labels = got.items()
+    assert len(labels) >= 2, out
+    assert labels[0].backend == "geometric" and labels[0].classes == list(VOCABULARY)
+    assert rc == 0, out

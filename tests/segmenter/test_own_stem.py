@@ -12,7 +12,7 @@ from common.robot_geometry import default_T_body_camera
 from services.semantics.segmenter.backends.geometric import GeometricSegmenter
 from services.semantics.segmenter.config import GeometricConfig
 from services.semantics.segmenter.metrics import IoUAccumulator, valid_depth
-from services.semantics.segmenter.own_stem import OwnStemConfig, find_own_stem, row_jumps
+from services.semantics.segmenter.own_stem import OwnStemConfig, find_own_stem, restrict_dropouts, row_jumps
 from services.semantics.segmenter.vocabulary import VOCABULARY
 
 from segmenter_scenes import LEAF, WALL, Cylinder, Rect, Scene
@@ -156,3 +156,30 @@ def test_segment_with_ground_truth_reports_valid_depth_iou(tmp_path):
     assert summary["iou_valid_depth_traversable"] is not None
     assert 0.0 <= summary["iou_valid_depth_traversable"] <= 1.0
     assert (tmp_path / "out" / "segment.json").read_text().count("iou_valid_depth_") == 3
+
+
+def test_a_stem_beside_the_contact_line_is_seeded_near_but_not_far():
+    # a stem that leaves the contact line by a few millimetres (bent, winding) is the own stem;
+    # a petiole 12 cm away crossing as many pixels beside the line is centimetres off it
+    near = Scene([Cylinder(body_to_camera((-0.005, 0.003, 0.2)), body_dir((0, 0, 1)), 0.005,
+                           colour=GREEN_STEM, label=1)])
+    rgb, depth, labels = near.render(noise_m=0.0003)
+    assert find_own_stem(labels == 1, depth, depth > 0, near.intrinsics, OwnStemConfig()).found
+    far = Scene([Cylinder((0, 0, 0.12), (0.3, 1, 0), 0.004, colour=GREEN_STEM, label=1)])
+    rgb, depth, labels = far.render(noise_m=0.0003)
+    cfg = OwnStemConfig()
+    assert not find_own_stem(labels == 1, depth, depth > 0, far.intrinsics, cfg).found
+    # the pixel reach alone would take it: the metric reach is what refuses it
+    wide = OwnStemConfig(seed_reach_m=1.0)
+    assert find_own_stem(labels == 1, depth, depth > 0, far.intrinsics, wide).found
+
+
+def test_dropouts_join_a_measured_run_only_near_its_depth_but_a_blind_run_stays_whole():
+    rows = np.zeros((2, 20), bool)
+    measured = np.zeros((2, 20), bool)
+    rows[0, 2:18] = True                 # a stem (measured 2-5) merged with a wall without depth
+    measured[0, 2:6] = True
+    rows[1, 4:9] = True                  # a stem nearer than the camera measures: no depth at all
+    out = restrict_dropouts(rows, measured, 3)
+    assert out[0, 2:9].all() and not out[0, 9:].any()
+    assert (out[1] == rows[1]).all()

@@ -13,21 +13,16 @@ STEMBOT_SEGMENTER_<SECTION>__<FIELD> variables, then --set section.field=value.
 
 from __future__ import annotations
 
-import argparse
 import sys
 
-from common.runtime import run_service
+from common.runtime import backend_shorthand, run_service
 from services.semantics.segmenter.config import SegmenterServiceConfig
 from services.semantics.segmenter.node import build
 from services.semantics.segmenter.registry import BACKENDS
 
 
 def main(argv: list[str] | None = None) -> int:
-    pre = argparse.ArgumentParser(add_help=False)
-    pre.add_argument("--backend", choices=sorted(BACKENDS))
-    known, rest = pre.parse_known_args(sys.argv[1:] if argv is None else argv)
-    if known.backend:
-        rest += ["--set", f"segmenter.backend={known.backend}"]
+    rest = backend_shorthand(argv, "segmenter.backend", BACKENDS)
     return run_service("segmenter", SegmenterServiceConfig, build, argv=rest, description=__doc__,
                        module="services.semantics.segmenter")
 

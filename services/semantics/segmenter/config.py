@@ -98,6 +98,16 @@ class GeometricConfig:
     #: plant-coloured pixels without depth are stem only where they continue a stem found with
     #: depth (off: colour alone decides them, as before issue 20)
     colour_stem_needs_depth: bool = True
+    #: how far [px] such a continuation may reach from the stem seen in depth: a stereo
+    #: shadow band or a dropout along a stem is a few pixels wide; a bark-coloured wall without
+    #: depth that touches a stem in the image is much wider and must not become stem
+    max_colour_growth_px: int = 6
+    #: plant-coloured regions without depth thinner than a stem at the far end of the range are
+    #: stems beyond it (as before issue 20). On: the paper presets' inspection views need it
+    #: (olea traversable IoU 0.85 with it, 0.77 without: tests/segmenter/test_sim_iou.py); off
+    #: is better on the crop climbs (tuning crops, tomato 0.53 instead of 0.36), where a wall
+    #: or a post beyond the range, seen through gaps in the leaves, is a sieve of thin pieces
+    far_colour_stems: bool = True
 
     def validate(self) -> None:
         if not 0 <= self.min_depth_m < self.max_depth_m:

@@ -21,14 +21,12 @@ import numpy as np
 
 from common.errors import ConfigError
 from common.messages import Frame, Labels
-from common.runtime import Service
+from common.runtime import Interface, Service
 from services.semantics.segmenter.base import Segmenter, SegmenterError
 from services.semantics.segmenter.config import SegmenterServiceConfig
 from services.semantics.segmenter.registry import make_segmenter
 
-INPUTS = {"camera/rgbd": "Frame: RGB (uint8) + depth (uint16) + intrinsics; newest only"}
-OUTPUTS = {"semantics/labels": "Labels: class names, index uint8 (255 = none), confidence float32, "
-                               "frame seq and stamp, backend name"}
+INTERFACE = Interface(inputs=("camera/rgbd",), outputs=("semantics/labels",))
 
 
 @dataclass
@@ -49,6 +47,7 @@ class SegmenterNode:
     def __init__(self, service: Service, config: SegmenterServiceConfig,
                  segmenter: Segmenter | None = None) -> None:
         self.service = service
+        service.declare(INTERFACE)
         self.config = config
         self.segmenter = segmenter or make_segmenter(config.segmenter)
         self.frames = service.latest("camera/rgbd", Frame)

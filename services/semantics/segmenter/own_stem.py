@@ -44,7 +44,20 @@ class OwnStemConfig:
     seed_max_depth_m: float = 0.20
     #: the seed's run may lie this far [px] beside the contact line's column: a vine winding
     #: round its string or a bent stem leaves the straight line within the first centimetres
-    seed_reach_px: float = 2.0
+    seed_reach_px: float = 30.0
+    #: ... and at most this far [m] at its depth: a bend or a winding leaves the line by a few
+    #: millimetres at the bottom edge; a petiole or a twig crossing the view further away can
+    #: lie as many pixels beside it, but centimetres off
+    seed_reach_m: float = 0.008
+    #: at most this many candidate seeds are tried, nearest to the contact line's column first
+    max_seed_candidates: int = 4
+    #: within the seed rows a candidate's run may lie this far [px] from its column (it leans)
+    seed_follow_px: float = 6.0
+    #: pixels without depth count as part of a row's run up to this far [px] from a measured one
+    max_dropout_px: int = 3
+    #: ... in a run with more than this many pixels without depth per pixel with depth; a run
+    #: mostly measured keeps its unmeasured pixels (``restrict_dropouts``)
+    max_unmeasured: float = 1.0
     #: rows at the bottom of the image in which the seed must be found
     seed_rows: int = 40
     #: relative depth change between consecutive tracked rows that ends the tube (an occluder)
@@ -159,7 +172,7 @@ def _seed(rows: np.ndarray, z: np.ndarray, valid: np.ndarray, f: float, column: 
     found = []                                   # (row, a, b, depth or None)
     radii = []
     for v in range(v0, max(-1, v0 - config.seed_rows), -1):
-        run = _pick_run(rows[v], column, config.seed_reach_px)
+        run = _pick_run(rows[v], column, config.seed_follow_px)
         if run is None:
             continue
         a, b = run
@@ -180,7 +193,9 @@ def _seed(rows: np.ndarray, z: np.ndarray, valid: np.ndarray, f: float, column: 
         return None
     if r is not None and r > config.max_radius_m:
         return None                                  # a pole or a post, too thick to climb
-    v, a, b, zr = found[0]
+    # start at the lowest row with depth (nearer than 7 cm a D405 measures nothing): a row
+    # without depth says nothing of its width, so a wall run merged into it would pass
+    v, a, b, zr = next((row for row in found if row[3] is not None), found[0])
     half = 0.5 * (b - a + 1)
     centre = 0.5 * (a + b)
     if r is not None and zr is not None:
@@ -214,18 +229,87 @@ def find_own_stem(plant: np.ndarray, z: np.ndarray, valid: np.ndarray, intrinsic
     column, v0 = float(lu[inside][k]), int(np.floor(lv[inside][k]))
     # runs: plant pixels, 1-2 px gaps (a highlight, a dropout) closed, cut at depth jumps
     closed = cv2.morphologyEx(plant.astype(np.uint8), cv2.MORPH_CLOSE, np.ones((1, 5), np.uint8)) > 0
-    rows = closed & ~row_jumps(z, np.isfinite(z) & (z > 0), config.max_row_depth_step)
+    measured = np.isfinite(z) & (z > 0)
+    rows_all = closed & ~row_jumps(z, measured, config.max_row_depth_step)
+    rows_all = restrict_dropouts(rows_all, measured, config.max_dropout_px, config.max_unmeasured)
     f = float(intrinsics.fx)
-    if bark is not None:
-        # the colour class on the contact line's column in the seed rows (a stake of another
-        # colour touching the stem in the image then stays out of the tube)
-        col = int(np.clip(round(column), 0, w - 1))
-        lo = max(0, v0 - config.seed_rows + 1)
-        on = plant[lo:v0 + 1, col]
-        if on.any():
-            seed_bark = bool(np.mean(bark[lo:v0 + 1, col][on]) > 0.5)
-            rows = rows & (bark == seed_bark)
-            closed = closed & (bark == seed_bark)
+    # a bent stem or a vine winding round its string leaves the contact line's column within
+    # the first centimetres: every plant run near it in the bottom rows is a candidate seed,
+    # nearest first, and the first that makes a tube (a climbable radius, followed far enough
+    # up the image) is the own stem. A support is set beside the stem, so it comes later.
+    for centre in seed_columns(rows_all, column, v0, config, z, f):
+        rows, closed_c = rows_all, closed
+        if bark is not None:
+            # the colour class of the seed's column in the seed rows (a stake of another
+            # colour touching the stem in the image then stays out of the tube)
+            col = int(np.clip(round(centre), 0, w - 1))
+            lo = max(0, v0 - config.seed_rows + 1)
+            on = plant[lo:v0 + 1, col]
+            if on.any():
+                seed_bark = bool(np.mean(bark[lo:v0 + 1, col][on]) > 0.5)
+                rows = rows_all & (bark == seed_bark)
+                closed_c = closed & (bark == seed_bark)
+        found = _track(rows, closed_c, z, valid, f, centre, v0, config)
+        if found.found:
+            return found
+    return none
+
+
+def restrict_dropouts(rows: np.ndarray, measured: np.ndarray, max_dropout_px: int,
+                      max_unmeasured: float = 1.0) -> np.ndarray:
+    """Depth before colour: in a row's run that is mostly without depth (more than
+    ``max_unmeasured`` times as many pixels without depth as with), pixels without depth stay
+    only as a dropout within ``max_dropout_px`` of a measured one (a stem's speckle, its
+    silhouette), so a plant-coloured wall beyond the range cannot widen the tube's rows to the
+    image edge. A run mostly measured keeps its unmeasured part (a stereo shadow band along a
+    thick stem is narrower than the stem), and a run with no depth at all (the stem's first
+    centimetres, nearer than the D405 measures) is kept whole: there colour is all there is."""
+    k = 2 * int(max_dropout_px) + 1
+    near = cv2.dilate(measured.astype(np.uint8), np.ones((1, k), np.uint8)) > 0
+    h, w = rows.shape
+    flat = rows.reshape(-1)
+    starts = flat & ~np.concatenate([[False], flat[:-1]])
+    starts.reshape(h, w)[:, 0] = flat.reshape(h, w)[:, 0]      # a run never spans two rows
+    run_id = np.cumsum(starts) * flat
+    n = int(run_id.max()) + 1
+    with_depth = np.bincount(run_id, weights=(measured.reshape(-1) & flat), minlength=n)
+    without = np.bincount(run_id, weights=(~measured.reshape(-1) & flat), minlength=n)
+    whole = (with_depth == 0) | (without <= max_unmeasured * with_depth)
+    keep = flat & (near.reshape(-1) | whole[run_id])
+    return keep.reshape(h, w)
+
+
+def seed_columns(rows: np.ndarray, column: float, v0: int, config: OwnStemConfig,
+                 z: Optional[np.ndarray] = None, f: float = 1.0) -> list[float]:
+    """Centres of the plant runs within ``seed_reach_px`` of the contact line's column in the
+    bottom ``seed_rows`` rows (and, where the run has depth ``z``, within ``seed_reach_m`` at
+    that depth for focal length ``f``), nearest to the column first (at most
+    ``max_seed_candidates``)."""
+    found: list[tuple[float, float]] = []
+    for v in range(v0, max(-1, v0 - config.seed_rows), -4):
+        starts, ends = _runs(rows[v])
+        for a, b in zip(starts, ends):
+            gap = max(0.0, a - column, column - b)
+            if gap > config.seed_reach_px:
+                continue
+            if z is not None and gap > 0:
+                zs = z[v, a:b + 1]
+                zs = zs[np.isfinite(zs) & (zs > 0)]
+                if zs.size and gap * float(np.median(zs)) / f > config.seed_reach_m:
+                    continue
+            c = float(np.clip(column, a, b))     # the column itself when the run covers it
+            if all(abs(c - q) > 3.0 for _, q in found):
+                found.append((gap, c))
+    found.sort()
+    return [c for _, c in found[:config.max_seed_candidates]]
+
+
+def _track(rows: np.ndarray, closed: np.ndarray, z: np.ndarray, valid: np.ndarray, f: float, column: float,
+           v0: int, config: OwnStemConfig) -> OwnStem:
+    """Seed the tube at ``column`` in the bottom rows and follow it up the image row by row."""
+    h, w = rows.shape
+    mask = np.zeros((h, w), bool)
+    none = OwnStem(mask, float("nan"), 0)
     seeded = _seed(rows, z, valid, f, column, v0, config)
     if seeded is None:
         return none

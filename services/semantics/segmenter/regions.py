@@ -87,6 +87,20 @@ def fill_from_neighbours(index: np.ndarray, conf: np.ndarray, holes: np.ndarray,
     return index, conf
 
 
+def grow_within(seed: np.ndarray, allowed: np.ndarray, steps: int) -> np.ndarray:
+    """The pixels of ``allowed`` reached from ``seed`` by at most ``steps`` 8-connected moves
+    inside ``allowed`` (a geodesic dilation): a stem's dropout band or silhouette, but not the
+    whole of a same-coloured wall that happens to touch it."""
+    out = seed.copy()
+    kernel = np.ones((3, 3), np.uint8)
+    for _ in range(max(0, int(steps))):
+        grown = (cv2.dilate(out.astype(np.uint8), kernel) > 0) & (allowed | out)
+        if np.array_equal(grown, out):
+            break
+        out = grown
+    return out
+
+
 def local_thickness(mask: np.ndarray, radii_px: np.ndarray) -> np.ndarray:
     """Local half-thickness of ``mask`` in pixels: for each pixel, the largest radius in
     ``radii_px`` of a disk that lies inside the mask and covers the pixel (0 outside the mask).

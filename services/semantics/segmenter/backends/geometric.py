@@ -187,11 +187,12 @@ class GeometricSegmenter(Segmenter):
 
     def stem_probability(self, z: np.ndarray, intrinsics: CameraIntrinsics, core: np.ndarray,
                          green: np.ndarray, bark: np.ndarray, saturation: np.ndarray,
-                         own: Optional[np.ndarray] = None) -> np.ndarray:
+                         own: Optional[np.ndarray] = None) -> tuple[np.ndarray, np.ndarray]:
         """Probability of stem per pixel of ``core``, decided per organ-like part: each part's
         median curvature, radius and mean colour give one log-odds for all its pixels, so a
         stem's silhouette pixels (whose balls are half empty) share the decision of its middle.
-        Parts too small for a median fall back to the pixel's colour."""
+        Parts too small for a median fall back to the pixel's colour; the second image marks
+        those pixels (their shape said nothing)."""
         c = self.config
         labels, f = self.parts(z, intrinsics, core, green, bark, saturation)
         part_logit = self.stem_logodds(f["k_small"], f["k_middle"], f["linearity"], f["radius"], f["width_px"],
@@ -203,8 +204,9 @@ class GeometricSegmenter(Segmenter):
             on = np.bincount(labels[own & core], minlength=len(f["pixels"])) / np.maximum(f["pixels"], 1.0)
             part_logit = part_logit + c.own_stem_logodds * (on > 0.5)
             colour_logit = np.where(own, colour_logit + c.own_stem_logodds, colour_logit)
-        logit = np.where(f["pixels"][labels] >= c.min_part_pixels, part_logit[labels], colour_logit)
-        return np.where(core, _sigmoid(logit), 0.0).astype(np.float32)
+        small = core & (f["pixels"][labels] < c.min_part_pixels)
+        logit = np.where(small, colour_logit, part_logit[labels])
+        return np.where(core, _sigmoid(logit), 0.0).astype(np.float32), small
 
     def own_stem(self, plant: np.ndarray, z: np.ndarray, usable: np.ndarray, intrinsics: CameraIntrinsics,
                  bark: Optional[np.ndarray] = None) -> OwnStem:
@@ -242,11 +244,15 @@ class GeometricSegmenter(Segmenter):
         core = plant & valid & ~edges
         own = self.own_stem(plant, z, valid & ~edges, intrinsics, (bark > green) if rgb is not None else None)
 
-        p_stem = np.zeros((h, w), np.float32)
+        p_stem, small = np.zeros((h, w), np.float32), np.zeros((h, w), bool)
         if core.any():
-            p_stem = self.stem_probability(z, intrinsics, core, green, bark, saturation, own.mask)
+            p_stem, small = self.stem_probability(z, intrinsics, core, green, bark, saturation, own.mask)
 
         stem = core & ((p_stem > 0.5) | own.mask)
+        # a part too small for its shape to be judged is stem only beside a stem whose shape was
+        # judged: colour alone makes stems of a wall's speckle (a beige wall reads as bark)
+        judged = stem & ~small
+        stem = judged | (stem & regions.grow_within(judged, stem & small, c.max_colour_growth_px))
         p_stem = np.where(own.mask & core, np.maximum(p_stem, _sigmoid(np.float32(c.own_stem_logodds))), p_stem)
         support = np.zeros((h, w), bool)
         if own.found and c.own_stem_supports:
@@ -274,9 +280,14 @@ class GeometricSegmenter(Segmenter):
                 # (or the own stem), or where the region is thin enough to be a stem beyond the
                 # camera's range: a bark-coloured curtain or wall out there has no depth either,
                 # and colour alone cannot tell it from bark, but it is wider than any stem
-                continues = self.connected_to(colour_stem & rest | stem, stem | own.mask) & rest
+                continues = regions.grow_within(stem | own.mask, colour_stem & rest,
+                                                c.max_colour_growth_px) & rest
                 far_half_px = float(intrinsics.fx) * c.max_stem_radius_m / c.max_depth_m + 1.0
-                colour_stem = continues | (colour_stem & rest & ~regions.wider_than(colour_stem & rest, far_half_px))
+                # (judged on the region with its speckle closed: a wall whose colour sits on the
+                # bark threshold is a sieve of single pixels, each of them "thin")
+                far_stem = colour_stem & rest
+                solid = cv2.morphologyEx(far_stem.astype(np.uint8), cv2.MORPH_CLOSE, np.ones((5, 5), np.uint8)) > 0
+                colour_stem = continues | (far_stem & ~regions.wider_than(solid, far_half_px) & c.far_colour_stems)
             if support.any():
                 # nor where it continues a support
                 colour_stem &= ~self.connected_to(colour_stem & rest | support, support)
