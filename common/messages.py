@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import struct
 import time
 import types
 import typing
@@ -41,7 +42,7 @@ INT64_MIN, INT64_MAX = -(2**63), 2**63 - 1
 # round-off (~1e-7), poses chained over a long run and TUM quaternions printed with 4 decimals
 # (~1e-4) all pass; a scale or shear of 0.1 % or more, or a reflection, does not.
 RIGID_TOL = 1e-3
-# The largest camera image, (height, width): the D405's largest mode (sim.camera.D405_MODES), which
+# The largest camera image, (height, width): the D405's largest mode (common.d405.MODES), which
 # also holds the TUM / ICL-NUIM datasets (640x480). Checked on the declared shape before decoding.
 CAMERA_MAX_HW = (720, 1280)
 # Depth units per metre: 1 (metre steps, 65 km range) .. 1e6 (micrometre steps, 6.5 cm range).
@@ -66,10 +67,32 @@ class ArraySpec:
     # worked out once: ``dtype.name`` and a generator over the shape cost ~8 us per check
     _strs: frozenset = field(init=False, repr=False, compare=False)
     _fixed: tuple = field(init=False, repr=False, compare=False)
+    # (dtype str, shape, nbytes, struct format) of a small fixed-shape float array (a 4x4 pose),
+    # else None: such an array is checked on its values as Python floats, with no numpy call per
+    # check, which is most of a pose message's encoding and decoding time otherwise
+    small: Optional[tuple[str, tuple[int, ...], int, str]] = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "_strs", frozenset(np.dtype(d).newbyteorder("<").str for d in self.dtypes))
         object.__setattr__(self, "_fixed", tuple((i, s) for i, s in enumerate(self.shape) if s is not None))
+        small = None
+        dt = np.dtype(self.dtypes[0]).newbyteorder("<")
+        # dims of at least 2: a msgpack True compares equal to 1, and the fast path compares lists
+        if (len(self.dtypes) == 1 and not self.image and dt.kind == "f" and self.shape
+                and all(s is not None and s >= 2 for s in self.shape) and (not self.rigid or self.shape == (4, 4))):
+            n = math.prod(self.shape)  # type: ignore[arg-type]
+            if n * dt.itemsize < 2048:  # codec.INLINE_MAX: always inline
+                small = (dt.str, tuple(self.shape), n * dt.itemsize, f"<{n}{dt.char}")
+        object.__setattr__(self, "small", small)
+
+    def check_values(self, vals: list[float] | tuple[float, ...], what: str) -> None:
+        """Finiteness and rigidity of a ``small`` array given as its values in C order."""
+        if (self.finite or self.rigid) and not math.isfinite(sum(vals)) and not all(map(math.isfinite, vals)):
+            raise DecodeError(f"{what}: contains NaN or infinity")  # (a finite sum can overflow: then each)
+        if self.rigid:
+            bad = rigid_error16(vals)
+            if bad:
+                raise DecodeError(f"{what}: not a rigid transform ({bad})")
 
     def check(self, arr: np.ndarray, what: str) -> np.ndarray:
         if arr.dtype.str not in self._strs:
@@ -91,25 +114,34 @@ def rigid_error(arr: np.ndarray) -> str:
     """Why a (..., 4, 4) finite array is not a stack of rigid transforms within ``RIGID_TOL`` ("" if
     it is). A single pose is checked in plain Python: numpy's per-call overhead costs more."""
     if arr.shape == (4, 4):
-        a, b, c, _, d, e, f, _, g, h, i, _, l0, l1, l2, l3 = arr.ravel().tolist()
-        # a rotation's entries lie within +-1: checked first, so that the products below cannot
-        # overflow into inf - inf = nan, which compares false with every bound and would pass
-        if max(abs(a), abs(b), abs(c), abs(d), abs(e), abs(f), abs(g), abs(h), abs(i)) > 1.0 + RIGID_TOL:
-            return "rotation has an entry beyond +-1"
-        last = max(abs(l0), abs(l1), abs(l2), abs(l3 - 1.0))
-        ortho = max(abs(a * a + d * d + g * g - 1.0), abs(b * b + e * e + h * h - 1.0), abs(c * c + f * f + i * i - 1.0),
-                    abs(a * b + d * e + g * h), abs(a * c + d * f + g * i), abs(b * c + e * f + h * i))  # R^T R - I
-        det = a * (e * i - f * h) - b * (d * i - f * g) + c * (d * h - e * g)
-    elif arr.size == 0:
+        return rigid_error16(arr.ravel().tolist())
+    if arr.size == 0:
         return ""
-    else:
-        R = arr[..., :3, :3]
-        if float(np.abs(R).max()) > 1.0 + RIGID_TOL:
-            return "rotation has an entry beyond +-1"
-        last = float(np.abs(arr[..., 3, :] - (0.0, 0.0, 0.0, 1.0)).max())
-        ortho = float(np.abs(np.swapaxes(R, -1, -2) @ R - np.eye(3)).max())
-        dets = np.linalg.det(R)
-        det = float(dets.flat[np.abs(dets - 1.0).argmax()])
+    R = arr[..., :3, :3]
+    if float(np.abs(R).max()) > 1.0 + RIGID_TOL:
+        return "rotation has an entry beyond +-1"
+    last = float(np.abs(arr[..., 3, :] - (0.0, 0.0, 0.0, 1.0)).max())
+    ortho = float(np.abs(np.swapaxes(R, -1, -2) @ R - np.eye(3)).max())
+    dets = np.linalg.det(R)
+    det = float(dets.flat[np.abs(dets - 1.0).argmax()])
+    return _rigid_verdict(last, ortho, det)
+
+
+def rigid_error16(vals: list[float] | tuple[float, ...]) -> str:
+    """``rigid_error`` of one finite 4x4 pose given as its 16 values in row order."""
+    a, b, c, _, d, e, f, _, g, h, i, _, l0, l1, l2, l3 = vals
+    # a rotation's entries lie within +-1: checked first, so that the products below cannot
+    # overflow into inf - inf = nan, which compares false with every bound and would pass
+    if max(abs(a), abs(b), abs(c), abs(d), abs(e), abs(f), abs(g), abs(h), abs(i)) > 1.0 + RIGID_TOL:
+        return "rotation has an entry beyond +-1"
+    last = max(abs(l0), abs(l1), abs(l2), abs(l3 - 1.0))
+    ortho = max(abs(a * a + d * d + g * g - 1.0), abs(b * b + e * e + h * h - 1.0), abs(c * c + f * f + i * i - 1.0),
+                abs(a * b + d * e + g * h), abs(a * c + d * f + g * i), abs(b * c + e * f + h * i))  # R^T R - I
+    det = a * (e * i - f * h) - b * (d * i - f * g) + c * (d * h - e * g)
+    return _rigid_verdict(last, ortho, det)
+
+
+def _rigid_verdict(last: float, ortho: float, det: float) -> str:
     if last > RIGID_TOL:
         return "last row is not 0 0 0 1"
     if ortho > RIGID_TOL:
@@ -253,7 +285,11 @@ class Message:
             if v is None or kind == _PLAIN:
                 out[name] = v
             elif kind == _ARRAY:
-                out[name] = encode_array(v, tail)
+                small = spec.small  # type: ignore[union-attr]
+                if small is not None and type(v) is np.ndarray and v.dtype.str == small[0] and v.shape == small[1]:
+                    out[name] = {"dtype": small[0], "shape": list(small[1]), "data": v.tobytes()}  # always inline
+                else:
+                    out[name] = encode_array(v, tail)
             elif kind == _IMAGE:
                 out[name] = encode_image(v, getattr(self, spec.codec_field) if spec.codec_field else "raw", tail=tail)
             elif kind == _MESSAGE:
@@ -411,7 +447,16 @@ def _checker(f: dataclasses.Field, hint: Any, spec: ArraySpec | None, kind: str)
             if a.dtype.byteorder == ">":  # encode_array sends it little-endian
                 a = a.astype(a.dtype.newbyteorder("<"))
             spec.check(a, what)
-        return check_array
+        if spec.small is None:
+            return check_array
+        dstr, shape = spec.small[0], spec.small[1]
+
+        def check_small(v: Any, what: str) -> None:
+            if type(v) is np.ndarray and v.dtype.str == dstr and v.shape == shape:
+                spec.check_values(v.ravel().tolist(), what)
+            else:  # a list, another dtype or shape: the general check (and its error)
+                check_array(v, what)
+        return check_small
     if kind in (_MESSAGE, _MESSAGES):
         return None
     if hint is bool:
@@ -472,7 +517,21 @@ def _decoder(cls: type, f: dataclasses.Field, hint: Any, spec: ArraySpec | None)
         def dec_array(v: Any, what: str, name: str, tail: Segments | None) -> Any:
             where = f"{what}.{name}"
             return check(decode_arr(v, where, tail, max_shape), where)
-        return dec_array
+        if spec.small is None:
+            return dec_array
+        dstr, shape, nbytes, fmt = spec.small
+        dims, dt, unpack = list(shape), np.dtype(dstr), struct.Struct(fmt).unpack
+
+        def dec_small(v: Any, what: str, name: str, tail: Segments | None) -> Any:
+            # the exact inline map an encoder writes for this field; anything else (out of band,
+            # extra keys, other dtype or shape) takes the general path and gets its error
+            if type(v) is dict and len(v) == 3 and v.get("shape") == dims and v.get("dtype") == dstr:
+                data = v["data"] if "data" in v else None
+                if type(data) is bytes and len(data) == nbytes:
+                    spec.check_values(unpack(data), f"{what}.{name}")
+                    return np.frombuffer(data, dt).reshape(shape)  # read-only: a view of bytes
+            return dec_array(v, what, name, tail)
+        return dec_small
     if hint is bool:
         def dec_bool(v: Any, what: str, name: str, tail: Segments | None) -> Any:
             if type(v) is not bool:
@@ -817,14 +876,30 @@ class EStop(Message):
 # ---------------------------------------------------------------------------------------------
 @dataclass
 class Goal(Message):
-    """A state goal (a point, optionally normal and heading) or a visibility goal (a target to see)."""
+    """A state goal (a point, optionally normal and heading), a visibility goal (a target to see)
+    or an inspection goal (see the stem and leaf-underside surface inside ``region``, or the whole
+    plant, until ``coverage`` of it is seen or ``budget_s`` passed; 0: the planner's defaults).
+    ``point`` is unused (zeros) for an inspection and a cancel."""
 
     id: str
-    kind: str = choice("state", "visibility", "cancel")
+    kind: str = choice("state", "visibility", "cancel", "inspect")
     point: np.ndarray = array("float64", (3,), finite=True)
     normal: Optional[np.ndarray] = array("float64", (3,), optional=True, finite=True)
     heading: Optional[np.ndarray] = array("float64", (3,), optional=True, finite=True)
     stamp_ns: int = stamp(default=0)
+    region: Optional[np.ndarray] = array("float64", (6,), optional=True, finite=True)
+    """Inspection box xmin, ymin, zmin, xmax, ymax, zmax (world, metres); None: the whole plant."""
+    coverage: float = number(0.0, 1.0, default=0.0)
+    budget_s: float = number(0.0, 1e6, default=0.0)
+
+    def __post_init__(self) -> None:
+        if self.region is not None:
+            if self.kind != "inspect":
+                raise ValueError(f"a region belongs to an inspect goal, not to a {self.kind} goal")
+            r = np.asarray(self.region, float)
+            if not np.all(r[:3] < r[3:]):
+                raise ValueError(f"inspection region must have min < max on every axis, got min "
+                                 f"{r[:3].tolist()} max {r[3:].tolist()}")
 
 
 @dataclass
@@ -865,6 +940,7 @@ class PlannerCause(StrEnum):
     ESTOP = "estop"
     CANCELLED = "cancelled"
     BUDGET_EXHAUSTED = "budget_exhausted"   # exploration/time budget spent without a goal state
+    COVERAGE_REACHED = "coverage_reached"   # an inspection goal saw its target share of the surface
 
 
 @dataclass
@@ -931,3 +1007,79 @@ class ServiceInfo(Message):
     settings: dict = field(default_factory=dict)
     stats: dict = field(default_factory=dict)
     started_ns: int = stamp(default=0)
+
+
+# ---------------------------------------------------------------------------------------------
+# Pests (issue 25): the detector contract and the fused pest map
+# ---------------------------------------------------------------------------------------------
+PEST_CLASSES = ["aphid", "whitefly", "beetle", "caterpillar"]  # the simulator's kinds (sim/pests.py)
+
+
+@dataclass
+class Detection(Message):
+    """One object found in an image: ``box`` (x0, y0, x1, y1 pixels; x1, y1 exclusive), its class
+    name, a confidence, and the median depth of its pixels (0: no valid depth there)."""
+
+    label: str
+    box: np.ndarray = array("float64", (4,), finite=True)
+    confidence: float = number(0.0, 1.0)
+    depth_m: float = number(0.0, 100.0, default=0.0)
+    size_m: float = number(0.0, 10.0, default=0.0)  # the group's extent from box and depth; 0 unknown
+
+    def __post_init__(self) -> None:
+        b = np.asarray(self.box)
+        if b.shape == (4,) and not (b[0] <= b[2] and b[1] <= b[3]):
+            raise ValueError(f"box {b.tolist()} needs x0 <= x1 and y0 <= y1")
+
+
+@dataclass
+class Detections(Message):
+    """The detector contract (``semantics/detections``): the objects found in one frame, with the
+    frame's seq and capture stamp and the intrinsics that turn a box and its depth into a ray."""
+
+    seq: int = count()
+    stamp_ns: int = stamp()
+    intrinsics: Intrinsics = field()
+    classes: list[str] = field()
+    detections: list[Detection] = field(default_factory=list)
+    backend: str = ""
+
+    def __post_init__(self) -> None:
+        k = self.intrinsics
+        for i, d in enumerate(self.detections):
+            if d.label not in self.classes:
+                raise ValueError(f"detections[{i}].label {d.label!r} is not in classes")
+            b = np.asarray(d.box)
+            if b.shape == (4,) and (b.min() < 0 or b[2] > k.width or b[3] > k.height):
+                raise ValueError(f"detections[{i}].box {b.tolist()} lies outside the {k.width}x{k.height} image")
+
+
+@dataclass
+class PestEstimate(Message):
+    """One pest (a colony, a beetle, a caterpillar) in the world: fused from every view of it."""
+
+    id: int = count()
+    label: str = field()
+    position: np.ndarray = array("float64", (3,), finite=True)
+    confidence: float = number(0.0, 1.0)
+    sigma_m: float = number(0.0, 10.0, default=0.0)  # position uncertainty (1 sigma)
+    size_m: float = number(0.0, 10.0, default=0.0)
+    views: int = count(default=0)
+    first_seq: int = count(default=0)
+    last_seq: int = count(default=0)
+
+
+@dataclass
+class Pests(Message):
+    """The fused pest map (``semantics/pests``): one estimate per pest however often it was seen."""
+
+    stamp_ns: int = stamp()
+    frame_seq: int = count(default=0)  # the newest frame fused
+    classes: list[str] = field(default_factory=lambda: list(PEST_CLASSES))
+    pests: list[PestEstimate] = field(default_factory=list)
+    epoch: int = count(default=0)
+
+    def __post_init__(self) -> None:
+        for i, e in enumerate(self.pests):
+            if e.label not in self.classes:
+                raise ValueError(f"pests[{i}].label {e.label!r} is not in classes")

@@ -26,6 +26,28 @@ def _plant_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=int, default=0, help="plant, noise and lighting seed (default 0)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="preset override, repeatable (stem_colour=brown, stem_diameter_mm=6, support=post)")
+    p.add_argument("--pests", type=float, default=0.0, metavar="DENSITY",
+                   help="pest groups per dm^2 of leaf (sim/pests.py, docs/detector.md); default 0: none")
+    p.add_argument("--pest-seed", type=int, default=None, help="pest placement seed (default: --seed)")
+
+
+def _with_pests(plant, args):
+    """The plant with ``--pests`` pests on it (unchanged without the option)."""
+    if not getattr(args, "pests", 0.0):
+        return plant
+    from .pests import PestConfig, with_pests
+
+    seed = args.seed if args.pest_seed is None else args.pest_seed
+    return with_pests(plant, PestConfig(density=args.pests, seed=seed))
+
+
+def _write_pests(plant, out) -> str:
+    """``pests.json`` (the ground truth of every pest) next to an export; '' without pests."""
+    if plant.pests is None:
+        return ""
+    Path(out).mkdir(parents=True, exist_ok=True)
+    (Path(out) / "pests.json").write_text(json.dumps([p.as_dict() for p in plant.pests.pests], indent=1))
+    return ", pests.json"
 
 
 def _cam_args(p: argparse.ArgumentParser) -> None:
@@ -35,52 +57,54 @@ def _cam_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--no-background", action="store_true", help="no room behind the plant")
 
 
+def _command(sub, name: str, help: str, description: str, *examples: str) -> argparse.ArgumentParser:
+    """One ``stembot sim`` subcommand, its description followed by its examples."""
+    text = description + "\n\nexamples:\n" + "\n".join(f"  {e}" for e in examples)
+    return sub.add_parser(name, help=help, description=text, formatter_class=argparse.RawDescriptionHelpFormatter)
+
+
+def _scene_args(p: argparse.ArgumentParser, noise: str | None, background_help: str) -> None:
+    from .depth_model import NOISE_PROFILES
+    from .scene import BACKGROUNDS
+
+    p.add_argument("--background", choices=list(BACKGROUNDS), default=None, help=background_help)
+    p.add_argument("--noise", choices=list(NOISE_PROFILES), default=noise, help="D405 depth-noise profile")
+
+
 def add_arguments(subparsers) -> None:
     sim = subparsers.add_parser("sim", help="simulated plants, D405 and robot",
                                 description="Simulated plants, a D405-like camera and the robot.\n\n" + EXAMPLES,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = sim.add_subparsers(dest="sim_command", required=True)
 
-    p = sub.add_parser("info", help="plant statistics",
-                       description="Print height, stem diameters, junction angles and leaf count.\n\n"
-                       "examples:\n  stembot sim info --plant olea\n  stembot sim info --plant ficus --json",
-                       formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = _command(sub, "info", "plant statistics", "Print height, stem diameters, junction angles and leaf count.",
+                 "stembot sim info --plant olea", "stembot sim info --plant ficus --json")
     _plant_args(p)
     p.add_argument("--json", action="store_true", help="print JSON")
     p.set_defaults(func=cmd_info)
 
-    p = sub.add_parser("render", help="a few RGB/depth/label images and top/side plots",
-                       description="Climb the plant and write RGB, depth and label images of a few "
-                       "frames, an overview picture and top/side plots of the ground truth.\n\n"
-                       "examples:\n  stembot sim render --plant olea --out out/olea\n"
-                       "  stembot sim render --plant monstera --out out/m --width 848 --height 480",
-                       formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = _command(sub, "render", "a few RGB/depth/label images and top/side plots",
+                 "Climb the plant and write RGB, depth and label images of a few frames, an overview picture "
+                 "and top/side plots of the ground truth.",
+                 "stembot sim render --plant olea --out out/olea",
+                 "stembot sim render --plant monstera --out out/m --width 848 --height 480")
     _plant_args(p)
     _cam_args(p)
-    from .depth_model import NOISE_PROFILES
-    from .scene import BACKGROUNDS
-
-    p.add_argument("--background", choices=list(BACKGROUNDS), default=None, help="scene background (default lab)")
-    p.add_argument("--noise", choices=list(NOISE_PROFILES), default="d405", help="D405 depth-noise profile")
+    _scene_args(p, noise="d405", background_help="scene background (default lab)")
     p.add_argument("--out", required=True, help="output folder")
     p.add_argument("--images", type=int, default=4, help="frames to write (default 4)")
     p.add_argument("--stride", type=int, default=90, help="frames of climbing between images")
     p.set_defaults(func=cmd_render)
 
-    p = sub.add_parser("export", help="a climbing sequence as a TUM RGB-D folder",
-                       description="Write rgb/, depth/, labels/, rgb.txt, depth.txt, groundtruth.txt, "
-                       "intrinsics.json and ground-truth cloud.ply / skeleton.ply.\n\n"
-                       "examples:\n  stembot sim export --plant olea --frames 100 --out out/olea_tum\n"
-                       "  stembot sim export --plant bench_junction90 --frames 300 --out out/j90 --depth-scale 10000",
-                       formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = _command(sub, "export", "a climbing sequence as a TUM RGB-D folder",
+                 "Write rgb/, depth/, labels/, rgb.txt, depth.txt, groundtruth.txt, intrinsics.json and "
+                 "ground-truth cloud.ply / skeleton.ply.",
+                 "stembot sim export --plant olea --frames 100 --out out/olea_tum",
+                 "stembot sim export --plant bench_junction90 --frames 300 --out out/j90 --depth-scale 10000")
     _plant_args(p)
     _cam_args(p)
-    from .depth_model import NOISE_PROFILES
-    from .scene import BACKGROUNDS
-
-    p.add_argument("--background", choices=list(BACKGROUNDS), default=None,
-                   help="scene background (then the climb turns round the stem and gt_points.ply is written)")
-    p.add_argument("--noise", choices=list(NOISE_PROFILES), default=None, help="D405 depth-noise profile")
+    _scene_args(p, noise=None, background_help="scene background (then the climb turns round the stem and "
+                "gt_points.ply is written)")
     p.add_argument("--scene", default=None, help="a sim.splits scene name (docs/held-out.md): plant, seed, "
                    "background, noise and overrides from it")
     p.add_argument("--frames", type=int, default=100, help="number of frames (default 100)")
@@ -90,16 +114,13 @@ def add_arguments(subparsers) -> None:
     p.add_argument("--out", required=True, help="output folder")
     p.set_defaults(func=cmd_export)
 
-    p = sub.add_parser("list", help="list plant presets", description="List the plant presets.\n\n"
-                       "examples:\n  stembot sim list", formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = _command(sub, "list", "list plant presets", "List the plant presets.", "stembot sim list")
     p.set_defaults(func=cmd_list)
 
-    p = sub.add_parser("scenes", help="the tuning / held-out scenes (docs/held-out.md)",
-                       description="List the scenes of a split; with --frames, render that many frames of "
-                       "each and print what its depth looks like (valid share, flying pixels, stereo shadow)."
-                       "\n\nexamples:\n  stembot sim scenes --split held_out\n"
-                       "  stembot sim scenes --split tuning --crops pepper --frames 10",
-                       formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = _command(sub, "scenes", "the tuning / held-out scenes (docs/held-out.md)",
+                 "List the scenes of a split; with --frames, render that many frames of each and print what its "
+                 "depth looks like (valid share, flying pixels, stereo shadow).",
+                 "stembot sim scenes --split held_out", "stembot sim scenes --split tuning --crops pepper --frames 10")
     p.add_argument("--split", default="held_out", choices=["tuning", "held_out", "paper"])
     p.add_argument("--crops", nargs="*", default=None, help="only these plants")
     p.add_argument("--frames", type=int, default=0, help="frames to render per scene for the depth figures")
@@ -168,7 +189,18 @@ def cmd_info(args) -> int:
     from .plants import list_plants, make_plant
     from .scene import BACKGROUNDS
 
-    st = make_plant(args.plant, args.seed, **dict(_overrides(args.set))).stats()
+    plant = _with_pests(make_plant(args.plant, args.seed, **dict(_overrides(args.set))), args)
+    st = plant.stats()
+    if plant.pests is not None and not args.json:
+        rows = plant.pests.pests
+        st["pests"] = ", ".join(f"{k}={v}" for k, v in plant.pests.summary().items() if k != "by_kind"
+                                and k != "by_side") + "; " + ", ".join(
+            f"{k} {v}" for k, v in {**plant.pests.counts(), **plant.pests.summary()["by_side"]}.items())
+        for p in rows:
+            st[f"  pest {p.id}"] = (f"{p.kind:11s} {p.organ:7s} {p.side:5s} {p.size_m * 1000:4.1f} mm x{p.bodies:<3d} "
+                                    f"at ({p.position[0]:+.3f}, {p.position[1]:+.3f}, {p.position[2]:+.3f}) m")
+    elif plant.pests is not None:
+        st["pests"] = dict(plant.pests.summary(), pests=[p.as_dict() for p in plant.pests.pests])
     avail = {"presets": list_plants(), "backgrounds": list(BACKGROUNDS), "noise_profiles": list(NOISE_PROFILES)}
     if args.json:
         print(json.dumps(dict(st, available=avail), indent=2))
@@ -197,7 +229,7 @@ def cmd_render(args) -> int:
 
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    plant = make_plant(args.plant, args.seed, **dict(_overrides(args.set)))
+    plant = _with_pests(make_plant(args.plant, args.seed, **dict(_overrides(args.set))), args)
     n = max(1, args.images) * max(1, args.stride)
     written = []
     bg = args.background if args.background is not None else _background(args)
@@ -208,7 +240,8 @@ def cmd_render(args) -> int:
     cv2.imwrite(str(out / "overview.png"), overview(plant))
     plan_plots(plant, out / "plan.png")
     export_ground_truth(plant, out)
-    print(f"wrote {len(written)} frame images, overview.png, plan.png, cloud.ply, skeleton.ply to {out}")
+    extra = _write_pests(plant, out)
+    print(f"wrote {len(written)} frame images, overview.png, plan.png, cloud.ply, skeleton.ply{extra} to {out}")
     return 0
 
 
@@ -242,14 +275,14 @@ def cmd_export(args) -> int:
 
     spec = _export_spec(args)
     if spec is None:
-        plant = make_plant(args.plant, args.seed, **dict(_overrides(args.set)))
+        plant = _with_pests(make_plant(args.plant, args.seed, **dict(_overrides(args.set))), args)
         frames = climb_sequence(plant, args.frames, args.width, args.height, args.seed, fps=args.fps,
                                 noise=not args.no_noise, background=_background(args))
         cam = D405Camera(args.width, args.height)
     else:
         from .splits import gt_points, sequence
 
-        plant = spec.make_plant()
+        plant = _with_pests(spec.make_plant(), args)
         frames = sequence(spec, args.frames, args.width, args.height, plant=plant)
         cam = spec.camera(args.width, args.height)
     bar = Progress("rendering", args.frames)
@@ -257,11 +290,11 @@ def cmd_export(args) -> int:
                        depth_range_m=(cam.min_z, cam.max_z))
     bar.done()
     export_ground_truth(plant, args.out)
-    extra = ""
+    extra = _write_pests(plant, args.out)
     if spec is not None:
         pts, lab = gt_points(spec, plant=plant)
         write_ply_points(Path(args.out) / "gt_points.ply", pts, lab)
-        extra = f", scene {spec.name}, gt_points.ply ({len(pts)} points, in-range background included)"
+        extra += f", scene {spec.name}, gt_points.ply ({len(pts)} points, in-range background included)"
     print(f"wrote {n} frames to {args.out} (TUM RGB-D, depth {args.depth_scale:g} units/m{extra})")
     return 0
 

@@ -6,11 +6,13 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from common.labels import LABEL_NAMES, LABEL_NONE, LABEL_OBSTACLE, LABEL_OTHER, LABEL_TRAVERSABLE  # noqa: F401
+
 from .meshing import MeshPart, sample_triangles
 from .skeleton import Protrusion, Skeleton
 
-LABEL_NONE, LABEL_STEM, LABEL_LEAF, LABEL_OTHER = 0, 1, 2, 3
-LABEL_NAMES = {LABEL_NONE: "none", LABEL_STEM: "traversable", LABEL_LEAF: "obstacle", LABEL_OTHER: "other"}
+# the simulator's names for the label ids of common.labels: a stem is traversable, a leaf an obstacle
+LABEL_STEM, LABEL_LEAF = LABEL_TRAVERSABLE, LABEL_OBSTACLE
 
 
 @dataclass
@@ -30,6 +32,7 @@ class Plant:
     leaf_count: int = 0
     base_z: float = 0.0  # bottom of the pot or bench base
     meta: dict = field(default_factory=dict)
+    pests: object = None  # a sim.pests.PestSet (issue 25); its meshes are not in ``parts``
 
     @property
     def height_m(self) -> float:
@@ -94,4 +97,6 @@ class Plant:
                 "min_curvature_radius_mm": round(float(min(np.min(s.curvature_radius()) for s in self.skeleton.segments)) * 1000, 1)
                 if any(np.isfinite(s.curvature_radius()).any() for s in self.skeleton.segments) else None,
             })
+        if self.pests is not None:
+            out["pests"] = self.pests.summary()
         return out

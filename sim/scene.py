@@ -235,4 +235,5 @@ def make_scene(plant: Plant, background: Background | None = _ROOM, seed: int = 
         lighting.ambient *= float(np.sqrt(gain))
         # the camera's auto white balance takes out about half of the cast (in log terms)
         lighting.color = tuple(float(np.sqrt(c)) for c in kelvin_rgb(float(rng.uniform(2700, 6500))))
-    return Scene(plant, list(plant.parts) + room_parts(plant, bg) + near_parts(plant, bg), lighting, seed)
+    pests = list(plant.pests.parts) if plant.pests is not None else []  # sim/pests.py, after the plant
+    return Scene(plant, list(plant.parts) + pests + room_parts(plant, bg) + near_parts(plant, bg), lighting, seed)

@@ -1,0 +1,170 @@
+"""The detector on the bus: ``camera/rgbd`` + ``slam/pose`` in, ``semantics/detections`` and
+``semantics/pests`` out.
+
+The only module of the package that touches the bus; it translates, the core decides. One
+worker takes the newest frame (frames that arrive meanwhile are dropped, never queued), runs the
+backend and publishes a ``Detections`` message with the frame's seq and stamp, at most
+``max_rate_hz`` times a second. The frame's detections wait (``pose_wait_s``) for the SLAM pose
+of the same seq, then go to ``PestFusion``; the fused map goes out on ``semantics/pests`` when
+it changes and every second. A loop closure (``slam/trajectory``) re-fuses every observation
+with the corrected poses. A frame the backend refuses is logged and dropped.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from dataclasses import dataclass, field
+from typing import Callable, Optional
+
+import numpy as np
+
+from common.errors import ConfigError
+from common.messages import Detections, Frame, Pose, Trajectory, now_ns
+from common.runtime import Service
+from services.semantics.detector.base import Detector, DetectorError
+from services.semantics.detector.config import DetectorServiceConfig
+from services.semantics.detector.fusion import PestFusion
+from services.semantics.detector.registry import make_detector
+
+INPUTS = {"camera/rgbd": "Frame: RGB (uint8) + depth (uint16) + intrinsics; newest only",
+          "slam/pose": "Pose of each tracked frame (lost frames are never fused)",
+          "slam/trajectory": "corrected keyframe poses: every observation is re-fused"}
+OUTPUTS = {"semantics/detections": "Detections: box, class, confidence, depth and size per pest, frame seq "
+                                   "and stamp, intrinsics, backend",
+           "semantics/pests": "Pests: fused 3D positions with confidence, one per pest (state, every 1 s)"}
+MAX_POSES = 20000  # poses kept for re-fusion after a loop closure (~11 min at 30 Hz)
+
+
+@dataclass
+class NodeStats:
+    processed: int = 0
+    bad_frames: int = 0
+    detections: int = 0
+    fused_frames: int = 0
+    unposed_frames: int = 0
+    process_ms: list[float] = field(default_factory=list)
+
+    def as_dict(self) -> dict:
+        recent = self.process_ms[-100:]
+        return {"processed": self.processed, "bad_frames": self.bad_frames, "detections": self.detections,
+                "fused_frames": self.fused_frames, "unposed_frames": self.unposed_frames,
+                "process_ms_mean": round(float(np.mean(recent)), 2) if recent else 0.0}
+
+
+class DetectorNode:
+    """Glue between the bus, a ``Detector`` and a ``PestFusion``."""
+
+    def __init__(self, service: Service, config: DetectorServiceConfig, detector: Detector | None = None) -> None:
+        self.service = service
+        self.config = config
+        self.detector = detector or make_detector(config.detector)
+        self.fusion = PestFusion(config.fusion)
+        self.lock = threading.Lock()
+        self.poses: dict[int, np.ndarray] = {}
+        self.pending: dict[int, tuple[Detections, float]] = {}
+        self.epoch = 0
+        self.frames = service.latest("camera/rgbd", Frame)
+        self.det_out = service.output("semantics/detections", "stream")
+        self.pests_out = service.output("semantics/pests", "state")
+        service.ordered("slam/pose", Pose, self.on_pose)
+        service.ordered("slam/trajectory", Trajectory, self.on_trajectory)
+        self.stats = NodeStats()
+        service.extra_stats = lambda: {"detector": {**self.stats.as_dict(), "backend": self.detector.name,
+                                                    "pests": len(self.fusion.estimates())}}
+
+    def detect(self, frame: Frame) -> Optional[Detections]:
+        """The detections of one frame (None, logged, when the backend refuses the frame)."""
+        t0 = time.perf_counter()
+        try:
+            found = self.detector.detect(frame.rgb, frame.depth_m(), frame.intrinsics)
+        except DetectorError as exc:
+            self.stats.bad_frames += 1
+            self.service._warn.warning("detector:bad-frame", "dropped a frame", seq=frame.seq, error=str(exc))
+            return None
+        self.stats.processed += 1
+        self.stats.detections += len(found)
+        self.stats.process_ms.append((time.perf_counter() - t0) * 1e3)
+        del self.stats.process_ms[:-1000]
+        return Detections(seq=frame.seq, stamp_ns=frame.stamp_ns, intrinsics=frame.intrinsics,
+                          classes=list(self.detector.classes), detections=[d.message() for d in found],
+                          backend=self.detector.name)
+
+    def handle(self, frame: Frame) -> Optional[Detections]:
+        """Detect, publish, and fuse once the frame's pose is known."""
+        dets = self.detect(frame)
+        if dets is None:
+            return None
+        self.det_out.put(dets)
+        with self.lock:
+            self.pending[dets.seq] = (dets, time.monotonic())
+            changed = self._fuse_ready()
+        if changed:
+            self.publish()
+        return dets
+
+    def on_pose(self, pose: Pose) -> None:
+        if pose.state == "lost":
+            return
+        with self.lock:
+            self.poses[pose.seq] = np.array(pose.T_world_camera, float)
+            if len(self.poses) > MAX_POSES:
+                for s in sorted(self.poses)[: len(self.poses) - MAX_POSES]:
+                    del self.poses[s]
+            changed = self._fuse_ready()
+        if changed:
+            self.publish()
+
+    def on_trajectory(self, traj: Trajectory) -> None:
+        with self.lock:
+            for s, T in zip(traj.seqs.tolist(), traj.poses):
+                if s in self.poses:
+                    self.poses[s] = np.array(T, float)
+            self.epoch = max(self.epoch, int(traj.epoch))
+            self.fusion.refuse(self.poses.get)
+        self.publish()
+
+    def _fuse_ready(self) -> bool:
+        """Fuse every pending frame whose pose has come; forget those that waited too long."""
+        now, changed = time.monotonic(), False
+        for seq in sorted(self.pending):
+            dets, t = self.pending[seq]
+            T = self.poses.get(seq)
+            if T is not None:
+                self.fusion.add(dets.detections, dets.intrinsics, T, seq)
+                self.stats.fused_frames += 1
+                changed |= bool(dets.detections)
+                del self.pending[seq]
+            elif now - t > self.config.pose_wait_s:
+                self.stats.unposed_frames += 1
+                del self.pending[seq]
+        return changed
+
+    def publish(self) -> None:
+        with self.lock:
+            msg = self.fusion.message(now_ns(), self.epoch)
+        self.pests_out.put(msg)
+
+    def run(self) -> None:
+        """The worker loop: newest frame, detect, publish, rest until the next slot, until stop."""
+        period = 1.0 / self.config.max_rate_hz
+        self.service.every(1.0, self.publish, name="pests")
+        while not self.service.stopping:
+            frame = self.frames.get(timeout=0.5)
+            if frame is None:
+                continue
+            t0 = time.monotonic()
+            self.handle(frame)
+            rest = period - (time.monotonic() - t0)
+            if rest > 0 and self.service.wait(rest):
+                break
+
+
+def build(service: Service, config: DetectorServiceConfig, detector: Detector | None = None) -> Callable[[], None]:
+    """``run_service`` hook: a backend that cannot start (the model backend without its file) is a
+    configuration error, so the service exits 2 with the reason."""
+    try:
+        node = DetectorNode(service, config, detector)
+    except DetectorError as exc:
+        raise ConfigError(str(exc)) from None
+    return node.run

@@ -1,0 +1,45 @@
+"""The detector backends by name, and the factory that builds the configured one.
+
+An explicit dict, as the segmenter's: adding a backend is one line here. A backend that cannot
+start (the model backend without its file) raises ``DetectorError``.
+"""
+
+from __future__ import annotations
+
+from typing import Callable
+
+from services.semantics.detector.base import Detector, DetectorError
+from services.semantics.detector.config import DetectorConfig
+
+
+def _blob(config: DetectorConfig) -> Detector:
+    from services.semantics.detector.blob import BlobDetector
+
+    return BlobDetector(config.blob)
+
+
+def _model(config: DetectorConfig) -> Detector:
+    from services.semantics.detector.model import load_model
+
+    return load_model(config.model)
+
+
+BACKENDS: dict[str, Callable[[DetectorConfig], Detector]] = {
+    "blob": _blob,    # default: colour contrast + metric size, no weights
+    "model": _model,  # a TorchScript detection model from model.path
+}
+
+DESCRIPTIONS: dict[str, str] = {
+    "blob": "colour blobs whose size in mm (pixels x depth / f) fits a pest kind (no weights)",
+    "model": "a TorchScript detector from a local file (model.path); refuses to start without it",
+}
+
+
+def make_detector(config: DetectorConfig | None = None) -> Detector:
+    """Build the backend named by ``config.backend``; ``DetectorError`` if it cannot start."""
+    config = config or DetectorConfig()
+    try:
+        build = BACKENDS[config.backend]
+    except KeyError:
+        raise DetectorError(f"unknown detector backend {config.backend!r}; known: {', '.join(BACKENDS)}") from None
+    return build(config)
