@@ -116,7 +116,7 @@ def cmd_list(args: argparse.Namespace) -> int:
         sub.undeclare()
     with lock:
         rows = [{"key": k, "messages": n, "rate_hz": f"{n / args.duration:.1f}", "bytes": human_bytes(b),
-                 "schema": TOPICS.get(topic_of(k) or "", ("", ""))[0]} for k, (n, b) in sorted(seen.items())]
+                 "schema": TOPICS[t].schema if (t := topic_of(k)) in TOPICS else ""} for k, (n, b) in sorted(seen.items())]
     if args.json:
         print(json.dumps({"keys": rows, "alive": alive}))
         return 0
@@ -294,14 +294,13 @@ def cmd_pub(args: argparse.Namespace) -> int:
     s = _settings(args)
     keys = s.keys
     if args.what == "goal":
-        if len(args.values) != 3:
-            raise StembotError("pub goal takes X Y Z (metres, world frame)")
-        msg = Goal(id=args.id or f"goal-{uuid.uuid4().hex[:8]}", kind="visibility" if args.visible else "state",
-                   point=np.array(args.values, float), stamp_ns=now_ns())
-        key, kind = keys.topic("planner/goal"), "command"
+        region = None if args.region is None else ",".join(args.region)
+        msg = goal_message(args.values, visible=args.visible, region=region, coverage=args.coverage,
+                           budget_s=args.budget, goal_id=args.id)
+        key, kind = keys.topic("planner/goal"), TOPICS["planner/goal"].qos
     elif args.what == "cancel":
         msg = Goal(id=args.id or "cancel", kind="cancel", point=np.zeros(3), stamp_ns=now_ns())
-        key, kind = keys.topic("planner/goal"), "command"
+        key, kind = keys.topic("planner/goal"), TOPICS["planner/goal"].qos
     else:
         return _pub_estop(args, s)
     stop = _stop_event()
@@ -317,6 +316,42 @@ def cmd_pub(args: argparse.Namespace) -> int:
         time.sleep(0.2)  # let the reliable put leave before the session closes
     print(f"sent {msg.SCHEMA} to {key}" + ("" if matched else " (no subscriber matched: nobody may have received it)"))
     return 0 if matched else 1
+
+
+def goal_message(values: list[str], visible: bool = False, region: str | None = None, coverage: float = 0.0,
+                 budget_s: float = 0.0, goal_id: str | None = None) -> Goal:
+    """The ``Goal`` of ``stembot pub goal X Y Z [--visible]`` or ``stembot pub goal inspect
+    [--region xmin,ymin,zmin,xmax,ymax,zmax] [--coverage F] [--budget S]``; bad input is one
+    ``StembotError`` saying what is wrong."""
+    gid = goal_id or f"goal-{uuid.uuid4().hex[:8]}"
+    if values[:1] == ["inspect"]:
+        if len(values) != 1 or visible:
+            raise StembotError("pub goal inspect takes no X Y Z and no --visible (the region is --region BOX)")
+        box = None
+        if region is not None:
+            try:
+                box = np.array([float(v) for v in region.replace(" ", ",").split(",") if v], float)
+            except ValueError:
+                box = np.zeros(0)
+            if box.shape != (6,) or not np.isfinite(box).all():
+                raise StembotError(f"--region takes six numbers xmin,ymin,zmin,xmax,ymax,zmax (metres), got {region!r}")
+        if not (0.0 <= coverage <= 1.0) or not (0.0 <= budget_s <= 1e6):
+            raise StembotError(f"pub goal inspect: --coverage must be within 0..1 and --budget within 0..1e6 s "
+                               f"(0: the planner's default), got {coverage:g} and {budget_s:g}")
+        try:
+            return Goal(id=gid, kind="inspect", point=np.zeros(3), region=box, coverage=float(coverage),
+                        budget_s=float(budget_s), stamp_ns=now_ns())
+        except (ValueError, DecodeError) as exc:
+            raise StembotError(f"pub goal inspect: {exc}") from None
+    if region is not None or coverage or budget_s:
+        raise StembotError("--region, --coverage and --budget belong to pub goal inspect")
+    try:
+        point = np.array([float(v) for v in values], float)
+    except ValueError:
+        point = np.zeros(0)
+    if point.shape != (3,) or not np.isfinite(point).all():
+        raise StembotError("pub goal takes X Y Z (metres, world frame), or inspect")
+    return Goal(id=gid, kind="visibility" if visible else "state", point=point, stamp_ns=now_ns())
 
 
 def _pub_estop(args: argparse.Namespace, s: BusSettings) -> int:
@@ -466,10 +501,18 @@ def add_arguments(sub: argparse._SubParsersAction) -> None:
 
     p = mk("pub", "send a goal, a cancel, or an e-stop",
            "  stembot pub goal -0.02 0.01 0.60\n  stembot pub goal 0 0.05 0.9 --visible\n"
+           "  stembot pub goal inspect\n  stembot pub goal inspect --region=-0.2,-0.2,0.1,0.2,0.2,0.5 --coverage 0.8\n"
            "  stembot pub estop\n  stembot pub estop --release\n  stembot pub cancel\n", cmd_pub)
     p.add_argument("what", choices=["goal", "estop", "cancel"])
-    p.add_argument("values", nargs="*", type=float, help="goal: X Y Z in metres")
+    p.add_argument("values", nargs="*", help="goal: X Y Z in metres, or inspect")
     p.add_argument("--visible", action="store_true", help="goal: a target to observe, not a point to reach")
+    p.add_argument("--region", nargs="+", metavar="BOX",
+                   help="goal inspect: the box xmin,ymin,zmin,xmax,ymax,zmax to inspect (m; default the whole "
+                        "plant); write --region=-0.2,... when it starts with a minus, or six numbers with spaces")
+    p.add_argument("--coverage", type=float, default=0.0,
+                   help="goal inspect: stop at this share of the surface seen (0..1; default the planner's)")
+    p.add_argument("--budget", type=float, default=0.0,
+                   help="goal inspect: stop after this many seconds (default the planner's)")
     p.add_argument("--id", help="goal id (default random)")
     p.add_argument("--release", action="store_true", help="estop: release instead of engage")
     p.add_argument("--reason", default="operator", help="estop: reason shown in logs")

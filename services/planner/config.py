@@ -11,6 +11,7 @@ import math
 from dataclasses import dataclass, field
 
 from common.errors import ConfigError
+from services.planner.inspect_config import InspectConfig
 
 
 def _positive(name: str, value: float) -> None:
@@ -137,7 +138,7 @@ class SearchConfig:
 
 
 @dataclass
-class CameraConfig:
+class CameraViewConfig:
     """The fixed robot-to-camera transform and the D405's view, for visibility goals.
 
     State frame: origin at the contact point p, x = b (heading), y = n x b, z = n (outward).
@@ -184,10 +185,30 @@ class VisibilityConfig:
     """Ignore the first voxels around the target (the target may sit on the leaf it inspects)."""
     max_goals: int = 400
     """Keep at most this many goal states (nearest to the start first when one is known)."""
+    camera_candidates: bool = True
+    """Beyond the paper: candidates are also the stem points within the camera's range of the
+    target (plus the mount's offset), not only those a ray from the target meets first. The goal
+    is the camera's view, and the camera stands 30 mm out and 50 mm ahead of the contact point:
+    from the robot's own face of the stem it sees what no ray from the target reaches. Live on
+    olea the explorer stood where its camera faced the unoccluded target while the paper's rays
+    gave no goal state, and turned LEFT and RIGHT there until its patience ran out. False: the
+    paper's rays only (the bench's rule check)."""
+    max_camera_tests: int = 400
+    """... of those, the occlusion test runs on at most this many (nearest the robot first)."""
+    max_view_m: float = 0.30
+    """Beyond the paper: a view counts only with the target at most this far from the camera.
+    The live map holds what the camera has mapped, and a leaf near the far end of the D405's
+    range is mapped late or not at all: on olea a view 0.44 m from the target passed the map's
+    occlusion test while the simulator had a leaf 15 mm in front of the target. 0.30 is the
+    explorer's ``view_far_m`` and covers the complete-map views of the paper's plants (monstera
+    seed 1: 0.07-0.31 m). Not enough on olea seed 1, whose true views are all within 10 cm of a
+    target among leaves: at 0.35 and 0.20 the planner still reached a view the simulator's truth
+    refuses (the bench counts that as a failure). The rule check uses the camera's ``far``."""
 
     def validate(self) -> None:
-        if self.n_rays < 1 or self.max_goals < 1:
-            raise ConfigError("visibility.n_rays and visibility.max_goals must be >= 1")
+        _positive("visibility.max_view_m", self.max_view_m)
+        if self.n_rays < 1 or self.max_goals < 1 or self.max_camera_tests < 1:
+            raise ConfigError("visibility.n_rays, max_goals and max_camera_tests must be >= 1")
         for name in ("max_range", "step_voxels"):
             _positive(f"visibility.{name}", getattr(self, name))
         if self.skip_voxels < 0:
@@ -290,6 +311,12 @@ class HorizonConfig:
     """... the fraction of the commanded travel (metres UP/DOWN, radians of the normal LEFT/RIGHT)."""
     stuck_max_bans: int = 4
     """After this many bans without the robot getting anywhere: ``action_failed``."""
+    stall_ban_deg: float = 75.0
+    """An action that ran and then failed (a motor stall: a knot above the torque limit under a
+    wheel) bans its primitive around where the robot stands, for states whose normal is within
+    this angle of the robot's, and the planner replans (it yaws round the knot) instead of
+    stopping; counted with the no-progress bans against ``stuck_max_bans``. The wheels span about
+    +-75 deg round the stem (the simulator's ``wheel_sector``, 1.3 rad). 0: stop at once, as before."""
     ahead_s: float = 0.3
     """Send the next action ahead (docs/planner.md, "Continuous motion"): when the running action's
     expected end is at most this far away, the newest pose captured during it is moved to the
@@ -305,6 +332,8 @@ class HorizonConfig:
     def validate(self) -> None:
         if self.stuck_window < 1 or self.stuck_max_bans < 1 or self.approach_patience < 1:
             raise ConfigError("horizon.stuck_window, stuck_max_bans and approach_patience must be >= 1")
+        if not (0 <= self.stall_ban_deg <= 180):
+            raise ConfigError(f"horizon.stall_ban_deg must be within [0, 180], got {self.stall_ban_deg}")
         if not (0 <= self.stuck_fraction < 1):
             raise ConfigError(f"horizon.stuck_fraction must be within [0, 1), got {self.stuck_fraction}")
         if self.approach_on_map_m < 0:
@@ -325,10 +354,12 @@ class PlannerConfig:
 
     manifold: ManifoldConfig = field(default_factory=ManifoldConfig)
     search: SearchConfig = field(default_factory=SearchConfig)
-    camera: CameraConfig = field(default_factory=CameraConfig)
+    camera: CameraViewConfig = field(default_factory=CameraViewConfig)
     visibility: VisibilityConfig = field(default_factory=VisibilityConfig)
     horizon: HorizonConfig = field(default_factory=HorizonConfig)
     explore: ExploreConfig = field(default_factory=ExploreConfig)
+    inspect: InspectConfig = field(default_factory=InspectConfig)
+    """Inspection goals (``services/planner/inspect*.py``)."""
     resume_file: str = ""
     """Crash recovery (empty: off). The active goal is written here when it arrives and removed
     when it ends (reached, unreachable, cancelled); a planner that starts and finds the file
@@ -336,5 +367,6 @@ class PlannerConfig:
     killed mid-mission and restarted by the launcher carries on without the operator."""
 
     def validate(self) -> None:
-        for part in (self.manifold, self.search, self.camera, self.visibility, self.horizon, self.explore):
+        for part in (self.manifold, self.search, self.camera, self.visibility, self.horizon, self.explore,
+                     self.inspect):
             part.validate()

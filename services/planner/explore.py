@@ -32,7 +32,7 @@ import numpy as np
 import scipy.sparse
 import scipy.sparse.csgraph
 
-from services.planner.config import CameraConfig, ExploreConfig, VisibilityConfig
+from services.planner.config import CameraViewConfig, ExploreConfig, VisibilityConfig
 from services.planner.frames import camera_poses
 from services.planner.graph import StateGraph
 from services.planner.visibility import VoxelIndex
@@ -83,7 +83,7 @@ def point_score(point) -> Scorer:
     return Scorer(lambda p, n, b: np.linalg.norm(np.asarray(p, float).reshape(-1, 3) - q, axis=1))
 
 
-def visibility_score(target, camera: CameraConfig, cfg: ExploreConfig, voxels: VoxelIndex | None,
+def visibility_score(target, camera: CameraViewConfig, cfg: ExploreConfig, voxels: VoxelIndex | None,
                      vis: VisibilityConfig, surface_normal=None) -> Scorer:
     """How near a state's camera is to looking at ``target``: range and facing for every
     candidate, occlusion in the current map for the best ones (see the module docstring).

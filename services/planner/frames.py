@@ -13,7 +13,7 @@ import math
 
 import numpy as np
 
-from services.planner.config import CameraConfig
+from services.planner.config import CameraViewConfig
 
 
 def state_transform(p: np.ndarray, n: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -33,7 +33,7 @@ T_STATE_BODY = np.array([[0.0, 0.0, 1.0, 0.0],
 """Body axes in the state frame: body x = n = state z, body y = b x n = -state y, body z = b = state x."""
 
 
-def state_camera(camera: CameraConfig) -> np.ndarray:
+def state_camera(camera: CameraViewConfig) -> np.ndarray:
     """T_state_camera (4x4), fixed by the mount."""
     a = math.radians(camera.pitch_deg)
     z = np.array([math.cos(a), 0.0, math.sin(a)])      # forward: along b, tilted towards n
@@ -45,7 +45,7 @@ def state_camera(camera: CameraConfig) -> np.ndarray:
     return T
 
 
-def camera_poses(p: np.ndarray, n: np.ndarray, b: np.ndarray, camera: CameraConfig) -> np.ndarray:
+def camera_poses(p: np.ndarray, n: np.ndarray, b: np.ndarray, camera: CameraViewConfig) -> np.ndarray:
     """T_world_camera (K, 4, 4) for K states given as rows of p, n, b (n, b unit and orthogonal)."""
     p, n, b = (np.asarray(v, float).reshape(-1, 3) for v in (p, n, b))
     S = np.zeros((len(p), 4, 4))
@@ -53,7 +53,7 @@ def camera_poses(p: np.ndarray, n: np.ndarray, b: np.ndarray, camera: CameraConf
     return S @ state_camera(camera)
 
 
-def in_frustum(T_world_camera: np.ndarray, target: np.ndarray, camera: CameraConfig) -> np.ndarray:
+def in_frustum(T_world_camera: np.ndarray, target: np.ndarray, camera: CameraViewConfig) -> np.ndarray:
     """Per pose: is ``target`` inside the camera's field of view and range?"""
     T = np.asarray(T_world_camera, float).reshape(-1, 4, 4)
     rel = np.asarray(target, float)[None, :] - T[:, :3, 3]
@@ -66,7 +66,7 @@ def in_frustum(T_world_camera: np.ndarray, target: np.ndarray, camera: CameraCon
         (dist >= camera.near) & (dist <= camera.far)
 
 
-def state_from_camera_pose(T_world_camera: np.ndarray, camera: CameraConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def state_from_camera_pose(T_world_camera: np.ndarray, camera: CameraViewConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(p, n, b) of the robot whose camera is at ``T_world_camera`` (a SLAM pose)."""
     T = np.asarray(T_world_camera, float) @ np.linalg.inv(state_camera(camera))
     return T[:3, 3].copy(), T[:3, 2].copy(), T[:3, 0].copy()

@@ -74,6 +74,11 @@ class GoalStates:
     points: np.ndarray
     normals: np.ndarray
     headings: np.ndarray
+    exact: np.ndarray | None = None
+    """Per goal (optional): True where the goal is its own node only (``nodes``), not the paper's
+    d_goal ball round it: a view checked from that camera alone, where a state 10 mm away and
+    turned by up to 90 degrees need not see the target."""
+    nodes: np.ndarray | None = None
 
     @classmethod
     def single(cls, goal: StateGoal) -> "GoalStates":
@@ -104,6 +109,10 @@ def goal_mask(graph: StateGraph, goals: GoalStates, d_goal: float) -> np.ndarray
         return mask
     near = m.tree.query_ball_point(goals.points, d_goal)
     for g, idx in enumerate(near):
+        if goals.exact is not None and goals.exact[g]:
+            assert goals.nodes is not None
+            mask[int(goals.nodes[g])] = True
+            continue
         if not idx:
             continue
         idx = np.asarray(idx)

@@ -48,6 +48,7 @@ No I/O, no Zenoh, no clock of its own.
 from __future__ import annotations
 
 import itertools
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -56,8 +57,9 @@ from scipy.spatial.transform import Rotation
 from common.messages import CLOCK_OFFSET_S, PlannerCause, stamp_is_fresh
 from services.planner.config import PlannerConfig
 from services.planner.errors import PlannerInputError
-from services.planner.frames import state_camera, state_from_camera_pose, state_transform
+from services.planner.frames import camera_poses, in_frustum, state_camera, state_from_camera_pose, state_transform
 from services.planner.goals import StateGoal, VisibilityGoal, state_meets_goal
+from services.planner.inspect import InspectGoal, Inspector
 from services.planner.planner import Planner, PlanResult, PlanStatus
 from services.planner.progress import ApproachLatch, Ban, Patience, StuckMonitor
 
@@ -107,7 +109,8 @@ class RecedingHorizon:
         self.reason = ""
         self.cause = PlannerCause.NONE
         self.goal_id = ""
-        self.goal: StateGoal | VisibilityGoal | None = None
+        self.goal: StateGoal | VisibilityGoal | InspectGoal | None = None
+        self.inspector: Inspector | None = None  # an inspection goal's coverage and views (kept after it ends)
         self.step = 0
         self._new_goal_progress()
         self._ids = itertools.count(1)
@@ -127,12 +130,20 @@ class RecedingHorizon:
         self.sent_ahead = 0
         self.future_poses = 0  # poses dropped for a stamp beyond the clock offset allowance
         self.last_plan: PlanResult | None = None
+        self._decided_offset = float("inf")  # the start offset of the last ``_decide``
 
     # -- inputs -------------------------------------------------------------------------------
-    def set_goal(self, goal_id: str, goal: StateGoal | VisibilityGoal, now_ns: int) -> Output:
-        """A new goal replaces the old one; any action in flight is allowed to finish first."""
+    def set_goal(self, goal_id: str, goal: StateGoal | VisibilityGoal | InspectGoal, now_ns: int) -> Output:
+        """A new goal replaces the old one; any action in flight is allowed to finish first. The
+        same goal re-sent (an operator's or the supervisor's resume) keeps the bans: a primitive
+        seen to stall or not move the robot somewhere still does, and without them the resumed
+        goal sent the same stalling action again, 20 times in a row."""
+        bans = self._bans if goal_id == self.goal_id else []
+        # the same inspection re-sent keeps what it saw and its clock (Inspector.for_goal)
+        self.inspector = Inspector.for_goal(goal, self.config, self.inspector if goal_id == self.goal_id else None, now_ns)
         self.goal_id, self.goal, self.step = goal_id, goal, 0
         self._new_goal_progress()
+        self._bans = list(bans)
         if self._pose is not None:  # where the first action starts from: the no-progress baseline
             p, n, _ = state_from_camera_pose(self._pose[1], self.config.camera)
             self._stuck.pose(self._pose[0], p, n)
@@ -168,6 +179,9 @@ class RecedingHorizon:
                                   PlannerCause.TRACKING_LOST, send_stop=True)
             return Output()
         self._pose = (int(stamp_ns), np.asarray(T_world_camera, float))
+        if self.inspector is not None and self.goal is not None and self.state == "executing" and self.planner.graph \
+                is not None and len(self.planner.graph):
+            self.inspector.observe(self.planner, self._pose[1])  # throttled: once per step or so
         if self.goal is not None and self.state == "executing":
             stuck = self._check_stuck(int(stamp_ns))
             if stuck is not None:
@@ -198,6 +212,10 @@ class RecedingHorizon:
             if duration_s > 0:  # the bridge stretched a motion that needs more than full effort
                 self._action.duration_s = float(duration_s)
             return Output()
+        if state == "failed" and self._run_ns is not None and self.goal is not None:
+            replan = self._ban_failed(reason, stamp_ns, now_ns)  # it ran and stalled: another way
+            if replan is not None:
+                return replan
         if state in ("failed", "rejected"):
             if self._action.ahead and self._run_ns is None and self._next is None:
                 # Sent ahead and failed before it ever ran (the robot reached its start after the
@@ -230,6 +248,9 @@ class RecedingHorizon:
         h = self.config.horizon
         if self.state not in ACTIVE:
             return Output()
+        spent = self._inspect_budget(now_ns)
+        if spent is not None:
+            return spent
         since_map = now_ns - (self._map_ns if self._map_ns is not None else self._goal_ns)
         if since_map > h.map_stale_s * 1e9:
             what = "no map received" if self._map_ns is None else "no map update"
@@ -293,6 +314,7 @@ class RecedingHorizon:
             # never reaches the goal; decided from the measured pose after this action instead.
             return Output()
         self._commit(step)
+        self._latch.update(self._decided_offset)
         action = ActionCommand(f"{self._prefix}-{self.goal_id}-{next(self._ids)}", step.primitive, step.magnitude,
                                h.action_duration_s, deadline_ns=end_ns + int(h.ahead_deadline_s * 1e9), ahead=True,
                                radius_m=step.radius_m)
@@ -322,6 +344,9 @@ class RecedingHorizon:
         if self.step >= self.config.horizon.max_steps:
             return self._stop("stopped", f"gave up after {self.step} actions", PlannerCause.BUDGET_EXHAUSTED,
                               send_stop=False)
+        spent = self._inspect_budget(now_ns)
+        if spent is not None:
+            return spent
         p, n, b = state_from_camera_pose(self._pose[1], self.config.camera)
         step = self._decide(p, n, b, ahead=False)
         self._done_ns = None
@@ -346,8 +371,15 @@ class RecedingHorizon:
                 state_meets_goal(self.goal, p, n, b, self.config.search.d_goal):
             return _Stop("reached", f"goal reached after {self.step} actions (the robot's own state meets it)",
                          PlannerCause.GOAL_REACHED)
+        if not ahead and isinstance(self.goal, VisibilityGoal) and self._camera_sees(p, n, b):
+            return _Stop("reached", f"goal reached after {self.step} actions (the robot's own camera sees the target)",
+                         PlannerCause.GOAL_REACHED)
         offset = self.planner.start_offset(p, n)
-        approach = self._latch.active if ahead else self._latch.update(offset)
+        # Ahead, the latch is read at the predicted state and updated only if the step is sent
+        # (``_plan_ahead``): read as it stood, a robot whose every step went out ahead never left
+        # the approach (olea: 89 approach steps up to a knot, on mapped stem from the 19th).
+        approach = self._latch.peek(offset) if ahead else self._latch.update(offset)
+        self._decided_offset = offset
         try:
             start: int | None = self.planner.locate(p, n, b)
             error = ""
@@ -367,11 +399,22 @@ class RecedingHorizon:
                     return _Stop("stopped", f"start not on the map: {hc.approach_patience} approach actions got "
                                  f"no nearer the mapped stem {ahead_m * 1000:.0f} mm ahead ({error or 'at its edge'})",
                                  PlannerCause.START_OFF_MAP)
+                if self._banned("UP", p, n):
+                    # UP stalled here (a knot under the wheels): yaw round it first, then climb on
+                    turn = [t for t in ("LEFT", "RIGHT") if not self._banned(t, p, n)]
+                    if not turn:
+                        return None if ahead else _Stop("stopped", "start not on the map and UP, LEFT and RIGHT "
+                                                        "all failed here", PlannerCause.ACTION_FAILED)
+                    angle = math.radians(min(hc.stall_ban_deg + 15.0, 180.0))
+                    return _Step(turn[0], angle, f"approach: UP stalled here; {turn[0]} "
+                                 f"{math.degrees(angle):.0f} deg round the stem first", PlannerCause.EXPLORING)
                 return _Step("UP", self._approach_step(ahead_m), f"approach: mapped stem {ahead_m * 1000:.0f} mm ahead",
                              PlannerCause.EXPLORING, approach_m=ahead_m)
             if start is None:
                 return None if ahead else _Stop("stopped", f"start not on the map: {error}", PlannerCause.START_OFF_MAP)
         assert start is not None
+        if self.inspector is not None:
+            return self._inspect(start, ahead)
         result = self.planner.plan(start, self.goal, near_to=p, bans=self._bans)
         if not ahead:
             self.last_plan = result
@@ -423,6 +466,41 @@ class RecedingHorizon:
                      radius_m=_radius(result), motion=_plan_motion(result), plan=result,
                      explore_score=score, explore_target=result.explored.target_point)
 
+    def _inspect(self, start: int, ahead: bool) -> "_Step | _Stop | None":
+        """An inspection goal's step (``services/planner/inspect.py``): book what the measured
+        camera sees, stop at the coverage target, else go towards the most gain per cost."""
+        ins = self.inspector
+        assert ins is not None
+        if not ahead:
+            assert self._pose is not None
+            ins.observe(self.planner, self._pose[1], force=True)
+            ins.stood_on(*self.planner.state(start))
+            ins.learn_tilt(self.planner, start, self._pose[1])
+        cov = ins.coverage(self.planner)
+        figures = f"coverage {cov.fraction:.1%} of {cov.total} target surfels"
+        if cov.total and cov.fraction >= ins.coverage_target:
+            return None if ahead else _Stop("reached", f"{figures} (target {ins.coverage_target:.0%}) after "
+                                            f"{self.step} actions", PlannerCause.COVERAGE_REACHED)
+        choice = ins.next_view(self.planner, start, self._bans)
+        if choice is None:
+            return None if ahead else _Stop("unreachable", f"{figures}: no reachable view gains "
+                                            f"{ins.cfg.min_gain} unseen or uncertain ones", PlannerCause.NO_GOAL_STATE)
+        result = ins.plan_result(self.planner, choice)
+        return _Step(result.primitives[0], float(result.magnitudes[0]),
+                     f"{figures}; view {len(result.primitives)} actions away gains {choice.gain:.0f}",
+                     PlannerCause.EXECUTING, radius_m=_radius(result), motion=_plan_motion(result), plan=result)
+
+    def _inspect_budget(self, now_ns: int) -> Output | None:
+        """An inspection goal past its time budget stops (``budget_exhausted``), with a STOP
+        when an action may still run."""
+        ins = self.inspector
+        if ins is None or self.goal is None or now_ns - ins.started_ns <= ins.budget_s * 1e9:
+            return None
+        cov = ins.coverage(self.planner) if self.planner.graph is not None and len(self.planner.graph) else None
+        seen = f"coverage {cov.fraction:.1%}" if cov is not None else "no map"
+        return self._stop("stopped", f"inspection time budget of {ins.budget_s:g} s spent ({seen})",
+                          PlannerCause.BUDGET_EXHAUSTED, send_stop=self._action is not None)
+
     def _commit(self, step: "_Step") -> None:
         """Count a step that is being sent against the approach's and the exploration's budgets."""
         if step.approach_m is not None:
@@ -471,6 +549,59 @@ class RecedingHorizon:
                               PlannerCause.ACTION_FAILED, send_stop=True)
         return self._set(self.state, f"{stuck} x {h.stuck_window} did not move the robot: not planned within "
                          f"{self._ban_radius() * 1e3:.0f} mm of here any more", self.cause)
+
+    def _ban_failed(self, reason: str, stamp_ns: int, now_ns: int) -> Output | None:
+        """The running action failed after it started (a motor stall on a knot): ban its primitive
+        around here, on this side of the stem (``horizon.stall_ban_deg``), and replan from a pose
+        newer than the failure, so the planner yaws round the obstacle or takes another way. None
+        (the caller stops, ``action_failed``) when off, without a pose, or after
+        ``stuck_max_bans`` bans without the robot getting anywhere."""
+        h = self.config.horizon
+        assert self._action is not None
+        prim = self._action.primitive
+        if h.stall_ban_deg <= 0 or self._pose is None or prim not in _OPPOSITE:
+            return None
+        p, n, _ = state_from_camera_pose(self._pose[1], self.config.camera)
+        if self._ban_origin is not None and np.linalg.norm(p - self._ban_origin) > 2 * self._ban_radius():
+            self._bans_since_progress, self._ban_origin = 0, None
+        self._bans.append(Ban(tuple(float(v) for v in p), prim, self._ban_radius(), tuple(float(v) for v in n),
+                              h.stall_ban_deg))
+        self._bans_since_progress += 1
+        if self._ban_origin is None:
+            self._ban_origin = p
+        if self._bans_since_progress >= h.stuck_max_bans:
+            return None
+        failed_id = self._action.id
+        out = Output()
+        if self._next is not None:  # the bridge's queue still holds the action sent ahead: clear it
+            out.actions.append(ActionCommand(f"{self._prefix}-stop-{next(self._ids)}", "STOP", 0.0, 0.0))
+        self._next, self._next_motion, self._run_ns, self._motion, self._action = None, None, None, None, None
+        self._done_ns = max(int(stamp_ns), self._sent_ns) if stamp_ns else max(now_ns, self._sent_ns)
+        status = self._set("executing", f"{failed_id} failed ({reason or 'failed'}): {prim} not planned within "
+                           f"{self._ban_radius() * 1e3:.0f} mm of here on this side of the stem; replanning",
+                           self.cause)
+        status.actions = out.actions
+        return status
+
+    def _camera_sees(self, p: np.ndarray, n: np.ndarray, b: np.ndarray) -> bool:
+        """A visibility goal's test on the robot's own measured state: the target in its camera's
+        frustum, nothing mapped in between. Live, a goal node one tiny step away was planned to
+        with DOWN 0.9 mm for a minute (the measured pose never located on that very node)."""
+        assert isinstance(self.goal, VisibilityGoal)
+        voxels = self.planner.voxels
+        if voxels is None:
+            return False
+        cam, vis = self.config.camera, self.config.visibility
+        T = camera_poses(p, n, b, cam)
+        target = np.asarray(self.goal.target, float)
+        if not in_frustum(T, target, cam)[0] or np.linalg.norm(T[0, :3, 3] - target) > vis.max_view_m:
+            return False
+        res = voxels.resolution
+        return not voxels.segment_blocked(T[:, :3, 3], target, vis.step_voxels * res, vis.skip_voxels * res)[0]
+
+    def _banned(self, primitive: str, p: np.ndarray, n: np.ndarray) -> bool:
+        """Is ``primitive`` banned for a robot at (``p``, ``n``)?"""
+        return any(b.primitive == primitive and b.covers(p, n) for b in self._bans)
 
     def _ban_radius(self) -> float:
         return 2.0 * self._max_step()

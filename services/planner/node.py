@@ -20,27 +20,19 @@ import numpy as np
 from common.durable import write_atomic
 from common.messages import (Action, ActionStatus, Goal, MapDelta, MapSnapshot, Plan, PlannerCause, PlannerStatus, Pose,
                              now_ns)
-from common.runtime import Service
+from common.runtime import Interface, Service
 from services.planner.config import PlannerConfig
 from services.planner.errors import PlannerInputError
 from services.planner.goals import StateGoal, VisibilityGoal
 from services.planner.horizon import Output, RecedingHorizon
+from services.planner.inspect import InspectGoal, Region
 from services.planner.mapinput import split_voxels
 from services.planner.planner import Planner
 from services.semantics.mapper.replica import DUPLICATE, GAP, MapReplica
 
-INPUTS = {
-    "map/delta": "changed voxels; the planner's replica applies them in order",
-    "map/snapshot": "queried at start and after a gap in the deltas",
-    "slam/pose": "newest camera pose: the start of every replan",
-    "planner/goal": "state, visibility or cancel",
-    "cmd/status": "the sent action's lifecycle: running starts planning ahead, done the next replan",
-}
-OUTPUTS = {
-    "cmd/action": "one action primitive per replan (magnitude: metres UP/DOWN, radians LEFT/RIGHT)",
-    "planner/plan": "path, normals, headings, primitives, expansions, planning time",
-    "planner/status": "idle / waiting / executing / reached / unreachable / stopped, with a typed cause and the reason",
-}
+# map/snapshot is queried (at start and after a gap in the deltas), not subscribed
+INTERFACE = Interface(inputs=("map/delta", "map/snapshot", "slam/pose", "planner/goal", "cmd/status"),
+                      outputs=("cmd/action", "planner/plan", "planner/status"))
 MAP_REBUILD_MIN_S = 0.2  # coalesce bursts of deltas into one rebuild
 STATUS_REPEAT_S = 1.0  # the current planner/status again, with the stamp of its change (see _repeat_status)
 RESUME_TOUCH_S = 2.0  # the goal file's mtime is refreshed this often while the goal is active ...
@@ -53,6 +45,7 @@ class PlannerNode:
 
     def __init__(self, service: Service, config: PlannerConfig, planner: Planner | None = None) -> None:
         self.svc, self.config = service, config
+        service.declare(INTERFACE)
         self.log = logging.getLogger("planner")
         self.planner = planner or Planner(config)
         # Action ids must never repeat, also across a restart of this service (the bridge rejects
@@ -64,9 +57,9 @@ class PlannerNode:
         self._map_dirty = threading.Event()
         self._need_snapshot = True
         self._installed = (-1, -1)
-        self.actions = service.output("cmd/action", "command")
-        self.plans = service.output("planner/plan", "state")
-        self.status = service.output("planner/status", "state")
+        self.actions = service.output("cmd/action")
+        self.plans = service.output("planner/plan")
+        self.status = service.output("planner/status")
         self.pose_in = service.latest("slam/pose", Pose)
         service.ordered("map/delta", MapDelta, self._on_delta)
         service.ordered("planner/goal", Goal, self._on_goal)
@@ -93,8 +86,7 @@ class PlannerNode:
                 out = self.horizon.cancel(now, f"cancelled by goal {goal.id}")
             else:
                 try:
-                    spec = (StateGoal(goal.point, goal.normal, goal.heading) if goal.kind == "state"
-                            else VisibilityGoal(goal.point))
+                    spec = goal_spec(goal)
                 except PlannerInputError as exc:
                     self.log.warning("dropped goal %s: %s", goal.id, exc)
                     return
@@ -243,13 +235,38 @@ class PlannerNode:
             if self._last_status is not None:
                 self.status.put(self._last_status)
 
+    def _coverage(self) -> float | None:
+        """The inspection goal's coverage on the planner's map (None: no inspection)."""
+        if not self._lock.acquire(timeout=0.5):  # the info loop never waits long on a replan
+            return None
+        try:
+            ins, g = self.horizon.inspector, self.planner.graph
+            if ins is None or g is None or not len(g):
+                return None
+            return round(ins.coverage(self.planner).fraction, 4)
+        finally:
+            self._lock.release()
+
     def _stats(self) -> dict:
         g = self.planner.graph
         return {"state": self.horizon.state, "reason": self.horizon.reason, "cause": self.horizon.cause.value,
                 "map": list(self._installed),
                 "sent_ahead": self.horizon.sent_ahead, "future_poses": self.horizon.future_poses,
                 "centroids": 0 if g is None else len(g.manifold), "build_ms": round(self.planner.last_build_ms, 1),
+                "coverage": self._coverage(),
                 "last_plan_ms": round(self.horizon.last_plan.planning_ms, 2) if self.horizon.last_plan else None}
+
+
+def goal_spec(goal: Goal) -> StateGoal | VisibilityGoal | InspectGoal:
+    """The planner's goal for a ``Goal`` message (not a cancel); bad values: ``PlannerInputError``."""
+    if goal.kind == "state":
+        return StateGoal(goal.point, goal.normal, goal.heading)
+    if goal.kind == "visibility":
+        return VisibilityGoal(goal.point)
+    if goal.kind == "inspect":
+        return InspectGoal(None if goal.region is None else Region.from_box(goal.region),
+                           goal.coverage or None, goal.budget_s or None)
+    raise PlannerInputError(f"goal kind {goal.kind!r} is not a goal to plan for")
 
 
 def build(service: Service, config: PlannerConfig):

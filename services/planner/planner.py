@@ -10,6 +10,7 @@ heuristic are cached per (goal, map version), so a receding-horizon replan is on
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass, field
 from enum import StrEnum
@@ -235,9 +236,15 @@ class Planner:
             idx = np.asarray(tree.query_ball_point(np.asarray(ban.point, float), ban.radius_m), dtype=np.int64)
             if len(idx):
                 a = PRIMITIVES.index(ban.primitive)
+                cos = (graph.manifold.normals[idx] @ np.asarray(ban.normal, float) if ban.normal is not None
+                       else None)
+                limit = math.cos(math.radians(ban.max_angle_deg))
                 for bits in range(4):
-                    succ[4 * idx + bits, a] = -1
-                touched = True
+                    rows = idx
+                    if cos is not None:  # sign bit 2: the node's normal is the canonical one flipped
+                        rows = idx[(-cos if bits & 2 else cos) >= limit]
+                    succ[4 * rows + bits, a] = -1
+                    touched = touched or len(rows) > 0
         return succ if touched else None
 
     def plan(self, start: int, goal: StateGoal | VisibilityGoal, near_to=None,

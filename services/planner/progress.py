@@ -25,11 +25,23 @@ import numpy as np
 
 @dataclass(frozen=True)
 class Ban:
-    """Do not plan ``primitive`` from states within ``radius_m`` of ``point``: it was seen not to move the robot."""
+    """Do not plan ``primitive`` from states within ``radius_m`` of ``point``: it was seen not to move the robot.
+
+    ``normal`` (optional): only from states whose normal is within ``max_angle_deg`` of it. A stall
+    on a protrusion blocks the wheels over a sector round the stem, not the whole stem: the far
+    side of the same height stays open (the paper's Olea manoeuvre, yaw round the knot)."""
 
     point: tuple[float, float, float]
     primitive: str
     radius_m: float
+    normal: tuple[float, float, float] | None = None
+    max_angle_deg: float = 180.0
+
+    def covers(self, p: np.ndarray, n: np.ndarray) -> bool:
+        """Does the ban apply to a robot at contact point ``p`` with normal ``n``?"""
+        if float(np.linalg.norm(np.asarray(p, float) - np.asarray(self.point, float))) > self.radius_m:
+            return False
+        return self.normal is None or float(np.dot(n, self.normal)) >= math.cos(math.radians(self.max_angle_deg))
 
 
 @dataclass
@@ -122,8 +134,14 @@ class ApproachLatch:
 
     def update(self, offset_m: float) -> bool:
         """The robot's offset from mapped stem facing its way (inf: none); True: approach."""
+        self.active = self.peek(offset_m)
+        return self.active
+
+    def peek(self, offset_m: float) -> bool:
+        """What ``update`` would return, without changing the latch (a step planned ahead that
+        may yet be declined)."""
         if offset_m > self.off_map_m:
-            self.active = True
-        elif offset_m <= self.on_map_m:
-            self.active = False
+            return True
+        if offset_m <= self.on_map_m:
+            return False
         return self.active

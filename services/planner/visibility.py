@@ -15,7 +15,7 @@ import math
 
 import numpy as np
 
-from services.planner.config import CameraConfig, VisibilityConfig
+from services.planner.config import CameraViewConfig, VisibilityConfig
 from services.planner.frames import camera_poses, in_frustum
 from services.planner.goals import GoalStates
 from services.planner.graph import node_id
@@ -99,15 +99,23 @@ def first_hits(voxels: VoxelIndex, target: np.ndarray, cfg: VisibilityConfig) ->
 
 
 def visibility_goals(points: np.ndarray, normals: np.ndarray, headings: np.ndarray, voxels: VoxelIndex,
-                     target, camera: CameraConfig, cfg: VisibilityConfig,
+                     target, camera: CameraViewConfig, cfg: VisibilityConfig,
                      near_to: np.ndarray | None = None) -> tuple[GoalStates, np.ndarray]:
     """The goal set for seeing ``target`` and the node ids of its states.
 
     ``points``/``normals``/``headings``: the manifold's centroids and canonical vectors.
     ``near_to``: when given, the ``max_goals`` states nearest to it are kept (else nearest the target).
+    Candidates: the centroids a ray from the target meets first (the paper) and, with
+    ``cfg.camera_candidates``, every centroid within the camera's reach of the target; each of
+    their four states is kept when its camera has the target in view with no voxel in between.
     """
     target = np.asarray(target, float)
-    idx = first_hits(voxels, target, cfg)
+    hit = first_hits(voxels, target, cfg)
+    idx = hit
+    if cfg.camera_candidates and len(points):
+        reach = camera.far + math.hypot(camera.offset_n, camera.offset_b)
+        near = np.flatnonzero(np.linalg.norm(np.asarray(points, float) - target, axis=1) <= reach)
+        idx = np.union1d(hit, near)
     if len(idx) == 0:
         return GoalStates(np.zeros((0, 3)), np.zeros((0, 3)), np.zeros((0, 3))), np.zeros(0, np.int64)
     sn = np.array([1, 1, -1, -1])
@@ -118,14 +126,23 @@ def visibility_goals(points: np.ndarray, normals: np.ndarray, headings: np.ndarr
     n = csn[:, None] * normals[ci]
     b = csb[:, None] * headings[ci]
     poses = camera_poses(p, n, b, camera)
-    keep = in_frustum(poses, target, camera)
+    keep = in_frustum(poses, target, camera) & (np.linalg.norm(poses[:, :3, 3] - target, axis=1) <= cfg.max_view_m)
     res = voxels.resolution
     if keep.any():
         rows = np.flatnonzero(keep)
+        # the paper's ray hits are always tested; the camera candidates nearest the robot (or
+        # the target) up to ``max_camera_tests``
+        extra = rows[~np.isin(ci[rows], hit)]
+        if len(extra) > cfg.max_camera_tests:
+            ref = target if near_to is None else np.asarray(near_to, float)
+            far = np.argsort(np.linalg.norm(p[extra] - ref, axis=1), kind="stable")[cfg.max_camera_tests:]
+            keep[extra[far]] = False
+            rows = np.flatnonzero(keep)
         blocked = voxels.segment_blocked(poses[rows, :3, 3], target, cfg.step_voxels * res, cfg.skip_voxels * res)
         keep[rows[blocked]] = False
     p, n, b, ci, csn, csb = p[keep], n[keep], b[keep], ci[keep], csn[keep], csb[keep]
     ref = target if near_to is None else np.asarray(near_to, float)
     order = np.argsort(np.linalg.norm(p - ref, axis=1), kind="stable")[: cfg.max_goals]
     nodes = np.array([node_id(i, s1, s2) for i, s1, s2 in zip(ci[order], csn[order], csb[order])], dtype=np.int64)
-    return GoalStates(p[order], n[order], b[order]), nodes
+    exact = ~np.isin(ci[order], hit)  # camera candidates: that state's own camera was checked
+    return GoalStates(p[order], n[order], b[order], exact=exact, nodes=nodes), nodes

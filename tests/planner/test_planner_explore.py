@@ -33,12 +33,13 @@ def test_a_visibility_target_out_of_view_is_explored_for_until_goal_states_appea
     _, trav, obs = gt_map("bench_16mm", RES)
     cfg = PlannerConfig()
     planner = Planner(cfg)
-    target = np.array([0.06, 0.0, 0.60])
+    target = np.array([0.06, 0.0, 0.80])
     z = 0.03
     planner.set_map(trav[trav[:, 2] < z + SEES], obs, RES)
     node = planner.locate([0.0, -0.008, z], [0.0, -1.0, 0.0])
     cam0 = _pose_of(planner, node, cfg)[:3, 3]
-    assert np.linalg.norm(cam0 - target) > cfg.visibility.max_range  # nothing can see it yet
+    assert np.linalg.norm(cam0 - target) > cfg.visibility.max_range  # nothing can see it yet ...
+    assert len(planner.goal_set(VisibilityGoal(tuple(target)))[0]) == 0  # ... from any mapped state
     h = RecedingHorizon(planner, cfg)
     t = 0
     h.on_map(t)

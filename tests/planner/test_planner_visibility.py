@@ -7,7 +7,7 @@ import functools
 import numpy as np
 import pytest
 
-from services.planner.config import CameraConfig
+from services.planner.config import CameraViewConfig, PlannerConfig
 from services.planner.frames import T_STATE_BODY, camera_poses, in_frustum, state_camera, state_transform
 from services.planner.groundtruth import plant_map
 from services.planner.planner import Planner, VisibilityGoal
@@ -48,19 +48,24 @@ def _camera_of(p, n, b) -> np.ndarray:
 
 
 def test_planner_camera_mount_is_the_robots():
-    assert np.allclose(state_camera(CameraConfig()), T_STATE_BODY @ default_T_body_camera(), atol=1e-6)
+    assert np.allclose(state_camera(CameraViewConfig()), T_STATE_BODY @ default_T_body_camera(), atol=1e-6)
 
 
-def test_hidden_target_is_reached_and_seen():
+@pytest.mark.parametrize("camera_candidates", [False, True])
+def test_hidden_target_is_reached_and_seen(camera_candidates):
+    """With the paper's rays alone (False) and with the stem points in the camera's reach too:
+    every goal state is a real viewpoint, and the plan's end sees the target in the simulator."""
     plant, target, start, trav, obs, scene = _leafy()
-    planner = Planner()
+    cfg = PlannerConfig()
+    cfg.visibility.camera_candidates = camera_candidates
+    planner = Planner(cfg)
     planner.set_map(trav, obs, RES)
     s0 = planner.locate(start)
     p0, n0, b0 = planner.state(s0)
     assert not _sim_sees(scene, _camera_of(p0, n0, b0), target)  # hidden from the start
     result = planner.plan(s0, VisibilityGoal(target), near_to=start)
     assert result.status == "found", result.reason
-    assert result.goal_count > 0 and len(result.primitives) > 10
+    assert result.goal_count > 0 and len(result.primitives) > (10 if not camera_candidates else 2)
     p, n, b = result.points[-1], result.normals[-1], result.headings[-1]
     assert _sim_sees(scene, _camera_of(p, n, b), target)
     # every goal state the planner generated is a real viewpoint in the simulator
@@ -71,8 +76,10 @@ def test_hidden_target_is_reached_and_seen():
 
 def test_target_inside_a_closed_box_has_no_goal_states():
     plant, target, start, trav, obs, _ = _leafy()
-    # wrap the target in a shell of obstacle voxels: every ray meets a leaf first
-    d = fibonacci_sphere(4000) * 0.01
+    # wrap the target in a shell of obstacle voxels: every ray meets a leaf first, and so does
+    # every segment from a camera to it (three layers, 1 mm apart: one layer of 2 mm voxels has
+    # corner gaps that a segment can slip through)
+    d = np.concatenate([fibonacci_sphere(4000) * r for r in (0.009, 0.010, 0.011)])
     planner = Planner()
     planner.set_map(trav, np.concatenate([obs, target + d]), RES)
     result = planner.plan(planner.locate(start), VisibilityGoal(target))
@@ -100,7 +107,7 @@ def test_voxel_index_and_segment_casting():
 
 
 def test_frustum_follows_the_d405_field_of_view():
-    cam = CameraConfig(pitch_deg=0.0, offset_n=0.0, offset_b=0.0)
+    cam = CameraViewConfig(pitch_deg=0.0, offset_n=0.0, offset_b=0.0)
     T = camera_poses(np.zeros(3), np.array([1.0, 0, 0]), np.array([0, 0, 1.0]), cam)
     ahead = np.array([0.0, 0.0, 0.2])
     assert in_frustum(T, ahead, cam)[0]
@@ -116,3 +123,29 @@ def test_bad_target_raises(bad):
     from services.planner.errors import PlannerInputError
     with pytest.raises(PlannerInputError):
         VisibilityGoal(bad)
+
+
+def test_a_robot_whose_own_camera_sees_the_target_has_reached_it():
+    """The goal test on the measured state, as for point goals: a robot standing a millimetre off
+    a goal node (its pose never locates on that very node) is at a view of the target, and one
+    whose camera is hidden is not."""
+    from services.planner.horizon import RecedingHorizon
+
+    plant, target, start, trav, obs, scene = _leafy()
+    planner = Planner()
+    planner.set_map(trav, obs, RES)
+    goals = planner.goal_set(VisibilityGoal(target))[0]
+    assert len(goals)
+    p, n, b = goals.points[0] + 0.001 * goals.headings[0], goals.normals[0], goals.headings[0]
+    assert _sim_sees(scene, _camera_of(p, n, b), target)
+    h = RecedingHorizon(planner)
+    h.on_map(0)
+    h.on_pose(0, state_transform(p, n, b) @ state_camera(planner.config.camera), "ok", 0)
+    out = h.set_goal("see", VisibilityGoal(target), 0)
+    assert h.state == "reached" and out.status.cause == "goal_reached" and not out.actions, h.reason
+    p0, n0, b0 = planner.state(planner.locate(start))
+    h = RecedingHorizon(planner)
+    h.on_map(0)
+    h.on_pose(0, state_transform(p0, n0, b0) @ state_camera(planner.config.camera), "ok", 0)
+    h.set_goal("see", VisibilityGoal(target), 0)
+    assert h.state == "executing", h.reason
