@@ -13,7 +13,9 @@ usual 0.1 mm: Ficus steps twice as far; docs/planner.md).
 
 Before each run the goal is planned on the plant's complete ground-truth map with the paper's
 rules (``cli/bench_paper_rules.py``): a goal that no state reaches there is "unreachable by rule"
-and never a success. Per plant the bench prints the success rate (k/N, first attempts), the
+and never a success. After a visibility mission the planner reached, the robot's true final
+camera pose is checked against the plant itself (``cli/bench_paper_truth.py``): a view the truth
+does not confirm is a failure, cause ``target_not_seen`` (the live map may lack a leaf in front). Per plant the bench prints the success rate (k/N, first attempts), the
 median time to goal and number of actions over successes, the Chamfer mean and median, the ATE
 and the failures by typed cause (``cli/bench_paper_summary.py``), then one line per run; the
 paper reports no steps, times or ATE per trial (shown as "-"). ``--json`` prints
@@ -36,6 +38,8 @@ import os
 import sys
 import time
 from typing import TYPE_CHECKING, Any
+
+from cli.format import table
 
 if TYPE_CHECKING:
     from common.messages import PlannerCause
@@ -139,24 +143,22 @@ def format_table(rows: list[dict], label=lambda r: r["plant"]) -> str:
     names a run's first cell (the plant, or the plant and seed over several seeds)."""
     head = ["plant", "", "goal", "reached", "steps", "time to goal s", "moving",
             "Chamfer all mm: mean ± std (median)", "traversable", "obstacle", "SLAM ATE mm"]
-    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    lines: list[list[str]] = []
     for r in rows:
-        ours = [label(r), "ours", r["goal_kind"], _fmt(r["reached"], "bool"), _fmt(r["steps"], "int"),
-                _fmt(r["time_to_goal_s"], "s"), _fmt(r["moving"], "pct")] + \
-               [_chamfer_cell(r, "", c) for c in CATEGORIES] + [_fmt(r["ate_rmse_mm"])]
-        lines.append("| " + " | ".join(ours) + " |")
+        lines.append([label(r), "ours", r["goal_kind"], _fmt(r["reached"], "bool"), _fmt(r["steps"], "int"),
+                      _fmt(r["time_to_goal_s"], "s"), _fmt(r["moving"], "pct")]
+                     + [_chamfer_cell(r, "", c) for c in CATEGORIES] + [_fmt(r["ate_rmse_mm"])])
         if r.get("paper_goal_spec") is None:
             continue
-        paper = ["", "paper", r["paper_goal_spec"], _fmt(r["paper_reached"], "bool"), _fmt(r["paper_steps"], "int"),
-                 _fmt(r["paper_time_to_goal_s"], "s"), _fmt(r["paper_moving"], "pct")] + \
-                [_chamfer_cell(r, "paper_", c) for c in CATEGORIES] + [_fmt(r["paper_ate_rmse_mm"])]
-        lines.append("| " + " | ".join(paper) + " |")
-        ratio = ["", "ours / paper", "", "", "", "", _ratio(r["moving"], r["paper_moving"])] + \
-                [_ratio(r.get(f"chamfer_{c}_mean_mm"), r.get(f"paper_chamfer_{c}_mean_mm")) + " (mean)"
-                 if r.get(f"chamfer_{c}_mean_mm") is not None and r.get(f"paper_chamfer_{c}_mean_mm") else ""
-                 for c in CATEGORIES] + [""]
-        lines.append("| " + " | ".join(ratio) + " |")
-    return "\n".join(lines)
+        lines.append(["", "paper", r["paper_goal_spec"], _fmt(r["paper_reached"], "bool"),
+                      _fmt(r["paper_steps"], "int"), _fmt(r["paper_time_to_goal_s"], "s"),
+                      _fmt(r["paper_moving"], "pct")]
+                     + [_chamfer_cell(r, "paper_", c) for c in CATEGORIES] + [_fmt(r["paper_ate_rmse_mm"])])
+        lines.append(["", "ours / paper", "", "", "", "", _ratio(r["moving"], r["paper_moving"])]
+                     + [_ratio(r.get(f"chamfer_{c}_mean_mm"), r.get(f"paper_chamfer_{c}_mean_mm")) + " (mean)"
+                        if r.get(f"chamfer_{c}_mean_mm") is not None and r.get(f"paper_chamfer_{c}_mean_mm") else ""
+                        for c in CATEGORIES] + [""])
+    return table(lines, head, markdown=True)
 
 
 def _say(text: str) -> None:
@@ -217,6 +219,8 @@ def _run_one(name: str, cfg, attempt: int, keep_all: bool) -> dict[str, Any]:
     from concurrent.futures import ThreadPoolExecutor
 
     from cli.bench_paper_rules import RuleCheckConfig, check_goal
+    from cli.bench_paper_summary import RunOutcome
+    from cli.bench_paper_truth import TARGET_NOT_SEEN, final_view_seen
     from cli.mission import build_mission, run_mission
     from cli.report import figures as mission_figures, write_report
 
@@ -231,9 +235,23 @@ def _run_one(name: str, cfg, attempt: int, keep_all: bool) -> dict[str, Any]:
              "not counted as a success")
     with contextlib.redirect_stdout(sys.stderr):
         figs = mission_figures(result, result.plant)
-        report = write_report(result) if keep_all or not (figs.reached and rule.reachable) else ""
-    return bench_row(name, result.mission, figs, step_voxels=cfg.step_voxels, out_dir=cfg.out_dir if report else "",
-                     seed=cfg.seed, cause=result.cause, rule=rule, attempt=attempt)
+        seen = None
+        if result.mission.goal_kind == "visibility" and figs.reached:
+            # the planner's "reached" is on its live map; the simulator's truth has the last word
+            with result.log.lock:
+                truth = dict(result.log.truth)
+            seen = final_view_seen(result.plant, result.mission.goal, truth)
+            if seen is False:
+                _say(f"{name} seed {cfg.seed}: the planner reached its view, but the true final camera does "
+                     "not see the target: not counted as a success")
+        ok = figs.reached and rule.reachable and seen is not False
+        report = write_report(result) if keep_all or not ok else ""
+    row = bench_row(name, result.mission, figs, step_voxels=cfg.step_voxels, out_dir=cfg.out_dir if report else "",
+                    seed=cfg.seed, cause=result.cause, rule=rule, attempt=attempt)
+    row["target_seen_truth"] = seen
+    if seen is False and row["outcome"] == RunOutcome.REACHED:
+        row["outcome"], row["cause"] = RunOutcome.FAILED.value, TARGET_NOT_SEEN
+    return row
 
 
 def run(args: argparse.Namespace) -> tuple[list[dict], list[str]]:

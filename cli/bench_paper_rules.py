@@ -65,7 +65,10 @@ def check_goal(plant, mission, config: RuleCheckConfig | None = None) -> RuleChe
     pc = PlannerConfig()
     pc = dataclasses.replace(
         pc, search=dataclasses.replace(pc.search, delta_l_voxels=planner_step_voxels(mission, cfg.step_voxels),
-                                       delta_a_voxels=cfg.step_voxels))
+                                       delta_a_voxels=cfg.step_voxels),
+        # the paper's goal condition: candidates where a ray from the target meets the stem
+        # (the live planner also takes the stem points within the camera's range of it)
+        visibility=dataclasses.replace(pc.visibility, camera_candidates=False, max_view_m=pc.camera.far))
     planner = Planner(pc)
     planner.set_map(*plant_map(plant, cfg.resolution_m).clouds(), cfg.resolution_m)
     body = SimRobot(plant, start=RobotState(mission.start_segment, mission.start_s, mission.start_angle)).body_pose()

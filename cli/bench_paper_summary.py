@@ -16,6 +16,8 @@ from dataclasses import dataclass, field
 from enum import StrEnum
 from typing import Any
 
+from cli.format import table
+
 
 class RunOutcome(StrEnum):
     """One run's outcome in the bench."""
@@ -108,37 +110,37 @@ def format_summary(summaries: list[PlantSummary]) -> str:
     """Per plant: ours (success k/N, medians, Chamfer, ATE, failure causes) and the paper's."""
     head = ["plant", "", "goal", "success", "median time to goal s", "median actions",
             "Chamfer all mean mm", "Chamfer all median mm", "SLAM ATE mm", "failures (cause: runs)"]
-    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    lines: list[list[str]] = []
     for s in summaries:
         fails = ", ".join(f"{c}: {n}" for c, n in s.causes.items())
         if s.failed_seeds:
             fails += f" (seeds {', '.join(map(str, s.failed_seeds))})"
-        lines.append("| " + " | ".join([
+        lines.append([
             s.plant, "ours", s.goal_kind, f"{s.successes}/{s.runs}", _cell(s.median_time_to_goal_s, "{:.1f}"),
             _cell(s.median_actions, "{:.0f}"), _cell(s.chamfer_all_mean_mm), _cell(s.chamfer_all_median_mm),
-            _cell(s.ate_rmse_mm), fails or "-"]) + " |")
+            _cell(s.ate_rmse_mm), fails or "-"])
         p = s.paper
         if p.get("paper_goal_spec") is None:
             continue
         reached = p.get("paper_reached")
-        lines.append("| " + " | ".join([
+        lines.append([
             "", "paper", str(p["paper_goal_spec"]), "reached" if reached else "not reached" if reached is False else "-",
             _cell(p.get("paper_time_to_goal_s"), "{:.1f}"), _cell(p.get("paper_steps"), "{:.0f}"),
             _cell(p.get("paper_chamfer_all_mean_mm")), _cell(p.get("paper_chamfer_all_median_mm")),
-            _cell(p.get("paper_ate_rmse_mm")), ""]) + " |")
-    return "\n".join(lines)
+            _cell(p.get("paper_ate_rmse_mm")), ""])
+    return table(lines, head, markdown=True)
 
 
 def format_runs(rows: list[dict[str, Any]]) -> str:
     """One line per run: what happened and where its report is."""
     head = ["plant", "seed", "attempt", "goal", "outcome", "cause", "actions", "time s", "Chamfer all mean (median) mm",
             "ATE mm", "report"]
-    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    lines: list[list[str]] = []
     for r in rows:
         ch = ("-" if r.get("chamfer_all_mean_mm") is None else
               f"{r['chamfer_all_mean_mm']:.2f} ({r['chamfer_all_median_mm']:.2f})")
-        lines.append("| " + " | ".join([
+        lines.append([
             r["plant"], str(r["seed"]), str(r.get("attempt", 1)), r["goal_kind"], str(r["outcome"]), r.get("cause") or "-",
             str(r["steps"]), _cell(r.get("time_to_goal_s"), "{:.1f}"), ch, _cell(r.get("ate_rmse_mm")),
-            r.get("report") or "-"]) + " |")
-    return "\n".join(lines)
+            r.get("report") or "-"])
+    return table(lines, head, markdown=True)

@@ -226,7 +226,12 @@ def mission_services(cfg: MissionConfig, mission, T0: np.ndarray) -> list[Servic
         # rate) whatever the segmenter does beyond that.
         "segmenter": ["--set", f"max_rate_hz={cfg.segment_rate_hz}"],
         "mapper": ["--set", f"resume_file={os.path.abspath(os.path.join(cfg.out_dir, 'mapper-map.bin'))}"],
-        "slam": ["--set", "initial_pose=" + json.dumps([float(v) for v in T0.ravel()]),
+        # SLAM's world frame is the plant's at the first frame's true pose (docs/slam.md, "The
+        # world anchor"): the nominal start T0 is where the robot was put, but the pitch loop
+        # has tilted it by the time the first frame is captured, and any tilt there turns the
+        # whole live trajectory about the start (raw ATE grows with the climb).
+        "slam": ["--set", "anchor=sim_truth",
+                 "--set", "initial_pose=" + json.dumps([float(v) for v in T0.ravel()]),
                  "--set", f"resume_file={os.path.abspath(os.path.join(cfg.out_dir, 'slam-resume.json'))}"],
         # A live map is sparser than the ground-truth maps the planner's defaults were tuned on:
         # a 2.5-voxel step (7.5 mm at 3 mm) leaves a voxel whose neighbour was never observed,

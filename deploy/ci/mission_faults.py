@@ -44,6 +44,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT))
 
+from cli.format import table  # noqa: E402
 from cli.mission import MissionConfig, MissionLog, run_mission  # noqa: E402
 from common.session import BusSettings  # noqa: E402
 
@@ -438,12 +439,14 @@ def main() -> int:
     rows = [("mission reaches its goal", result.reached, result.reason, {"steps": result.steps,
              "mission_s": round(result.duration_s, 1), "total_s": round(time.monotonic() - t0, 1)})]
     rows += [(c.name, c.ok, c.detail, c.figures) for c in checks]
-    print("\n| check | result | detail |\n|---|---|---|")
+    cells = []
     for i, (name, ok, detail, _) in enumerate(rows):
         word = "ok" if ok else ("FAILED" if ok is False else "not reached")
         if i == 0 and a.goal_optional and not ok:
             word = "not required"
-        print(f"| {name} | {word} | {detail} |")
+        cells.append([name, word, detail])
+    print()
+    print(table(cells, ["check", "result", "detail"], markdown=True))
     os.makedirs(a.out, exist_ok=True)
     name = "mission.json" if a.no_faults else ("cut-client.json" if a.client_bridge else "faults.json")
     with open(os.path.join(a.out, name), "w") as f:
