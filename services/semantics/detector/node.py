@@ -14,42 +14,34 @@ from __future__ import annotations
 
 import threading
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Callable, Optional
 
 import numpy as np
 
 from common.errors import ConfigError
 from common.messages import Detections, Frame, Pose, Trajectory, now_ns
-from common.runtime import Service
+from common.runtime import Interface, Service
+from services.semantics.frame_stats import FrameStats
 from services.semantics.detector.base import Detector, DetectorError
 from services.semantics.detector.config import DetectorServiceConfig
 from services.semantics.detector.fusion import PestFusion
 from services.semantics.detector.registry import make_detector
 
-INPUTS = {"camera/rgbd": "Frame: RGB (uint8) + depth (uint16) + intrinsics; newest only",
-          "slam/pose": "Pose of each tracked frame (lost frames are never fused)",
-          "slam/trajectory": "corrected keyframe poses: every observation is re-fused"}
-OUTPUTS = {"semantics/detections": "Detections: box, class, confidence, depth and size per pest, frame seq "
-                                   "and stamp, intrinsics, backend",
-           "semantics/pests": "Pests: fused 3D positions with confidence, one per pest (state, every 1 s)"}
+INTERFACE = Interface(inputs=("camera/rgbd", "slam/pose", "slam/trajectory"),
+                      outputs=("semantics/detections", "semantics/pests"))
 MAX_POSES = 20000  # poses kept for re-fusion after a loop closure (~11 min at 30 Hz)
 
 
 @dataclass
-class NodeStats:
-    processed: int = 0
-    bad_frames: int = 0
+class NodeStats(FrameStats):
     detections: int = 0
     fused_frames: int = 0
     unposed_frames: int = 0
-    process_ms: list[float] = field(default_factory=list)
 
     def as_dict(self) -> dict:
-        recent = self.process_ms[-100:]
-        return {"processed": self.processed, "bad_frames": self.bad_frames, "detections": self.detections,
-                "fused_frames": self.fused_frames, "unposed_frames": self.unposed_frames,
-                "process_ms_mean": round(float(np.mean(recent)), 2) if recent else 0.0}
+        return {**super().as_dict(), "detections": self.detections, "fused_frames": self.fused_frames,
+                "unposed_frames": self.unposed_frames}
 
 
 class DetectorNode:
@@ -64,9 +56,10 @@ class DetectorNode:
         self.poses: dict[int, np.ndarray] = {}
         self.pending: dict[int, tuple[Detections, float]] = {}
         self.epoch = 0
+        service.declare(INTERFACE)
         self.frames = service.latest("camera/rgbd", Frame)
-        self.det_out = service.output("semantics/detections", "stream")
-        self.pests_out = service.output("semantics/pests", "state")
+        self.det_out = service.output("semantics/detections")
+        self.pests_out = service.output("semantics/pests")
         service.ordered("slam/pose", Pose, self.on_pose)
         service.ordered("slam/trajectory", Trajectory, self.on_trajectory)
         self.stats = NodeStats()
@@ -75,17 +68,12 @@ class DetectorNode:
 
     def detect(self, frame: Frame) -> Optional[Detections]:
         """The detections of one frame (None, logged, when the backend refuses the frame)."""
-        t0 = time.perf_counter()
-        try:
-            found = self.detector.detect(frame.rgb, frame.depth_m(), frame.intrinsics)
-        except DetectorError as exc:
-            self.stats.bad_frames += 1
-            self.service._warn.warning("detector:bad-frame", "dropped a frame", seq=frame.seq, error=str(exc))
+        found = self.stats.run(self.service, "detector", frame.seq,
+                               lambda: self.detector.detect(frame.rgb, frame.depth_m(), frame.intrinsics),
+                               DetectorError)
+        if found is None:
             return None
-        self.stats.processed += 1
         self.stats.detections += len(found)
-        self.stats.process_ms.append((time.perf_counter() - t0) * 1e3)
-        del self.stats.process_ms[:-1000]
         return Detections(seq=frame.seq, stamp_ns=frame.stamp_ns, intrinsics=frame.intrinsics,
                           classes=list(self.detector.classes), detections=[d.message() for d in found],
                           backend=self.detector.name)

@@ -14,31 +14,17 @@ is logged (rate-limited) and dropped; the service never dies of one.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
 from typing import Callable, Optional
-
-import numpy as np
 
 from common.errors import ConfigError
 from common.messages import Frame, Labels
 from common.runtime import Interface, Service
+from services.semantics.frame_stats import FrameStats
 from services.semantics.segmenter.base import Segmenter, SegmenterError
 from services.semantics.segmenter.config import SegmenterServiceConfig
 from services.semantics.segmenter.registry import make_segmenter
 
 INTERFACE = Interface(inputs=("camera/rgbd",), outputs=("semantics/labels",))
-
-
-@dataclass
-class NodeStats:
-    processed: int = 0
-    bad_frames: int = 0
-    process_ms: list[float] = field(default_factory=list)
-
-    def as_dict(self) -> dict:
-        recent = self.process_ms[-100:]
-        return {"processed": self.processed, "bad_frames": self.bad_frames,
-                "process_ms_mean": round(float(np.mean(recent)), 2) if recent else 0.0}
 
 
 class SegmenterNode:
@@ -52,22 +38,17 @@ class SegmenterNode:
         self.segmenter = segmenter or make_segmenter(config.segmenter)
         self.frames = service.latest("camera/rgbd", Frame)
         self.labels_out = service.output("semantics/labels", "stream")
-        self.stats = NodeStats()
+        self.stats = FrameStats()
         service.extra_stats = lambda: {"segmenter": {**self.stats.as_dict(), "backend": self.segmenter.name,
                                                      "max_rate_hz": self.config.max_rate_hz}}
 
     def label(self, frame: Frame) -> Optional[Labels]:
         """Labels of one frame (None, logged, when the backend refuses the frame)."""
-        t0 = time.perf_counter()
-        try:
-            result = self.segmenter.segment(frame.rgb, frame.depth_m(), frame.intrinsics)
-        except SegmenterError as exc:
-            self.stats.bad_frames += 1
-            self.service._warn.warning("segmenter:bad-frame", "dropped a frame", seq=frame.seq, error=str(exc))
+        result = self.stats.run(self.service, "segmenter", frame.seq,
+                                lambda: self.segmenter.segment(frame.rgb, frame.depth_m(), frame.intrinsics),
+                                SegmenterError)
+        if result is None:
             return None
-        self.stats.processed += 1
-        self.stats.process_ms.append((time.perf_counter() - t0) * 1e3)
-        del self.stats.process_ms[:-1000]
         return Labels(seq=frame.seq, stamp_ns=frame.stamp_ns, classes=list(result.classes), index=result.index,
                       confidence=result.confidence, index_codec="png" if self.config.png_index else "raw",
                       backend=self.segmenter.name)
