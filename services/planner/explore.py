@@ -132,6 +132,21 @@ def forward_matrix(graph: StateGraph, succ: np.ndarray | None = None) -> scipy.s
     return scipy.sparse.csr_matrix((w[keep], (src[keep], dst[keep])), shape=(n, n))
 
 
+def route_to(graph: StateGraph, table: np.ndarray, pred: np.ndarray, start: int,
+             node: int) -> tuple[list[int], list[int]]:
+    """The states from ``start`` to ``node`` along a shortest-path predecessor array, and the
+    cheapest primitive of each step (``table[u, a]`` is the state primitive ``a`` leads to)."""
+    path = [node]
+    while path[-1] != start:
+        path.append(int(pred[path[-1]]))
+    path.reverse()
+    prims = []
+    for u, v in zip(path[:-1], path[1:]):
+        options = [a for a in range(4) if table[u, a] == v]
+        prims.append(min(options, key=lambda a: graph.node_cost[u, a]))
+    return path, prims
+
+
 def explore(graph: StateGraph, start: int, score: Scorer, cfg: ExploreConfig,
             succ: np.ndarray | None = None, keep: np.ndarray | None = None,
             matrix: scipy.sparse.csr_matrix | None = None) -> ExploreChoice | None:
@@ -165,12 +180,5 @@ def explore(graph: StateGraph, start: int, score: Scorer, cfg: ExploreConfig,
                 best = kept
     if nodes[best] == start or j[best] > j_start - cfg.margin_m:
         return None
-    path = [int(nodes[best])]
-    while path[-1] != start:
-        path.append(int(pred[path[-1]]))
-    path.reverse()
-    prims = []
-    for u, v in zip(path[:-1], path[1:]):
-        options = [a for a in range(4) if table[u, a] == v]
-        prims.append(min(options, key=lambda a: graph.node_cost[u, a]))
+    path, prims = route_to(graph, table, pred, start, int(nodes[best]))
     return ExploreChoice(path, prims, p[best].copy(), float(j[best]), j_start, len(nodes))

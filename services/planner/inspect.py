@@ -32,7 +32,7 @@ from scipy.spatial import cKDTree
 from common.messages import PlannerCause
 from services.planner.config import PlannerConfig
 from services.planner.errors import PlannerInputError
-from services.planner.explore import forward_matrix
+from services.planner.explore import forward_matrix, route_to
 from services.planner.frames import camera_poses, state_camera, state_transform
 from services.planner.graph import PRIMITIVES, StateGraph
 from services.planner.inspect_coverage import Coverage, CoverageBook
@@ -311,14 +311,7 @@ class Inspector:
     @staticmethod
     def _choice(graph: StateGraph, table: np.ndarray, pred: np.ndarray, start: int, node: int, gain: float,
                 util: float, candidates: int, kept: bool = False) -> InspectChoice:
-        path = [node]
-        while path[-1] != start:
-            path.append(int(pred[path[-1]]))
-        path.reverse()
-        prims = []
-        for u, v in zip(path[:-1], path[1:]):
-            options = [a for a in range(4) if table[u, a] == v]
-            prims.append(min(options, key=lambda a: graph.node_cost[u, a]))
+        path, prims = route_to(graph, table, pred, start, node)
         return InspectChoice(path, prims, gain, util, candidates, kept)
 
 

@@ -1,5 +1,5 @@
-"""Counters of a node that runs a backend on each frame (the segmenter, the detector): one piece
-of code times the backend, counts what it refused and logs the refusal once, rate-limited."""
+"""A node that runs a backend on each frame (the segmenter, the detector): one piece of code
+times the backend, counts and logs what it refused, and paces the newest-frame worker loop."""
 
 from __future__ import annotations
 
@@ -39,3 +39,19 @@ class FrameStats:
         recent = self.process_ms[-100:]
         return {"processed": self.processed, "bad_frames": self.bad_frames,
                 "process_ms_mean": round(float(np.mean(recent)), 2) if recent else 0.0}
+
+
+def serve_newest(service: Service, frames: Any, max_rate_hz: float, handle: Callable[[Any], Any]) -> None:
+    """The worker loop: the newest frame (``LatestInput``), ``handle`` it, then rest out the rest of
+    the ``1 / max_rate_hz`` period, until the service stops. Frames that arrive meanwhile are
+    dropped, so each result describes the freshest frame, not one that waited."""
+    period = 1.0 / max_rate_hz
+    while not service.stopping:
+        frame = frames.get(timeout=0.5)
+        if frame is None:
+            continue
+        t0 = time.monotonic()
+        handle(frame)
+        rest = period - (time.monotonic() - t0)
+        if rest > 0 and service.wait(rest):
+            break

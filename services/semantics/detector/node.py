@@ -22,7 +22,7 @@ import numpy as np
 from common.errors import ConfigError
 from common.messages import Detections, Frame, Pose, Trajectory, now_ns
 from common.runtime import Interface, Service
-from services.semantics.frame_stats import FrameStats
+from services.semantics.frame_stats import FrameStats, serve_newest
 from services.semantics.detector.base import Detector, DetectorError
 from services.semantics.detector.config import DetectorServiceConfig
 from services.semantics.detector.fusion import PestFusion
@@ -135,17 +135,8 @@ class DetectorNode:
 
     def run(self) -> None:
         """The worker loop: newest frame, detect, publish, rest until the next slot, until stop."""
-        period = 1.0 / self.config.max_rate_hz
         self.service.every(1.0, self.publish, name="pests")
-        while not self.service.stopping:
-            frame = self.frames.get(timeout=0.5)
-            if frame is None:
-                continue
-            t0 = time.monotonic()
-            self.handle(frame)
-            rest = period - (time.monotonic() - t0)
-            if rest > 0 and self.service.wait(rest):
-                break
+        serve_newest(self.service, self.frames, self.config.max_rate_hz, self.handle)
 
 
 def build(service: Service, config: DetectorServiceConfig, detector: Detector | None = None) -> Callable[[], None]:

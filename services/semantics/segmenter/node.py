@@ -13,13 +13,12 @@ is logged (rate-limited) and dropped; the service never dies of one.
 
 from __future__ import annotations
 
-import time
 from typing import Callable, Optional
 
 from common.errors import ConfigError
 from common.messages import Frame, Labels
 from common.runtime import Interface, Service
-from services.semantics.frame_stats import FrameStats
+from services.semantics.frame_stats import FrameStats, serve_newest
 from services.semantics.segmenter.base import Segmenter, SegmenterError
 from services.semantics.segmenter.config import SegmenterServiceConfig
 from services.semantics.segmenter.registry import make_segmenter
@@ -62,16 +61,7 @@ class SegmenterNode:
 
     def run(self) -> None:
         """The worker loop: newest frame, label, publish, rest until the next slot, until stop."""
-        period = 1.0 / self.config.max_rate_hz
-        while not self.service.stopping:
-            frame = self.frames.get(timeout=0.5)
-            if frame is None:
-                continue
-            t0 = time.monotonic()
-            self.handle(frame)
-            rest = period - (time.monotonic() - t0)
-            if rest > 0 and self.service.wait(rest):
-                break
+        serve_newest(self.service, self.frames, self.config.max_rate_hz, self.handle)
 
 
 def build(service: Service, config: SegmenterServiceConfig,
