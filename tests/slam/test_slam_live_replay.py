@@ -167,3 +167,11 @@ def test_stembot_slam_replay_prints_the_comparison(recording):
     assert r.returncode == 0, r.stderr
     assert "live (as published)" in r.stdout and "offline, live frames, commands" in r.stdout
     assert "24 frames recorded, 12 live poses" in r.stdout
+
+
+def test_stembot_slam_replay_refuses_a_missing_recording_in_one_line(tmp_path):
+    missing = tmp_path / "absent.mcap"
+    r = subprocess.run([sys.executable, "-m", "cli.main", "slam", "replay", str(missing)], cwd=REPO,
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode != 0 and "Traceback" not in r.stderr
+    assert f"recording '{missing}' does not exist" in r.stderr + r.stdout
