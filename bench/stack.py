@@ -6,7 +6,7 @@ examples:
   python -m bench.stack --camera-hz 30 --segment-hz 15
   python bench/stack.py --plant dracaena --seconds 30
 
-Starts the router and the five services as ``stembot demo`` does (``cli.mission.mission_services``:
+Starts the router and the five services as ``stembot demo`` does (``app.mission.mission_services``:
 the bridge in sim mode hosting the plant, the robot and the emulated Nano, SLAM anchored on the
 robot's true start), with the camera at ``--camera-hz`` and the segmenter capped at
 ``--segment-hz`` (default: the camera's rate, i.e. uncapped). No goal is sent: the robot holds
@@ -276,8 +276,8 @@ def latency_rows(obs: Observer) -> list[dict[str, Any]]:
 # -- the run -----------------------------------------------------------------------------------
 def run(cfg: StackBenchConfig) -> dict[str, Any]:
     """Start the stack, wait for it, measure one window, stop it; the report as plain data."""
-    from cli.launcher import Launcher
-    from cli.mission import MissionConfig, build_mission, mission_services
+    from app.launcher import Launcher
+    from app.mission import MissionConfig, build_mission, mission_services
     from common.bus import ZenohBus
     from common.errors import StembotError
     from common.session import BusSettings, free_port, open_session

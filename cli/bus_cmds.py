@@ -27,8 +27,8 @@ from common.keys import TOPICS, Keys, topic_of
 from common.messages import EStop, Goal, ServiceInfo, decode_any, now_ns
 from common.session import BusSettings, add_bus_arguments, bus_settings, open_session
 from cli.format import human_bytes, render, table
-from cli.live_feed import feed_mission_state, undeclare
-from cli.mission_state import MissionStateTracker
+from app.live_feed import feed_mission_state, undeclare
+from app.mission_state import MissionStateTracker
 
 
 def _stop_event() -> threading.Event:

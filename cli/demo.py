@@ -1,7 +1,7 @@
 """``stembot demo``: the main job, a full mission in the simulator (``--bus``: the bus alone).
 
-The mission (``cli/mission.py``) runs every service as its own process on the simulated
-``dracaena``, climbs to the mission's point goal and writes a report (``cli/report.py``).
+The mission (``app/mission.py``) runs every service as its own process on the simulated
+``dracaena``, climbs to the mission's point goal and writes a report (``app/report.py``).
 ``--plant`` picks another preset (its paper mission: point or visibility goal); ``--stem-mesh``
 and ``--leaf-mesh`` with ``--goal X Y Z`` (a point on the stem) or ``--visible X Y Z`` (a target
 to observe) run it on a lab's own scanned plant instead.
@@ -67,8 +67,8 @@ def _listener(settings: BusSettings) -> int:
 def cmd_demo(args: argparse.Namespace) -> int:
     if args.bus:
         return bus_demo(args)
-    from cli.mission import MissionConfig, plant_options, run_mission
-    from cli.report import write_report
+    from app.mission import MissionConfig, plant_options, run_mission
+    from app.report import write_report
 
     cfg = MissionConfig(plant=args.plant, seed=args.seed, climb_m=args.climb, timeout_s=args.timeout,
                         out_dir=args.out, port=args.port, **plant_options(args))
@@ -96,7 +96,7 @@ def _write_env(cfg, path: str) -> int:
     for containers that the supervisor then joins with ``--attach``."""
     import shlex
 
-    from cli.mission import mission_env
+    from app.mission import mission_env
 
     lines = [f"{k}={shlex.quote(v)}" for k, v in sorted(mission_env(cfg).items())]
     os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
@@ -166,7 +166,7 @@ def add_arguments(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--bus", action="store_true", help="only the loopback bus demo (router, talker, listener)")
     p.add_argument("--duration", type=float, default=4.0, help="--bus: seconds to run (default 4)")
     p.add_argument("--port", type=int, default=0, help="router port (default: a free one)")
-    from cli.mission import add_plant_arguments
+    from app.mission import add_plant_arguments
     add_plant_arguments(p)
     p.add_argument("--write-env", metavar="FILE", help="write the services' settings of this mission as an env file and exit")
     p.add_argument("--attach", action="store_true",

@@ -4,7 +4,7 @@ Services publish their ``ServiceInfo`` every ``info_period_s`` (2 s), out of pha
 screen's refresh, so the table keeps the latest info of each service between refreshes and
 shows its age; a row is only marked stale (never blanked) once its info is older than a few
 publish periods, and a service whose liveliness token went is marked down with what it last
-said. ``LiveTable`` is pure (no bus, an injected clock): ``cli/live_feed.py`` decodes the bus's
+said. ``LiveTable`` is pure (no bus, an injected clock): ``app/live_feed.py`` decodes the bus's
 messages and calls ``on_info`` and ``on_alive``.
 """
 

@@ -3,7 +3,7 @@
 The table holds each service's latest ``ServiceInfo`` and its age (``cli/live_table.py``): a row
 is marked STALE when its info is older than three publish periods and DOWN when the service's
 liveliness token went, never blanked. Under it, one line of mission state, the same line as
-``stembot status`` and the mission's progress (``cli/mission_state.py``).
+``stembot status`` and the mission's progress (``app/mission_state.py``).
 """
 
 from __future__ import annotations
@@ -13,10 +13,10 @@ import signal
 import sys
 import time
 
-from cli.launcher import Launcher, default_services
-from cli.live_feed import feed_mission_state, feed_table, undeclare
+from app.launcher import Launcher, default_services
+from app.live_feed import feed_mission_state, feed_table, undeclare
 from cli.live_table import LiveTable
-from cli.mission_state import MissionStateTracker
+from app.mission_state import MissionStateTracker
 from common.bus import ZenohBus
 from common.errors import StembotError
 from common.session import BusSettings, open_session

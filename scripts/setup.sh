@@ -41,7 +41,8 @@ esac
 lock="requirements/$profile.txt"
 extras="$("$PY" scripts/lock.py extras "$profile")"
 stamp="$VENV/.stembot-$profile.stamp"
-want="$( (cat "$lock"; echo "$profile") | sha256sum | cut -c1-16)"
+# the lock and pyproject (its package list): a new package means a new editable install
+want="$( (cat "$lock" pyproject.toml; echo "$profile") | sha256sum | cut -c1-16)"
 if [ ! -f "$stamp" ] || [ "$(cat "$stamp")" != "$want" ]; then
   echo "[setup] installing $lock into $VENV (first run takes a few minutes)" >&2
   # (this machine's pip config names local index folders that may not exist: keep their warnings out)

@@ -45,7 +45,7 @@ ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT))
 
 from cli.format import table  # noqa: E402
-from cli.mission import MissionConfig, MissionLog, run_mission  # noqa: E402
+from app.mission import MissionConfig, MissionLog, run_mission  # noqa: E402
 from common.session import BusSettings  # noqa: E402
 
 

@@ -14,12 +14,12 @@ import re
 import numpy as np
 import pytest
 
-import cli.bench_paper as bp
-from cli.bench_paper import bench_row
-from cli.bench_paper_rules import RuleCheck, Verdict, check_goal
-from cli.bench_paper_summary import RunOutcome, format_summary, outcome_of, summarize
+import app.paper_bench as bp
+from app.paper_bench import bench_row
+from app.paper_rules import RuleCheck, Verdict, check_goal
+from app.paper_summary import RunOutcome, format_summary, outcome_of, summarize
 from cli.main import main
-from cli.report import MissionFigures
+from app.report import MissionFigures
 from sim.missions import mission_for
 from sim.plants import make_plant
 
@@ -85,7 +85,7 @@ def test_later_attempts_do_not_change_the_first_attempt_rate(dracaena_mission):
 def _fake_runner(calls):
     """Stands in for a live mission: seed 1 fails (cause no_path), the others reach the goal."""
     def run_one(name, cfg, attempt, keep_all):
-        from cli.mission import build_mission
+        from app.mission import build_mission
 
         calls.append((name, cfg.seed, attempt, cfg.out_dir, keep_all))
         _, mission, _ = build_mission(cfg)

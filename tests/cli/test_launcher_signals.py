@@ -22,7 +22,7 @@ HERE = Path(__file__).resolve().parent
 
 SUPERVISOR = textwrap.dedent("""
     import sys, time
-    from cli.launcher import Launcher, ServiceSpec
+    from app.launcher import Launcher, ServiceSpec
     spec = ServiceSpec("sleeper", "sleeper_service")
     with Launcher([spec], listen="tcp/127.0.0.1:" + sys.argv[1], restart=False) as launcher:
         launcher.start_all()

@@ -8,7 +8,7 @@ import time
 
 import pytest
 
-from cli.live_feed import feed_table, undeclare
+from app.live_feed import feed_table, undeclare
 from cli.live_table import Health, LiveTable, LiveTableConfig
 from common.bus import MemoryBus
 from common.keys import Keys

@@ -1,5 +1,5 @@
 """The one mission-state line (issue 27): planner state and cause, goal, last action, SLAM tracking,
-from ``cli/mission_state.py``, and the same line in ``stembot up``, ``stembot status`` and the
+from ``app/mission_state.py``, and the same line in ``stembot up``, ``stembot status`` and the
 mission's progress."""
 
 from __future__ import annotations
@@ -9,10 +9,10 @@ import types
 import numpy as np
 import pytest
 
-from cli.live_feed import feed_mission_state, undeclare
+from app.live_feed import feed_mission_state, undeclare
 from cli.live_table import LiveTable
-from cli.mission import MissionLog, progress_line
-from cli.mission_state import MissionStateTracker, mission_state_line
+from app.mission import MissionLog, progress_line
+from app.mission_state import MissionStateTracker, mission_state_line
 from cli.up import screen
 from common.bus import MemoryBus
 from common.keys import Keys

@@ -9,7 +9,7 @@ from types import SimpleNamespace
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from cli.report import alignment, ate_aligned_mm, ate_mm
+from app.report import alignment, ate_aligned_mm, ate_mm
 
 
 def _pose(p: np.ndarray) -> np.ndarray:

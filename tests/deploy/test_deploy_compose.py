@@ -191,7 +191,7 @@ def test_the_mission_settings_reach_the_service_configs_through_the_entrypoint(t
     from services.semantics.segmenter.config import SegmenterServiceConfig
 
     segmenter = load_config(SegmenterServiceConfig, env_prefix="STEMBOT_SEGMENTER_", env=env)
-    assert segmenter.max_rate_hz == 2.0  # capped in missions: SLAM needs the CPU (cli/mission.py)
+    assert segmenter.max_rate_hz == 2.0  # capped in missions: SLAM needs the CPU (app/mission.py)
     assert env["STEMBOT_MAPPER_RESUME_FILE"] == "/var/lib/stembot/mapper-map.bin"
     assert "mapper-state:/var/lib/stembot" in " ".join(volumes["mapper"])
     prefixes = ("STEMBOT_SLAM_", "STEMBOT_BRIDGE_", "STEMBOT_PLANNER_", "STEMBOT_SEGMENTER_", "STEMBOT_MAPPER_")

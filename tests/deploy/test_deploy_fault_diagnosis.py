@@ -13,7 +13,7 @@ ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT / "deploy" / "ci"))
 
 import mission_faults  # noqa: E402
-from cli.mission import MissionLog  # noqa: E402
+from app.mission import MissionLog  # noqa: E402
 from common.messages import ServiceInfo  # noqa: E402
 
 

@@ -1,11 +1,11 @@
-"""The bench's truth check of a visibility goal (cli/bench_paper_truth.py): the simulator, not the
+"""The bench's truth check of a visibility goal (app/paper_truth.py): the simulator, not the
 planner's live map, says whether the final camera sees the target."""
 
 from __future__ import annotations
 
 import numpy as np
 
-from cli.bench_paper_truth import camera_sees, final_view_seen
+from app.paper_truth import camera_sees, final_view_seen
 from services.planner.frames import state_camera, state_transform
 from services.planner.groundtruth import plant_map
 from services.planner.planner import Planner, VisibilityGoal

@@ -25,7 +25,7 @@ import numpy as np
 import pytest
 
 from mission_attempts import first_success
-from cli.mission import MissionConfig, run_mission
+from app.mission import MissionConfig, run_mission
 
 pytestmark = pytest.mark.timeout(900)
 

@@ -13,7 +13,7 @@ import sys
 import numpy as np
 import pytest
 
-from cli.mission import MissionConfig, build_mission, run_mission
+from app.mission import MissionConfig, build_mission, run_mission
 from sim.plant import LABEL_LEAF, LABEL_STEM
 
 
@@ -106,7 +106,7 @@ def test_the_mission_reaches_a_point_goal_on_an_imported_plant(tmp_path):
     # the bridge hosted the imported plant: its logged settings name the meshes
     log = (Path(result.out_dir) / "logs" / "bridge.log").read_text()
     assert "stem.ply" in log and "leaves.ply" in log
-    from cli.report import write_report
+    from app.report import write_report
 
     report = write_report(result)
     text = open(report).read()

@@ -13,7 +13,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from cli.mission import MissionConfig, run_mission
+from app.mission import MissionConfig, run_mission
 from mission_attempts import first_success
 
 pytestmark = pytest.mark.timeout(600)

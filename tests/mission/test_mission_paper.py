@@ -14,9 +14,9 @@ import sys
 import numpy as np
 import pytest
 
-from cli.bench_paper import PLANTS, bench_row, format_table, paper_fields
-from cli.mission import MissionLog, MissionResult
-from cli.report import MissionFigures, figures
+from app.paper_bench import PLANTS, bench_row, format_table, paper_fields
+from app.mission import MissionLog, MissionResult
+from app.report import MissionFigures, figures
 from common.messages import MapSnapshot
 from sim.missions import PAPER, PAPER_TEXT, mission_for, planner_step_voxels
 from sim.plants import make_plant
@@ -161,7 +161,7 @@ def test_the_report_of_a_synthetic_mission_has_its_figures_and_pictures(tmp_path
     plant = make_plant("dracaena")
     result = _synthetic_result(plant)
     result.out_dir = str(tmp_path)
-    from cli.report import write_report
+    from app.report import write_report
 
     text = open(write_report(result)).read()
     assert "**Goal reached**" in text and "ATE (RMSE against the simulator's truth): raw 3.00 mm" in text

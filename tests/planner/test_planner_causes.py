@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from cli.mission_policy import MAP_GROWS, RECOVERABLE, Decision, Limits, decide
+from app.mission_policy import MAP_GROWS, RECOVERABLE, Decision, Limits, decide
 from common.errors import DecodeError
 from common.messages import PlannerCause, PlannerStatus, decode_any
 

@@ -3,7 +3,7 @@ line all print: the planner's state and cause, the current goal, the last action
 
 It lives here, in one place, so that the three never disagree about what the robot is doing.
 ``MissionStateTracker`` is pure (no bus, an injected clock): whoever subscribes decodes the
-messages and hands them to ``on_message`` (``cli/live_feed.py`` for the commands, the mission's
+messages and hands them to ``on_message`` (``app/live_feed.py`` for the commands, the mission's
 own subscriber for ``stembot demo``); ``mission_state_line`` turns a snapshot into text.
 """
 

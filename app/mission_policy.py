@@ -4,7 +4,7 @@ Like an operator, the supervisor re-sends the goal when the planner stopped for 
 goes away (a service restarted, tracking recovered, the map caught up), and a few times when
 the live map may still grow the goal's states (``MAP_GROWS``); anything else ends the mission.
 Pure: ``decide`` takes the status and the counters and returns a ``Decision``; the loop in
-``cli/mission.py`` acts on it and counts.
+``app/mission.py`` acts on it and counts.
 """
 
 from __future__ import annotations

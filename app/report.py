@@ -15,7 +15,7 @@ from typing import Any
 
 import numpy as np
 
-from cli.mission import MissionResult, moving_fraction
+from app.mission import MissionResult, moving_fraction
 
 
 @dataclass

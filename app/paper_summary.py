@@ -2,7 +2,7 @@
 and SLAM accuracy over all runs, and the causes of the failures.
 
 A run is a success when the planner reported the goal reached *and* the goal is reachable by the
-paper's own rules (``cli.bench_paper_rules``): a goal nobody can reach by rule is its own outcome,
+paper's own rules (``app.paper_rules``): a goal nobody can reach by rule is its own outcome,
 never a success. Time to goal and actions are medians over successes only (a failed run's time is
 the time limit or wherever it gave up, not a time to goal). Chamfer and ATE are over every run
 that has them: the map and the trajectory are measured whether or not the goal was reached.

@@ -7,7 +7,7 @@ from __future__ import annotations
 from typing import Callable
 
 from cli.live_table import LiveTable
-from cli.mission_state import MissionStateTracker
+from app.mission_state import MissionStateTracker
 from common.bus import Bus
 from common.errors import DecodeError
 from common.keys import Keys

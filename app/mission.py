@@ -10,7 +10,7 @@ report and ``stembot bench paper`` need.
 Like an operator, the supervisor re-sends the goal when the planner stopped for a cause that
 goes away (a service restarted, tracking recovered), and a few times when the planner found no
 goal state on the map yet (the live map grows); it gives up otherwise or when the time limit
-passes. It decides on the status's typed cause only (``cli/mission_policy.py``), and the
+passes. It decides on the status's typed cause only (``app/mission_policy.py``), and the
 ``MissionResult`` carries the cause it ended on.
 
 With ``MissionConfig.attach`` (``stembot demo --attach -e tcp/HOST:7447``) it starts nothing and
@@ -30,10 +30,10 @@ from typing import Any, Callable
 
 import numpy as np
 
-from cli.launcher import Launcher, ServiceSpec, default_services
-from cli.live_feed import feed_mission_state
-from cli.mission_policy import Decision, Limits, decide
-from cli.mission_state import MissionStateTracker
+from app.launcher import Launcher, ServiceSpec, default_services
+from app.live_feed import feed_mission_state
+from app.mission_policy import Decision, Limits, decide
+from app.mission_state import MissionStateTracker
 from common.bus import ZenohBus
 from common.errors import DecodeError, StembotError
 from common.messages import (Action, ActionStatus, Goal, MapDelta, MapSnapshot, Plan, PlannerCause, PlannerStatus, Pose,
@@ -416,7 +416,7 @@ def run_mission(cfg: MissionConfig, *, on_running: Callable[[Launcher, MissionLo
 
 
 def progress_line(log: MissionLog, mission, elapsed: float) -> str:
-    """Elapsed time and actions, the shared mission-state line (``cli/mission_state.py``, as in
+    """Elapsed time and actions, the shared mission-state line (``app/mission_state.py``, as in
     ``stembot up`` and ``stembot status``), then what only the simulator knows: the distance to
     the goal from the true pose, and how much of the time the robot moved."""
     with log.lock:
