@@ -5,6 +5,7 @@ examples:
   python -m bench.transport --processes 1 2      # and with the receiver in a child process
   python -m bench.transport --json               # JSON list of flat rows
   python -m bench.transport --n 500 --duration 3 --messages pose
+  python -m bench.transport --stages             # and the layer's latency split by stage
 
 Two Zenoh sessions, peers on loopback (one listens on 127.0.0.1, the other connects; multicast
 off), in this process or (``--processes 2``) with the receiver in a child process. For each
@@ -391,6 +392,16 @@ def codec_costs(messages: list[str], reps: int = 50) -> list[dict]:
     return rows
 
 
+def stage_rows(messages: list[str], n: int, warmup: int, rounds: int) -> list[dict]:
+    """``bench/_transport_stages.py``'s split of the layer's latest-value path, per message."""
+    from bench._transport_stages import stages
+
+    port = free_port()
+    with open_session(loopback(port, listen=True)) as sa, open_session(loopback(port)) as sb:
+        return [stages(sa, sb, KEYS.prefix, name, make_msg(name), n if name == "pose" else n // 3, warmup, rounds)
+                for name in messages]
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m bench.transport", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -403,6 +414,8 @@ def main(argv: list[str] | None = None) -> int:
                     help="1: both sessions in this process; 2: the receiver in a child process (both: 1 2)")
     ap.add_argument("--malloc", choices=["tuned", "default"], default="tuned",
                     help="glibc allocator: tuned as services run it (default), or glibc's default")
+    ap.add_argument("--stages", action="store_true",
+                    help="also split the layer's latency into encode, transit, hand-off and decode")
     ap.add_argument("--json", action="store_true", help="print a JSON list of flat rows")
     ap.add_argument("--role", choices=["recv"], help=argparse.SUPPRESS)  # the child of --processes 2
     ap.add_argument("--connect", help=argparse.SUPPRESS)
@@ -415,6 +428,8 @@ def main(argv: list[str] | None = None) -> int:
         return receiver_main(args.connect, args.messages[0], args.kind, args.path, args.acks)
     rows = [r for p in args.processes for r in run(args.messages, args.n, args.warmup, args.duration, args.rounds, p)]
     rows += codec_costs(args.messages)
+    if args.stages:
+        rows += stage_rows(args.messages, args.n, args.warmup, args.rounds)
     rows = [{**r, "malloc": malloc} for r in rows]
     if args.json:
         print(json.dumps(rows))
@@ -425,7 +440,13 @@ def main(argv: list[str] | None = None) -> int:
             "vs_callback_p50", "samples", "sent_per_s", "recv_per_s", "recv_MB_per_s", "lost"]
     print(table([r for r in rows if "p50_us" in r], cols))
     print()
-    print(table([r for r in rows if "encode_us" in r], ["message", "path", "payload_B", "encode_us", "decode_us"]))
+    codec_rows = [r for r in rows if r["path"] == "codec only"]
+    print(table(codec_rows, ["message", "path", "payload_B", "encode_us", "decode_us"]))
+    if args.stages:
+        from bench._transport_stages import COLUMNS
+
+        print()
+        print(table([r for r in rows if "total_us" in r], COLUMNS))
     return 0
 
 

@@ -10,10 +10,17 @@ Publication kinds map to Zenoh QoS:
 - ``command`` (actions, e-stop, status): reliable, congestion control BLOCK, INTERACTIVE_HIGH
   priority, express (no batching delay).
 - ``state`` (telemetry, info): reliable, DROP, DATA_LOW.
+
+A large payload (``SHM_MIN_BYTES`` and up: frames, labels, map deltas) is handed to Zenoh in a
+shared-memory buffer the publisher fills (``SharedPayloads``), not as ``bytes``: Zenoh would copy
+``bytes`` into a buffer of its own and then, for a peer on the same host, copy that again into its
+shared memory (``transport/shared_memory/transport_optimization``, on by default); the filled
+buffer is the one copy after encoding. A peer on another host gets the same bytes over TCP.
 """
 
 from __future__ import annotations
 
+import logging
 import queue
 import threading
 import time
@@ -198,10 +205,82 @@ def _qos(kind: str) -> dict:
                 priority=zenoh.Priority.DATA_LOW)
 
 
+#: payloads from this size on go to Zenoh in a shared-memory buffer (below it the copy is cheap
+#: and a ``bytes`` put is quicker than an allocation in the pool)
+SHM_MIN_BYTES = 64 << 10
+#: the pool of one process's publishers: 10 RGB-D frames of 640x480 in flight (a slot holds at most
+#: one unread sample per subscriber, so this is ample); when it is full a put falls back to bytes
+SHM_POOL_BYTES = 16 << 20
+
+
+class SharedPayloads:
+    """A process's shared-memory pool for large payloads, created on first use.
+
+    ``zbytes(payload)`` copies the payload into a buffer of the pool and wraps it (no further copy
+    by Zenoh); it returns None where there is no pool (a Zenoh built without shared memory, no
+    ``/dev/shm``, a container's limit) or no room in it now, and the caller puts the bytes as
+    they are: a publisher never waits for shared memory, and loses nothing without it."""
+
+    def __init__(self, pool_bytes: int = SHM_POOL_BYTES) -> None:
+        self.pool_bytes = pool_bytes
+        self._provider: Any = None
+        self._policy: Any = None
+        self._failed = False
+        self._lock = threading.Lock()
+        self.fallbacks = 0  # puts that went as bytes because the pool was full
+
+    def _open(self) -> Any:
+        with self._lock:
+            if self._provider is None and not self._failed:
+                try:
+                    import zenoh.shm as shm
+
+                    self._provider = shm.ShmProvider.default_backend(self.pool_bytes)
+                    self._policy = shm.GarbageCollect()  # reclaim freed buffers, then try once: never block
+                except Exception as exc:  # no shared-memory support here: bytes it is, for good
+                    self._failed = True
+                    logging.getLogger(__name__).info("no shared-memory pool for large payloads (%s): "
+                                                     "putting bytes", exc)
+        return self._provider
+
+    def zbytes(self, payload: bytes) -> "zenoh.ZBytes | None":
+        provider = self._provider or self._open()
+        if provider is None:
+            return None
+        n = len(payload)
+        try:
+            buf = provider.alloc(n, self._policy)
+            buf[0:n] = payload  # the one copy; ZBytes takes the buffer over without another
+            return zenoh.ZBytes(buf)
+        except zenoh.ZError:  # the pool is full (receivers still hold its buffers)
+            self.fallbacks += 1
+            return None
+        except Exception as exc:  # an API this code does not know (zenoh.shm is unstable): bytes from now on
+            self._disable(exc)
+            return None
+
+    def _disable(self, exc: Exception) -> None:
+        with self._lock:
+            self._provider, self._failed = None, True
+        logging.getLogger(__name__).warning("shared-memory payloads switched off (%s): putting bytes", exc)
+
+
+SHARED = SharedPayloads()
+
+
 class _ZenohPublisher:
-    def __init__(self, pub: zenoh.Publisher) -> None:
+    def __init__(self, pub: zenoh.Publisher, shared: SharedPayloads | None = SHARED) -> None:
         self._pub = pub
-        self.put = pub.put  # Zenoh's bound method itself: no Python frame of ours per message
+        self._put = pub.put
+        self._shared = shared
+
+    def put(self, payload: bytes) -> None:
+        if self._shared is not None and len(payload) >= SHM_MIN_BYTES and type(payload) is bytes:
+            zb = self._shared.zbytes(payload)
+            if zb is not None:
+                self._put(zb)
+                return
+        self._put(payload)
 
     def matching(self) -> bool:
         return bool(self._pub.matching_status.matching)

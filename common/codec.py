@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import math
 import struct
+import threading
 from typing import Any, Optional
 
 import msgpack
@@ -46,9 +47,19 @@ _ZEROS = bytes(ALIGN)
 MaxShape = Optional[tuple[Optional[int], ...]]  # the largest size per dimension (None: any)
 
 
+_PACKERS = threading.local()  # one Packer per thread: building one per message is ~40 % of packing a pose
+
+
 def packb(obj: dict[str, Any]) -> bytes:
-    """One msgpack map, everything inline (what ``Message.to_obj`` gives packs to a valid payload)."""
-    return msgpack.packb(obj, use_bin_type=True)
+    """One msgpack map, everything inline (what ``Message.to_obj`` gives packs to a valid payload).
+
+    A thread's Packer is reused (``autoreset``: each call returns its own bytes; a failed pack
+    resets the buffer), so this costs what ``msgpack.packb`` costs without its Packer."""
+    try:
+        pack = _PACKERS.pack
+    except AttributeError:
+        pack = _PACKERS.pack = msgpack.Packer(use_bin_type=True, autoreset=True).pack
+    return pack(obj)
 
 
 def _align(n: int) -> int:
@@ -85,16 +96,19 @@ def read_map(data: bytes | bytearray | memoryview, what: str) -> tuple[dict[str,
             raise _unpacker_error(what, exc) from None
         return _checked_map(obj, end, what)
     view = memoryview(data)
-    limits = dict(max_bin_len=n, max_str_len=n, max_array_len=n, max_map_len=n, max_ext_len=n)
-    try:  # the map nearly always ends within the first SMALL bytes: one call, no streaming unpacker
-        obj = msgpack.unpackb(view[:SMALL], **limits)
+    # the map nearly always ends within the first SMALL bytes: one call, no streaming unpacker.
+    # unpackb's own limits (the prefix's length) hold for every item of a map that fits in it;
+    # a map that does not fit fails here and the streaming path, with the payload's limits, decides
+    try:
+        obj = msgpack.unpackb(view[:SMALL])
     except msgpack.ExtraData as extra:
         return _checked_map(extra.unpacked, SMALL - len(extra.extra), what)
     except Exception:  # the map runs on past the prefix, or is bad: the streaming path decides and says why
         pass
     else:  # a map of exactly SMALL bytes
         return _checked_map(obj, SMALL, what)
-    up = msgpack.Unpacker(max_buffer_size=n, raw=False, strict_map_key=True, **limits)
+    up = msgpack.Unpacker(max_buffer_size=n, raw=False, strict_map_key=True, max_bin_len=n, max_str_len=n,
+                          max_array_len=n, max_map_len=n, max_ext_len=n)
     fed, chunk = 0, SMALL
     while True:
         nxt = min(n, fed + chunk)
@@ -176,9 +190,11 @@ class Segments:
 
     def take(self, ref: Any, what: str) -> tuple[int, int]:
         """(payload offset, nbytes) of a reference ``[offset, nbytes]``, checked to lie in the tail."""
-        if not (isinstance(ref, list) and len(ref) == 2 and all(type(x) is int for x in ref)):
+        if type(ref) is not list or len(ref) != 2:
             raise DecodeError(f"{what}: out-of-band reference must be [offset, nbytes], got {ref!r}")
         off, nbytes = ref
+        if type(off) is not int or type(nbytes) is not int:
+            raise DecodeError(f"{what}: out-of-band reference must be [offset, nbytes], got {ref!r}")
         if off < 0 or nbytes <= 0 or off + nbytes > self.size:
             raise DecodeError(f"{what}: out-of-band bytes [{off}, {off}+{nbytes}) are not inside the {self.size}-byte tail")
         self.claims.append((off, nbytes, what))
@@ -225,10 +241,14 @@ def _data(obj: dict, what: str, tail: Segments | None) -> tuple[Any, int, int]:
 
 
 def _check_shape(shape: Any, what: str) -> int:
-    if not isinstance(shape, list) or len(shape) > 6 or not all(type(d) is int and d >= 0 for d in shape):
+    if type(shape) is not list or len(shape) > 6:
         raise DecodeError(f"{what}: bad shape {shape!r}")
+    for d in shape:  # a plain loop: ``all`` over a generator costs more than the checks
+        if type(d) is not int or d < 0:
+            raise DecodeError(f"{what}: bad shape {shape!r}")
     n = math.prod(shape)  # exact: np.prod wraps around at 2**64 and lets forged shapes through
-    if n > MAX_ELEMENTS or any(d > MAX_ELEMENTS for d in shape):
+    # with n > 0 every dimension is at most n; only an empty array can hide a huge one
+    if n > MAX_ELEMENTS or (n == 0 and shape and max(shape) > MAX_ELEMENTS):
         raise DecodeError(f"{what}: {n} elements is more than the limit {MAX_ELEMENTS}")
     return n
 

@@ -31,3 +31,20 @@ def test_bench_transport_json_rows():
             if r["vs"]:
                 assert r["ratio_p50"] > 0 and r["ratio_p99"] > 0
     assert any(r["path"] == "codec only" and r["decode_us"] > 0 for r in rows)
+
+
+@pytest.mark.timeout(120)
+def test_bench_transport_stages_split_the_layer_path():
+    out = subprocess.run([sys.executable, "-m", "bench.transport", "--json", "--messages", "pose", "frame", "--n", "30",
+                          "--warmup", "3", "--duration", "0.1", "--rounds", "1", "--stages"],
+                         capture_output=True, text=True, timeout=110)
+    assert out.returncode == 0, out.stderr
+    rows = [r for r in json.loads(out.stdout) if "total_us" in r]
+    assert [r["message"] for r in rows] == ["pose", "frame"]
+    for r in rows:
+        stages = [r[f"{s}_us"] for s in ("encode", "transit", "hand-off", "decode")]
+        assert all(s > 0 for s in stages), r  # every hand-over stamped in order, none skipped
+        assert r["total_us"] >= max(stages) and r["put_us"] > 0
+        assert r["samples"] == (30 if r["message"] == "pose" else 10)
+        assert r["bare_ring_us"] > 0 and r["bare_ring_shm_us"] > 0 and r["ratio"] > 0
+        assert r["encode_cpu_us"] > 0 and r["decode_cpu_us"] > 0
