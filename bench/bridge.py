@@ -161,16 +161,20 @@ def bench_pid(backend: str, hold_s: float) -> list[dict]:
     return [r]
 
 
-def _synthetic_frames(n: int, w: int = 424, h: int = 240):
-    from common.messages import Frame, Intrinsics
+def _synthetic_frames(n: int, w: int = 0, h: int = 0):
+    """Frames of a D405 mode (its intrinsics and depth unit; default the stack's) with a smooth depth wave."""
+    from common import d405
+
+    w, h = (w, h) if w and h else d405.DEFAULT_MODE
+    from common.messages import Frame
 
     rng = np.random.default_rng(0)
-    K = Intrinsics(fx=216.0, fy=216.0, cx=211.5, cy=119.5, width=w, height=h)
+    K = d405.intrinsics(w, h)
     yy, xx = np.mgrid[0:h, 0:w]
     for i in range(n):
         depth = (1500 + 500 * np.sin(xx / 40.0 + i * 0.1) + rng.integers(0, 20, (h, w))).astype(np.uint16)
         rgb = np.stack([(xx + i) % 256, yy % 256, (xx * yy) % 256], -1).astype(np.uint8)
-        yield Frame(seq=i, stamp_ns=i * 33_000_000, intrinsics=K, depth_scale=10000.0, depth=depth, rgb=rgb)
+        yield Frame(seq=i, stamp_ns=i * 33_000_000, intrinsics=K, depth_scale=d405.DEPTH_SCALE, depth=depth, rgb=rgb)
 
 
 def _make_tum(root: Path, n: int) -> None:

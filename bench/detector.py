@@ -32,11 +32,13 @@ if __package__ in (None, ""):  # run as a file: make the repository root importa
     sys.path = [p for p in sys.path if os.path.abspath(p) != _here]
     sys.path.insert(0, os.path.dirname(_here))
 
+from common import d405  # noqa: E402
+
 PLANTS = ("dracaena", "olea", "monstera", "ficus", "tomato")
 
 
-def run_scene(spec, density: float, views: int, climb: int, min_pixels: int, width: int = 424,
-              height: int = 240, gallery: str | None = None):
+def run_scene(spec, density: float, views: int, climb: int, min_pixels: int, width: int = d405.DEFAULT_MODE[0],
+              height: int = d405.DEFAULT_MODE[1], gallery: str | None = None):
     """(frame Score, fused Score, frames, pest groups) of one scene (``sim.splits.SceneSpec``):
     its plant, background, lighting and noise profile, with pests seeded by the scene's seed.
     With ``gallery`` (a folder), also writes the scene's gallery and map picture there."""
@@ -118,7 +120,7 @@ def _num(x: float) -> float | None:
 
 
 def _fmt(x: float) -> str:
-    return "  -  " if math.isnan(x) else f"{x:5.2f}"
+    return "-" if math.isnan(x) else f"{x:.2f}"
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -139,6 +141,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
 
+    from cli.format import table
     from common.messages import PEST_CLASSES
     from services.semantics.detector.evaluate import Score
 
@@ -176,15 +179,16 @@ def main(argv: list[str] | None = None) -> int:
     print(f"split {args.split}: {', '.join(sp.name for g in by_plant.values() for sp in g)}")
     print(f"density {args.density:g}/dm^2, {args.views} aimed views + {args.climb} climb frames per scene, "
           f"a pest counts from {args.min_pixels} visible px")
-    head = "".join(f" {k[:5]:>5s} P/R  " for k in list(PEST_CLASSES) + ["all"])
-    print(f"{'plant':10s} {'stage':6s} {'frames':>6s} {'pests':>5s}{head}")
+    kinds = list(PEST_CLASSES) + ["all"]
+    table_rows = []
     for name, frames, groups, sf, sm in rows:
         for stage, sc in (("frame", sf), ("fused", sm)):
-            cells = []
-            for kind in list(PEST_CLASSES) + ["all"]:
+            row: dict[str, object] = {"plant": name, "stage": stage, "frames": frames, "pests": groups}
+            for kind in kinds:
                 s = sc.pooled() if kind == "all" else sc.kinds[kind]
-                cells.append(f" {_fmt(s.precision)}/{_fmt(s.recall)}")
-            print(f"{name:10s} {stage:6s} {frames:6d} {groups:5d}" + "".join(cells))
+                row[kind] = f"{_fmt(s.precision)}/{_fmt(s.recall)}"
+            table_rows.append(row)
+    print(table(table_rows, titles={k: f"{k[:5]} P/R" for k in kinds}, align="right"))
     return 0
 
 

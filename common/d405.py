@@ -22,10 +22,19 @@ MODES: dict[tuple[int, int], float] = {
     (424, 240): 424 / 1280,
 }
 DEPTH_SCALE = 10000.0  # depth units per metre (0.1 mm), the D405's default depth unit
+DEFAULT_MODE = (424, 240)  # width, height the stack runs at by default: the smallest mode
 HFOV_DEG = 87.0        # published depth field of view, horizontal
 VFOV_DEG = 58.0        # ... and vertical
 NEAR_M = 0.07          # stereo matching is unreliable nearer than ~7 cm
 FAR_M = 0.50           # the ideal range ends at 50 cm (depth error grows with z^2)
+BASELINE_M = 0.018     # stereo baseline between the two imagers
+SUBPIXEL_SIGMA_PX = 0.08  # disparity RMS, Intel's typical figure on textured targets
+
+
+def depth_sigma_m(z_m, fx: float, baseline_m: float = BASELINE_M, subpixel_sigma_px: float = SUBPIXEL_SIGMA_PX):
+    """Stereo depth noise at depth ``z_m`` (scalar or array): sigma_z = z^2 sigma_d / (f B), because
+    depth is f B / disparity and a disparity error of sigma_d pixels spreads it by that much."""
+    return z_m * z_m * subpixel_sigma_px / (fx * baseline_m)
 
 
 class D405ModeError(StembotError, ValueError):

@@ -58,8 +58,8 @@ class RenderResult:
 class D405Camera:
     """Ray-casting D405. ``noise=False`` gives exact depth (range limits still apply)."""
 
-    def __init__(self, width: int = 424, height: int = 240, noise: bool = True, seed: int = 0,
-                 config: D405SensorConfig | None = None):
+    def __init__(self, width: int = d405.DEFAULT_MODE[0], height: int = d405.DEFAULT_MODE[1], noise: bool = True,
+                 seed: int = 0, config: D405SensorConfig | None = None):
         self.intrinsics = d405_intrinsics(int(width), int(height))
         self.config = config or D405SensorConfig()
         self.noise = bool(noise)

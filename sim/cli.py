@@ -51,8 +51,10 @@ def _write_pests(plant, out) -> str:
 
 
 def _cam_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--width", type=int, default=424, help="D405 mode width (424..1280)")
-    p.add_argument("--height", type=int, default=240, help="D405 mode height (240..720)")
+    from common import d405
+
+    p.add_argument("--width", type=int, default=d405.DEFAULT_MODE[0], help="D405 mode width (424..1280)")
+    p.add_argument("--height", type=int, default=d405.DEFAULT_MODE[1], help="D405 mode height (240..720)")
     p.add_argument("--no-noise", action="store_true", help="exact depth, clean colour")
     p.add_argument("--no-background", action="store_true", help="no room behind the plant")
 

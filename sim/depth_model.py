@@ -25,8 +25,8 @@ from . import shading
 
 @dataclass
 class DepthNoiseConfig:
-    baseline_m: float = 0.018  # D405 stereo baseline
-    subpixel_sigma: float = 0.08  # disparity RMS (px): Intel's typical figure for textured targets
+    baseline_m: float = d405.BASELINE_M  # D405 stereo baseline
+    subpixel_sigma: float = d405.SUBPIXEL_SIGMA_PX  # disparity RMS (px) of the profile
     max_disparity_px: float = 167.0  # chosen so that z_min = 7 cm at 1280x720 (D405 datasheet)
     max_range_m: float = d405.FAR_M  # the D405's ideal range ends at 50 cm
     correlated_fraction: float = 0.4  # share of the noise that is smooth over ~8 px patches

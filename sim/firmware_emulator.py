@@ -595,9 +595,9 @@ class _Base:
 
     def _tof_01mm(self) -> int:
         d = self.robot.tof_distance_m()
-        if d is None or not math.isfinite(d) or d < 0 or d * 10000 >= P.TOF_INVALID:
+        if d is None or not math.isfinite(d) or d < 0 or d * P.TOF_UNITS_PER_M >= P.TOF_INVALID:
             return P.TOF_INVALID
-        return int(round(d * 10000.0))
+        return int(round(d * P.TOF_UNITS_PER_M))
 
     def _truth_mm(self) -> Optional[float]:
         if not self.record_truth:

@@ -65,7 +65,8 @@ class Plant:
             out[label] = m
         return out
 
-    def sample_surface(self, n: int, seed: int = 0, labels: tuple[int, ...] = (1, 2, 3)):
+    def sample_surface(self, n: int, seed: int = 0,
+                       labels: tuple[int, ...] = (LABEL_TRAVERSABLE, LABEL_OBSTACLE, LABEL_OTHER)):
         """Area-uniform ground-truth surface samples: ``(points (n,3) float64, labels (n,) uint8)``."""
         rng = np.random.default_rng(seed)
         tris, labs = [], []

@@ -13,6 +13,8 @@ from typing import Iterator
 
 import numpy as np
 
+from common import d405
+
 from .camera import D405SensorConfig, D405Camera, Intrinsics
 from .depth_model import noise_profile as noise_profile_config
 from .plant import Plant
@@ -118,8 +120,8 @@ def _away_angle(robot: SimRobot) -> float:
     return float(np.arctan2(np.dot(e, b), np.dot(e, n)))
 
 
-def climb_sequence(plant: str | Plant, n_frames: int = 100, width: int = 424, height: int = 240,
-                   seed: int = 0, fps: float = 30.0, noise: bool = True,
+def climb_sequence(plant: str | Plant, n_frames: int = 100, width: int = d405.DEFAULT_MODE[0],
+                   height: int = d405.DEFAULT_MODE[1], seed: int = 0, fps: float = 30.0, noise: bool = True,
                    background: Background | str | None = Background(), start: RobotState | None = None,
                    robot_config: RobotConfig | None = None, controller: ClimbController | None = None,
                    rate_hz: float = 90.0, t0_ns: int = T0_NS, noise_profile: str = "d405",

@@ -7,6 +7,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from common.labels import LABEL_OBSTACLE, LABEL_TRAVERSABLE
 from common.se3 import make_T
 
 from .camera import D405Camera
@@ -58,7 +59,7 @@ def plan_plots(plant: Plant, path, n: int = 60000, seed: int = 0) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    pts, lab = plant.sample_surface(n, seed, labels=(1, 2))
+    pts, lab = plant.sample_surface(n, seed, labels=(LABEL_TRAVERSABLE, LABEL_OBSTACLE))
     fig, ax = plt.subplots(1, 2, figsize=(11, 6))
     col = LABEL_RGB[lab] / 255.0
     order = np.argsort(pts[:, 2])

@@ -25,15 +25,16 @@ PY = sys.executable
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def wait_for(predicate, timeout: float = 15.0, interval: float = 0.05, what: str = "condition"):
-    """Poll ``predicate`` until it returns a truthy value; fail the test with ``what`` on timeout."""
+def wait_for(predicate, timeout: float = 15.0, interval: float = 0.05, what="condition"):
+    """Poll ``predicate`` until it returns a truthy value; fail the test with ``what`` on timeout
+    (a callable ``what`` is called then, so the message can show the state that was reached)."""
     deadline = time.monotonic() + timeout
     while True:
         value = predicate()
         if value:
             return value
         if time.monotonic() > deadline:
-            pytest.fail(f"timed out after {timeout} s waiting for {what}")
+            pytest.fail(f"timed out after {timeout} s waiting for {what() if callable(what) else what}")
         time.sleep(interval)
 
 

@@ -4,11 +4,14 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-from common.config import ConfigSection, require_one_of
+from common import d405
+from common.config import ConfigSection, require_one_of, require_positive
 from common.errors import ConfigError
 
 CAMERA_SOURCES = ("realsense", "sim", "mcap", "tum", "none")
 MODES = ("hardware", "sim")
+RGB_CODECS = ("raw", "jpeg", "png")   # what ``Frame.rgb_codec`` allows
+DEPTH_CODECS = ("raw", "png")         # what ``Frame.depth_codec`` allows (lossless only)
 
 
 @dataclass
@@ -28,6 +31,12 @@ class SerialConfig(ConfigSection):
     def check(self) -> None:
         if self.heartbeat_s <= 0 or self.heartbeat_s > 0.1:
             raise ConfigError("serial.heartbeat_s must be within (0, 0.1] s: the Nano's watchdog is 250 ms")
+        for name in ("baud", "ack_timeout_s", "hello_timeout_s", "reconnect_initial_s"):
+            require_positive(f"serial.{name}", getattr(self, name))
+        if self.ack_retries < 0:
+            raise ConfigError(f"serial.ack_retries must be >= 0, got {self.ack_retries}")
+        if self.reconnect_max_s < self.reconnect_initial_s:
+            raise ConfigError("serial.reconnect_max_s must be at least serial.reconnect_initial_s")
 
 
 @dataclass
@@ -57,9 +66,14 @@ class ActionConfig(ConfigSection):
 
     def check(self) -> None:
         if not (0 < self.motion_s <= self.max_motion_s <= 5.0):
-            raise ConfigError("actions: need 0 < motion_s <= max_motion_s <= 5 s (the Nano's limit)")
+            raise ConfigError("actions: need 0 < actions.motion_s <= actions.max_motion_s <= 5 s (the Nano's limit)")
         if self.settle_s < 0 or not (0 < self.min_effort <= self.default_effort <= 1):
-            raise ConfigError("actions: settle_s >= 0 and 0 < min_effort <= default_effort <= 1")
+            raise ConfigError("actions: need actions.settle_s >= 0 and 0 < actions.min_effort <= "
+                              "actions.default_effort <= 1")
+        for name in ("vertical_speed_m_s", "yaw_rate_rad_s", "yaw_surface_speed_m_s"):
+            require_positive(f"actions.{name}", getattr(self, name))
+        if self.queue_size < 0 or self.done_margin_s < 0:
+            raise ConfigError("actions.queue_size and actions.done_margin_s must be >= 0")
         if not 0 <= self.estop_latch_poll_s <= 10:
             raise ConfigError("actions.estop_latch_poll_s must be within [0, 10] s (0: never ask the latch)")
 
@@ -87,8 +101,8 @@ class CameraSourceConfig(ConfigSection):
     rate_hz: float = 15.0          # SLAM needs 10-15 Hz to stay in its convergence basin
     path: str = ""                 # MCAP file or TUM folder
     loop: bool = True              # replay sources start again at the end
-    width: int = 424               # D405 / simulator image size
-    height: int = 240
+    width: int = d405.DEFAULT_MODE[0]   # a D405 mode (the simulator's camera has the same)
+    height: int = d405.DEFAULT_MODE[1]
     rgb_codec: str = "jpeg"        # raw | jpeg | png: JPEG cuts RGB ~10x on the wire
     depth_codec: str = "png"       # raw | png (lossless)
     tum_depth_scale: float = 5000.0  # TUM RGB-D depth PNGs: 5000 units per metre
@@ -101,6 +115,10 @@ class CameraSourceConfig(ConfigSection):
             raise ConfigError(f"camera.source={self.source} needs camera.path")
         if not 0 < self.rate_hz <= 120:
             raise ConfigError("camera.rate_hz must be within (0, 120]")
+        require_one_of("camera.rgb_codec", self.rgb_codec, RGB_CODECS)
+        require_one_of("camera.depth_codec", self.depth_codec, DEPTH_CODECS)
+        for name in ("width", "height", "tum_depth_scale"):
+            require_positive(f"camera.{name}", getattr(self, name))
 
 
 @dataclass
@@ -138,5 +156,6 @@ class BridgeConfig(ConfigSection):
 
     def check(self) -> None:
         require_one_of("mode", self.mode, MODES)
+        require_positive("state_hz", self.state_hz)
         if self.camera.source == "sim" and self.mode != "sim":
             raise ConfigError("camera.source=sim needs mode=sim (the simulated world lives in the bridge)")

@@ -293,7 +293,7 @@ class BridgeCore:
         m = pkt.msg
         if isinstance(m, P.Tof):
             valid = m.distance != P.TOF_INVALID
-            reading = TofReading(stamp_ns=self.clock_ns(), distance_m=(m.distance / 10000.0) if valid else 0.0,
+            reading = TofReading(stamp_ns=self.clock_ns(), distance_m=(m.distance / P.TOF_UNITS_PER_M) if valid else 0.0,
                                  valid=valid, nano_ms=m.t_ms)
             self.last_tof = reading
             self.out.tof(reading)

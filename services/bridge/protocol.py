@@ -112,6 +112,7 @@ class StateFlags(enum.IntFlag):
 
 
 TOF_INVALID = 0xFFFF  # distance field value for "no reading" (out of range, occluded)
+TOF_UNITS_PER_M = 10000  # the distance field counts 0.1 mm
 
 # ----------------------------------------------------------------------------- checksums, COBS
 
@@ -328,7 +329,7 @@ class Tof(Message):
 
     @property
     def distance_mm(self) -> float | None:
-        return None if self.distance == TOF_INVALID else self.distance / 10.0
+        return None if self.distance == TOF_INVALID else self.distance * 1000.0 / TOF_UNITS_PER_M
 
 
 @dataclass(frozen=True)

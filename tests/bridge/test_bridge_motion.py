@@ -84,7 +84,7 @@ def test_bad_turn_radius_and_new_settings_are_refused_with_one_clear_error():
     from common.messages import Action
     from services.planner.config import HorizonConfig
     from services.semantics.mapper.config import ServiceConfig as MapperConfig
-    from services.slam.config import LoopConfig, SlamConfig, validate
+    from services.slam.config import LoopConfig, SlamConfig
     with pytest.raises(ValueError, match="radius_m"):
         Action(id="a", primitive="LEFT", magnitude=0.2, radius_m=-0.01)
     with pytest.raises(ConfigError, match="approach_on_map_m"):
@@ -92,7 +92,7 @@ def test_bad_turn_radius_and_new_settings_are_refused_with_one_clear_error():
     with pytest.raises(ConfigError, match="resume_every_s"):
         MapperConfig(resume_every_s=0.0).validate()
     with pytest.raises(ConfigError, match="publish_min_correction"):
-        validate(SlamConfig(loop=LoopConfig(publish_min_correction_m=-1.0)))
+        SlamConfig(loop=LoopConfig(publish_min_correction_m=-1.0)).validate()
 
 
 def test_every_state_from_the_nano_reaches_robot_state():

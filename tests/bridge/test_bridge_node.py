@@ -4,6 +4,7 @@ over real Zenoh on loopback."""
 from __future__ import annotations
 
 import threading
+from contextlib import contextmanager
 import time
 
 import numpy as np
@@ -21,39 +22,45 @@ def _decoded(bus: MemoryBus, keys: Keys, topic: str, cls):
     return [cls.decode(p) for k, p in list(bus.sent) if k == key]
 
 
-def _wait(pred, timeout=15.0):
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        if pred():
-            return True
-        time.sleep(0.02)
-    return pred()
-
-
-def test_node_in_sim_mode_over_the_memory_bus():
-    bus, keys = MemoryBus(), Keys("nodetest")
-    cfg = BridgeConfig(mode="sim", sim=SimConfig(plant="bench_16mm"),
-                       camera=CameraSourceConfig(source="sim", rate_hz=5.0, rgb_codec="jpeg", depth_codec="png"))
+@contextmanager
+def _sim_bridge(robot: str, camera: CameraSourceConfig, planner: bool = False):
+    """A started sim-mode bridge on the memory bus (with a planner's liveliness token when asked),
+    stopped and closed on the way out; yields ``(bus, keys, svc, node, token)``."""
+    bus, keys = MemoryBus(), Keys(robot)
+    cfg = BridgeConfig(mode="sim", sim=SimConfig(plant="bench_16mm"), camera=camera)
     cfg.actions.settle_s = 0.05
     svc = Service("bridge", bus, keys, settings=cfg)
     node = BridgeNode(svc, cfg)
+    token = [bus.token(keys.alive("planner"))] if planner else [None]
     svc.start()
     node.start()
     try:
         assert node.core.wait_ready(5.0)
+        yield bus, keys, svc, node, token
+    finally:
+        if token[0] is not None:
+            token[0].undeclare()
+        svc.stop()
+        node.close()
+        svc.close()
+
+
+def test_node_in_sim_mode_over_the_memory_bus(zh):
+    camera = CameraSourceConfig(source="sim", rate_hz=5.0, rgb_codec="jpeg", depth_codec="png")
+    with _sim_bridge("nodetest", camera) as (bus, keys, svc, node, _):
         status = lambda: _decoded(bus, keys, "cmd/status", ActionStatus)  # noqa: E731
         bus.put(keys.topic("cmd/action"), Action(id="n1", primitive="UP", magnitude=0.002).encode())
-        assert _wait(lambda: [s.state for s in status() if s.id == "n1"][-1:] == ["done"]), (
-            [(s.state, s.reason) for s in status() if s.id == "n1"], node.stats())
+        zh.wait_for(lambda: [s.state for s in status() if s.id == "n1"][-1:] == ["done"],
+                    what=lambda: f"n1 done: {[(s.state, s.reason) for s in status() if s.id == 'n1']} {node.stats()}")
         assert [s.state for s in status() if s.id == "n1"] == ["accepted", "running", "done"]
         bus.put(keys.topic("cmd/action"), Action(id="n2", primitive="LEFT", duration_s=2.0).encode())
-        assert _wait(lambda: any(s.id == "n2" and s.state == "running" for s in status()))
+        zh.wait_for(lambda: any(s.id == "n2" and s.state == "running" for s in status()))
         bus.put(keys.topic("cmd/estop"), EStop(engaged=True, reason="operator").encode())
-        assert _wait(lambda: any(s.id == "n2" and s.state == "failed" for s in status()))
+        zh.wait_for(lambda: any(s.id == "n2" and s.state == "failed" for s in status()))
         assert [s.reason for s in status() if s.id == "n2"][-1] == "e-stop"
-        assert _wait(lambda: any(s.estop for s in _decoded(bus, keys, "robot/state", RobotState)))
+        zh.wait_for(lambda: any(s.estop for s in _decoded(bus, keys, "robot/state", RobotState)))
         bus.put(keys.topic("cmd/action"), b"\x93garbage")  # a bad payload is dropped, not fatal
-        assert _wait(lambda: len(_decoded(bus, keys, "camera/rgbd", Frame)) >= 2)
+        zh.wait_for(lambda: len(_decoded(bus, keys, "camera/rgbd", Frame)) >= 2)
         frames = _decoded(bus, keys, "camera/rgbd", Frame)
         f = frames[-1]
         assert f.source == "sim" and f.depth_codec == "png" and f.rgb_codec == "jpeg"
@@ -68,10 +75,6 @@ def test_node_in_sim_mode_over_the_memory_bus():
         assert len(tofs) > 20 and tofs[-1].valid and 0.005 < tofs[-1].distance_m < 0.05
         assert node.stats()["core"]["done"] == 1
         assert svc.errors == 0
-    finally:
-        svc.stop()
-        node.close()
-        svc.close()
 
 
 def test_service_process_over_zenoh(procs, zh):
@@ -100,67 +103,42 @@ def test_service_process_over_zenoh(procs, zh):
     assert rc == 0, text
 
 
-def _sim_bridge_with_planner(robot: str):
-    """A started sim-mode bridge (no camera) on the memory bus, and a planner's token on it."""
-    bus, keys = MemoryBus(), Keys(robot)
-    cfg = BridgeConfig(mode="sim", sim=SimConfig(plant="bench_16mm"), camera=CameraSourceConfig(source="none"))
-    cfg.actions.settle_s = 0.05
-    svc = Service("bridge", bus, keys, settings=cfg)
-    node = BridgeNode(svc, cfg)
-    planner = bus.token(keys.alive("planner"))
-    svc.start()
-    node.start()
-    assert node.core.wait_ready(5.0)
-    return bus, keys, svc, node, planner
-
-
-def test_motion_stops_when_the_planner_goes_away():
+def test_motion_stops_when_the_planner_goes_away(zh):
     """The bridge's link-loss safety: the running action and the queue end as soon as the
     planner's liveliness token goes away (its process died, or this host lost the router and
     Zenoh's lease ran out), and the next action after it is back runs normally."""
-    bus, keys, svc, node, planner = _sim_bridge_with_planner("halttest")
-    try:
+    with _sim_bridge("halttest", CameraSourceConfig(source="none"), planner=True) as (bus, keys, svc, node, planner):
         status = lambda: _decoded(bus, keys, "cmd/status", ActionStatus)  # noqa: E731
         moving = lambda: [s.moving for s in _decoded(bus, keys, "robot/state", RobotState)]  # noqa: E731
         bus.put(keys.topic("cmd/action"), Action(id="h1", primitive="LEFT", duration_s=2.0).encode())
         bus.put(keys.topic("cmd/action"), Action(id="h2", primitive="UP", magnitude=0.002).encode())
-        assert _wait(lambda: any(s.id == "h1" and s.state == "running" for s in status()))
-        planner.undeclare()
-        assert _wait(lambda: any(s.id == "h1" and s.state == "failed" for s in status()), timeout=5.0)
+        zh.wait_for(lambda: any(s.id == "h1" and s.state == "running" for s in status()))
+        planner[0].undeclare()
+        planner[0] = None
+        zh.wait_for(lambda: any(s.id == "h1" and s.state == "failed" for s in status()), timeout=5.0)
         assert not any(s.id == "h1" and s.state == "done" for s in status())  # cut short, not run out
         assert [s.reason for s in status() if s.id == "h2"] == ["", "planner gone (process stopped or link to the router lost)"]
         assert node.halts == 1
-        assert _wait(lambda: moving()[-1:] == [False], timeout=5.0)
-        planner = bus.token(keys.alive("planner"))  # back: actions run again, nothing latched
+        zh.wait_for(lambda: moving()[-1:] == [False], timeout=5.0)
+        planner[0] = bus.token(keys.alive("planner"))  # back: actions run again, nothing latched
         bus.put(keys.topic("cmd/action"), Action(id="h3", primitive="UP", magnitude=0.002).encode())
-        assert _wait(lambda: [s.state for s in status() if s.id == "h3"][-1:] == ["done"])
-    finally:
-        planner.undeclare()
-        svc.stop()
-        node.close()
-        svc.close()
+        zh.wait_for(lambda: [s.state for s in status() if s.id == "h3"][-1:] == ["done"])
 
 
-def test_motion_stops_when_the_link_to_the_router_goes():
+def test_motion_stops_when_the_link_to_the_router_goes(zh):
     """A client-mode bridge that loses its router is not always told that the planner's token
     went; the lost link itself stops the motion (and a lost peer, which is not the router, does
     not)."""
-    bus, keys, svc, node, planner = _sim_bridge_with_planner("linktest")
-    try:
+    with _sim_bridge("linktest", CameraSourceConfig(source="none"), planner=True) as (bus, keys, svc, node, planner):
         status = lambda: _decoded(bus, keys, "cmd/status", ActionStatus)  # noqa: E731
         bus.put(keys.topic("cmd/action"), Action(id="l1", primitive="LEFT", duration_s=2.0).encode())
-        assert _wait(lambda: any(s.id == "l1" and s.state == "running" for s in status()))
+        zh.wait_for(lambda: any(s.id == "l1" and s.state == "running" for s in status()))
         bus.link_event("peer", False)
         time.sleep(0.3)
         assert node.halts == 0 and not any(s.id == "l1" and s.state == "failed" for s in status())
         bus.link_event("router", False)
-        assert _wait(lambda: any(s.id == "l1" and s.state == "failed" for s in status()), timeout=5.0)
+        zh.wait_for(lambda: any(s.id == "l1" and s.state == "failed" for s in status()), timeout=5.0)
         assert node.halts == 1
         bus.link_event("router", True)  # back: the next action runs
         bus.put(keys.topic("cmd/action"), Action(id="l2", primitive="UP", magnitude=0.002).encode())
-        assert _wait(lambda: [s.state for s in status() if s.id == "l2"][-1:] == ["done"])
-    finally:
-        planner.undeclare()
-        svc.stop()
-        node.close()
-
+        zh.wait_for(lambda: [s.state for s in status() if s.id == "l2"][-1:] == ["done"])

@@ -26,3 +26,13 @@ def test_json_rows_per_stage_and_kind(capsys, tmp_path):
                 assert r["found"] <= r["truth"]
                 assert r["precision"] is None or 0 <= r["precision"] <= 1
     assert (tmp_path / "olea-s2-lab-d405-gallery.png").is_file() and (tmp_path / "olea-s2-lab-d405-map.png").is_file()
+
+
+def test_the_table_has_a_row_per_plant_and_stage(capsys):
+    assert main(["--split", "presets", "--plants", "olea", "--seeds", "2", "--views", "2"]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    head = next(i for i, line in enumerate(lines) if line.split()[:2] == ["plant", "stage"])
+    assert "all P/R" in lines[head] and set(lines[head + 1]) <= {"-", " "}
+    body = [line.split() for line in lines[head + 2:]]
+    assert [r[:2] for r in body] == [["olea", "frame"], ["olea", "fused"], ["all", "frame"], ["all", "fused"]]
+    assert all(len(r) == len(lines[head].split()) - 5 for r in body)  # every kind's cell, "P/R" titles counted

@@ -12,7 +12,7 @@ from common.errors import ConfigError
 from common.messages import Intrinsics
 from services.semantics.detector.base import DetectorError
 from services.semantics.detector.blob import BlobDetector
-from services.semantics.detector.config import DetectorConfig, DetectorServiceConfig, ModelConfig
+from services.semantics.detector.config import DetectorBackendConfig, DetectorConfig, ModelConfig
 from services.semantics.detector.model import load_model
 from services.semantics.detector.node import build
 from services.semantics.detector.registry import BACKENDS, make_detector
@@ -29,7 +29,7 @@ def test_without_a_path_it_says_what_it_needs():
 def test_without_the_file_it_names_the_missing_file(tmp_path):
     missing = tmp_path / "pests.pt"
     with pytest.raises(DetectorError, match=str(missing)):
-        make_detector(DetectorConfig(backend="model", model=ModelConfig(path=str(missing), classes=("aphid",))))
+        make_detector(DetectorBackendConfig(backend="model", model=ModelConfig(path=str(missing), classes=("aphid",))))
 
 
 def test_without_class_names_it_asks_for_them(tmp_path):
@@ -51,7 +51,7 @@ def test_a_file_that_is_not_torchscript_is_refused(tmp_path):
 
 
 def test_the_service_exits_with_a_config_error_when_the_backend_cannot_start(tmp_path):
-    cfg = DetectorServiceConfig(detector=DetectorConfig(backend="model", model=ModelConfig(path=str(tmp_path / "x.pt"))))
+    cfg = DetectorConfig(detector=DetectorBackendConfig(backend="model", model=ModelConfig(path=str(tmp_path / "x.pt"))))
     with pytest.raises(ConfigError, match="no model file"):
         build(None, cfg)  # refused before the bus is touched
 
@@ -60,9 +60,9 @@ def test_the_registry_builds_the_default_and_knows_its_backends():
     assert set(BACKENDS) == {"blob", "model"}
     assert isinstance(make_detector(), BlobDetector)
     with pytest.raises(DetectorError, match="unknown"):
-        make_detector(DetectorConfig(backend="yolo"))
+        make_detector(DetectorBackendConfig(backend="yolo"))
     with pytest.raises(ConfigError):
-        DetectorConfig(backend="yolo").validate()
+        DetectorBackendConfig(backend="yolo").validate()
 
 
 def _script(tmp_path, rows, name="m.pt"):
@@ -85,7 +85,7 @@ def test_a_torchscript_model_from_a_local_file_gives_contract_detections(tmp_pat
     path = _script(tmp_path, [[10.0, 8.0, 20.0, 14.0, 0.9, 1.0], [-5.0, 40.0, 30.0, 60.0, 0.8, 0.0],
                               [1.0, 1.0, 2.0, 2.0, 0.1, 0.0]])
     (tmp_path / "m.pt.classes.json").write_text(json.dumps(["aphid", "beetle"]))
-    det = make_detector(DetectorConfig(backend="model", model=ModelConfig(path=str(path), min_score=0.5)))
+    det = make_detector(DetectorBackendConfig(backend="model", model=ModelConfig(path=str(path), min_score=0.5)))
     assert det.classes == ("aphid", "beetle")
     rgb = np.zeros((48, 64, 3), np.uint8)
     depth = np.full((48, 64), 0.2, np.float32)
@@ -109,11 +109,8 @@ def test_a_model_that_breaks_the_contract_is_refused(tmp_path):
         det.detect(np.zeros((48, 64, 3), np.uint8), None, K)
 
 
-def test_the_service_process_refuses_a_model_backend_without_its_file_before_any_bus(tmp_path):
-    import subprocess
-    import sys
-
+def test_the_service_process_refuses_a_model_backend_without_its_file_before_any_bus(tmp_path, procs):
     for extra, said in (([], "model.path"), (["--set", f"detector.model.path={tmp_path / 'none.pt'}"], "no model file")):
-        run = subprocess.run([sys.executable, "-m", "services.semantics.detector", "--backend", "model",
-                              "-e", "tcp/127.0.0.1:1", *extra], capture_output=True, text=True, timeout=60)
+        run = procs.run("--backend", "model", "-e", "tcp/127.0.0.1:1", *extra, timeout=60,
+                        module="services.semantics.detector")
         assert run.returncode == 2 and said in run.stderr + run.stdout

@@ -10,7 +10,7 @@ from common.keys import Keys
 from common.messages import Detections, Frame, Intrinsics, Pests, Pose, Trajectory
 from common.runtime import Service
 from services.semantics.detector.base import Detector, DetectorError
-from services.semantics.detector.config import DetectorServiceConfig
+from services.semantics.detector.config import DetectorConfig
 from services.semantics.detector.node import DetectorNode
 
 K = Intrinsics(215.0, 215.0, 211.5, 119.5, 424, 240)
@@ -39,7 +39,7 @@ def _sent(bus, keys, topic, cls):
 def test_frames_become_detections_and_views_fuse_into_one_pest():
     bus, keys = MemoryBus(), Keys("r1")
     with Service("detector", bus, keys) as svc:
-        node = DetectorNode(svc, DetectorServiceConfig())
+        node = DetectorNode(svc, DetectorConfig())
         node.handle(_frame(1))
         assert _sent(bus, keys, "semantics/pests", Pests) == []  # no pose yet: not fused
         node.on_pose(_pose(1))
@@ -63,7 +63,7 @@ class _Refusing(Detector):
 def test_a_frame_the_backend_refuses_is_dropped_and_counted():
     bus, keys = MemoryBus(), Keys()
     with Service("detector", bus, keys) as svc:
-        node = DetectorNode(svc, DetectorServiceConfig(), detector=_Refusing())
+        node = DetectorNode(svc, DetectorConfig(), detector=_Refusing())
         assert node.handle(_frame(1, rgb=False)) is None
     assert _sent(bus, keys, "semantics/detections", Detections) == []
     assert node.stats.bad_frames == 1
@@ -72,7 +72,7 @@ def test_a_frame_the_backend_refuses_is_dropped_and_counted():
 def test_a_loop_closure_re_fuses_with_the_corrected_poses():
     bus, keys = MemoryBus(), Keys()
     with Service("detector", bus, keys) as svc:
-        node = DetectorNode(svc, DetectorServiceConfig())
+        node = DetectorNode(svc, DetectorConfig())
         node.handle(_frame(1))
         node.on_pose(_pose(1))
         node.handle(_frame(2))
@@ -95,7 +95,7 @@ def test_rendered_views_through_the_node_give_pests_where_the_truth_has_them(pes
     bus, keys = MemoryBus(), Keys()
     seen: set[int] = set()
     with Service("detector", bus, keys) as svc:
-        node = DetectorNode(svc, DetectorServiceConfig())
+        node = DetectorNode(svc, DetectorConfig())
         for seq, T in enumerate(views_of_pests(pest_plant.pests, 8, seed=11)):
             r = cam.render(pest_scene, T)
             node.handle(Frame(seq=seq, stamp_ns=1_000 + seq, intrinsics=cam.intrinsics, depth_scale=cam.depth_scale,

@@ -4,8 +4,6 @@ rendering in RGB and depth where the truth says, and ``stembot sim info`` listin
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
 
 import numpy as np
 import pytest
@@ -152,33 +150,30 @@ def test_pests_render_in_rgb_and_depth_where_the_truth_says(pest_plant, pest_sce
     assert checked >= 4, "views aimed at pests should see them"
 
 
-def test_sim_info_lists_the_pests():
-    out = subprocess.run([sys.executable, "-m", "cli.main", "sim", "info", "--plant", "dracaena", "--seed", "3",
-                          "--pests", "2", "--pest-seed", "3", "--json"], capture_output=True, text=True, timeout=240)
+def test_sim_info_lists_the_pests(procs):
+    out = procs.run("sim", "info", "--plant", "dracaena", "--seed", "3", "--pests", "2", "--pest-seed", "3", "--json",
+                    timeout=240)
     assert out.returncode == 0, out.stderr
     info = json.loads(out.stdout)["pests"]
     assert info["groups"] == len(info["pests"]) > 0 and info["density_per_dm2"] == 2.0
     assert sum(info["by_kind"].values()) == info["groups"]
     first = info["pests"][0]
     assert {"kind", "position", "organ", "side", "size_mm"} <= set(first)
-    text = subprocess.run([sys.executable, "-m", "cli.main", "sim", "info", "--plant", "dracaena", "--seed", "3",
-                           "--pests", "2", "--pest-seed", "3"], capture_output=True, text=True, timeout=240)
+    text = procs.run("sim", "info", "--plant", "dracaena", "--seed", "3", "--pests", "2", "--pest-seed", "3",
+                     timeout=240)
     assert text.returncode == 0 and f"pest {info['groups'] - 1}" in text.stdout
-    none = subprocess.run([sys.executable, "-m", "cli.main", "sim", "info", "--plant", "dracaena", "--json"],
-                          capture_output=True, text=True, timeout=240)
+    none = procs.run("sim", "info", "--plant", "dracaena", "--json", timeout=240)
     assert "pests" not in json.loads(none.stdout)
 
 
-def test_sim_export_writes_the_pests_truth_beside_the_frames(tmp_path):
+def test_sim_export_writes_the_pests_truth_beside_the_frames(tmp_path, procs):
     out = tmp_path / "tum"
-    run = subprocess.run([sys.executable, "-m", "cli.main", "sim", "export", "--plant", "dracaena", "--seed", "3",
-                          "--pests", "2", "--frames", "2", "--out", str(out)], capture_output=True, text=True,
-                         timeout=300)
+    run = procs.run("sim", "export", "--plant", "dracaena", "--seed", "3", "--pests", "2", "--frames", "2",
+                    "--out", str(out), timeout=300)
     assert run.returncode == 0, run.stderr
     truth = json.loads((out / "pests.json").read_text())
     plant = with_pests(make_plant("dracaena", 3), PestConfig(density=2.0, seed=3))
     assert truth == [p.as_dict() for p in plant.pests.pests]
     plain = tmp_path / "plain"
-    run = subprocess.run([sys.executable, "-m", "cli.main", "sim", "export", "--plant", "dracaena", "--frames", "1",
-                          "--out", str(plain)], capture_output=True, text=True, timeout=300)
+    run = procs.run("sim", "export", "--plant", "dracaena", "--frames", "1", "--out", str(plain), timeout=300)
     assert run.returncode == 0 and not (plain / "pests.json").exists()

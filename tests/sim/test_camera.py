@@ -177,3 +177,21 @@ def test_numpy_and_numba_shading_agree(olea_scene):
     assert np.array_equal(a.labels, b.labels) and np.array_equal(a.depth, b.depth)
     diff = np.abs(a.rgb.astype(int) - b.rgb.astype(int))
     assert np.mean(diff <= 2) > 0.995
+
+
+def test_the_default_mode_is_the_one_of_common_d405_everywhere():
+    """The simulator's camera and climb sequences and the bridge's camera default to one D405 mode."""
+    import inspect
+
+    from common import d405
+    from services.bridge.config import CameraSourceConfig
+    from sim.camera import D405Camera
+    from sim.sequence import climb_sequence
+
+    assert d405.DEFAULT_MODE in d405.MODES
+    k = D405Camera(noise=False).intrinsics
+    assert (k.width, k.height) == d405.DEFAULT_MODE
+    params = inspect.signature(climb_sequence).parameters
+    assert (params["width"].default, params["height"].default) == d405.DEFAULT_MODE
+    cam = CameraSourceConfig()
+    assert (cam.width, cam.height) == d405.DEFAULT_MODE

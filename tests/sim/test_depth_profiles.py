@@ -125,3 +125,17 @@ def test_rendered_stem_before_wall_has_a_left_shadow_band():
     assert ((edge > z_fg + 0.02) & (edge < z_bg - 0.02)).mean() > 0.15  # flying pixels between stem and wall
     wall = r.depth_m[rows, stem.max() + 40:stem.max() + 80]
     assert np.median(wall[wall > 0]) == pytest.approx(z_bg, abs=0.02)
+
+
+def test_every_profile_has_the_d405s_stereo_geometry_and_range():
+    """The profiles differ in their artifacts, never in the camera: baseline, range and the default
+    disparity noise come from common/d405.py, and the noise is the z^2 law of that geometry."""
+    from common import d405
+
+    for name, cfg in NOISE_PROFILES.items():
+        assert cfg.baseline_m == d405.BASELINE_M and cfg.max_range_m == d405.FAR_M, name
+        assert cfg.min_range_m in (0.0, d405.NEAR_M), name
+    assert NOISE_PROFILES["d405"].subpixel_sigma == d405.SUBPIXEL_SIGMA_PX
+    sigma = d405.depth_sigma_m(np.array([0.1, 0.2, 0.4]), K.fx)
+    assert sigma[1] == pytest.approx(4 * sigma[0]) and sigma[2] == pytest.approx(4 * sigma[1])
+    assert sigma[2] == pytest.approx(0.4 ** 2 * d405.SUBPIXEL_SIGMA_PX / (K.fx * d405.BASELINE_M))

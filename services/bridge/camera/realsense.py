@@ -13,6 +13,7 @@ from typing import Any, Optional
 
 import numpy as np
 
+from common import d405
 from common.messages import Intrinsics
 from services.bridge.camera.base import CameraError, CameraFrame, CameraSource, CameraUnavailable, default_T_body_camera
 
@@ -30,7 +31,7 @@ class RealSenseCamera(CameraSource):
     name = "realsense"
     live = True
 
-    def __init__(self, width: int = 424, height: int = 240, fps: int = 30, serial: str = "",
+    def __init__(self, width: int = d405.DEFAULT_MODE[0], height: int = d405.DEFAULT_MODE[1], fps: int = 30, serial: str = "",
                  T_body_camera: Optional[np.ndarray] = None):
         super().__init__()
         self.width, self.height, self.fps, self.serial = width, height, fps, serial

@@ -12,6 +12,7 @@ import time
 from contextlib import nullcontext
 from typing import Any, Optional
 
+from common import d405
 from common.messages import Intrinsics
 from services.bridge.camera.base import CameraError, CameraFrame, CameraSource
 
@@ -20,8 +21,8 @@ class SimCamera(CameraSource):
     name = "sim"
     live = False  # renders on demand; the node paces it
 
-    def __init__(self, robot: Any, scene: Any, width: int = 424, height: int = 240, noise: bool = True,
-                 seed: int = 0, lock: Optional[threading.RLock] = None):
+    def __init__(self, robot: Any, scene: Any, width: int = d405.DEFAULT_MODE[0], height: int = d405.DEFAULT_MODE[1],
+                 noise: bool = True, seed: int = 0, lock: Optional[threading.RLock] = None):
         super().__init__()
         self.robot, self.scene = robot, scene
         self.width, self.height, self.noise, self.seed = width, height, noise, seed

@@ -16,14 +16,14 @@ from __future__ import annotations
 import sys
 
 from common.runtime import backend_shorthand, run_service
-from services.semantics.detector.config import DetectorServiceConfig
+from services.semantics.detector.config import DetectorConfig
 from services.semantics.detector.node import build
 from services.semantics.detector.registry import BACKENDS
 
 
 def main(argv: list[str] | None = None) -> int:
     rest = backend_shorthand(argv, "detector.backend", BACKENDS)
-    return run_service("detector", DetectorServiceConfig, build, argv=rest, description=__doc__,
+    return run_service("detector", DetectorConfig, build, argv=rest, description=__doc__,
                        module="services.semantics.detector")
 
 

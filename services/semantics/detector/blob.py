@@ -219,7 +219,7 @@ class BlobDetector(Detector):
                 continue  # its own depth is not the surface's: not on it
             fam = self.family(lab[pix], float(lab_bg[pix][:, 0].mean()))
             if fam == "green":  # an aphid colony lies flat; a caterpillar is thick or slender
-                sigma = ms.depth_m ** 2 * c.disparity_sigma_px / (k.fx * c.stereo_baseline_m)
+                sigma = c.depth_sigma_m(ms.depth_m, k.fx)
                 tall = float(np.percentile(bump[pix], 90)) > max(c.aphid_max_height_mm / 1000, c.bump_noise_sigmas * sigma)
                 if tall or ms.length_mm >= cat.min_elongation * max(ms.width_mm, 1e-6):
                     fam = "caterpillar"
@@ -242,7 +242,7 @@ class BlobDetector(Detector):
         c = self.config
         if bump is None:
             bump = self.relief(z, valid, k.fx)
-        sigma = z * z * c.disparity_sigma_px / (k.fx * c.stereo_baseline_m)
+        sigma = c.depth_sigma_m(z, k.fx)
         mask = ((bump > np.maximum(c.bump_min_mm / 1000, c.bump_noise_sigmas * sigma)) & valid).astype(np.uint8)
         n, comp, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
         size = c.size("caterpillar")

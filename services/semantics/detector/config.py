@@ -1,33 +1,64 @@
-"""Configuration of the pest detector: one dataclass per backend, fusion, and the service.
+"""Configuration of the pest detector: ``DetectorConfig``, with a section per backend and one
+for the fusion, on the common ``ConfigSection`` base.
 
-Resolved by ``common.config`` like the segmenter's (defaults, file, ``STEMBOT_DETECTOR_*``
+Resolved by ``common.config`` like every service's (defaults, file, ``STEMBOT_DETECTOR_*``
 variables, ``--set`` flags), e.g. ``--set detector.backend=model --set detector.model.path=/m.pt``.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from pathlib import Path
+from typing import ClassVar
 
+from common import d405
+from common.config import ConfigSection, require_one_of, require_positive
 from common.errors import ConfigError
 
 
 @dataclass
-class KindSize:
+class KindSize(ConfigSection):
     """What a class looks like in metres: body length range, and for a colony its largest extent."""
 
     body_mm: tuple[float, float]
     group_mm: float  # longest extent of a group (a colony of small bodies; = body for loners)
     min_elongation: float = 1.0  # length / width of one body
 
+    def check(self) -> None:
+        if not 0 < self.body_mm[0] <= self.body_mm[1] or self.group_mm <= 0 or self.min_elongation < 1:
+            raise ConfigError(f"pest size {self}: need 0 < body_mm[0] <= body_mm[1], group_mm > 0 "
+                              "and min_elongation >= 1")
+
 
 @dataclass
-class BlobConfig:
+class StereoNoiseConfig(ConfigSection):
+    """The stereo depth noise sigma_z = z^2 sigma_d / (f B) the detector allows for; the
+    defaults are the D405's (``common.d405``)."""
+
+    SECTION: ClassVar[str] = ""  # the section's dotted key, for error messages
+
+    stereo_baseline_m: float = d405.BASELINE_M
+    disparity_sigma_px: float = d405.SUBPIXEL_SIGMA_PX
+
+    def depth_sigma_m(self, z_m, fx: float):
+        """Depth noise at ``z_m`` for focal length ``fx`` (pixels)."""
+        return d405.depth_sigma_m(z_m, fx, self.stereo_baseline_m, self.disparity_sigma_px)
+
+    def check(self) -> None:
+        require_positive(f"{self.SECTION}stereo_baseline_m", self.stereo_baseline_m)
+        require_positive(f"{self.SECTION}disparity_sigma_px", self.disparity_sigma_px)
+
+
+@dataclass
+class BlobConfig(StereoNoiseConfig):
     """The weight-free default: small blobs whose colour stands out of the surface around them,
     whose size in millimetres (pixels x depth / focal length) fits a pest kind.
 
     Colour figures are CIE L*a*b* units (perceptual, so they hold under any renderer's or
     camera's white balance); sizes are the issue's figures for each kind, widened by the
     quantisation of one pixel at the measured depth."""
+
+    SECTION: ClassVar[str] = "detector.blob."
 
     #: the surroundings' colour is a median over a window this wide at ``near_m``, in metres on
     #: the surface: wider than twice the widest pest body (a 60 mm caterpillar is 8.4 mm thick),
@@ -37,7 +68,7 @@ class BlobConfig:
     #: colour difference (Delta E, CIE76) from the surroundings that marks a pest pixel: leaf
     #: veins and texture stay within ~10, shading changes slowly and the median follows it
     min_delta_e: float = 18.0
-    #: depth range the detector trusts [m]: the D405's; beyond it a 2 mm aphid is under 1 px
+    #: depth range the detector trusts [m]; beyond ``max_depth_m`` a 2 mm aphid is under 1 px
     min_depth_m: float = 0.02
     max_depth_m: float = 0.40
     #: a blob needs this many pixels (fewer are noise whatever their colour)
@@ -61,13 +92,12 @@ class BlobConfig:
     yellow_min_chroma: float = 35.0
     yellow_min_share: float = 0.25
     #: green (aphids, caterpillars): a mean hue in this range and at least this chroma, more
-    #: saturated than leaves and bark (tuning split: green aphids ~44, caterpillars ~37, leaves
-    #: ~28, green stems 21-28, a bamboo stake 19); a blob of no family is no pest
+    #: saturated than leaves and bark (docs/detector.md, "Settings"); a blob of no family is no pest
     green_hue_deg: tuple[float, float] = (105.0, 160.0)
     green_min_chroma: float = 30.0
     #: a green blob taller than an aphid colony lying on a curved blade can be (``aphid_max_height_mm``
-    #: or 4 depth sigmas; 2.5 lost a third of the aphids on the tuning split, 8 let caterpillars in)
-    #: or slender (length / width >= the caterpillar's ``min_elongation``) is a caterpillar or nothing
+    #: or ``bump_noise_sigmas`` depth sigmas) or slender (length / width >= the caterpillar's
+    #: ``min_elongation``) is a caterpillar or nothing
     aphid_max_height_mm: float = 5.0
     #: a pest sits inside one surface: the ring round a blob must be this share valid depth and
     #: span at most ``ring_max_spread_mm`` plus the blob's own size in depth (leaf edges
@@ -80,28 +110,26 @@ class BlobConfig:
     bump_min_mm: float = 1.0
     bump_noise_sigmas: float = 4.0
     bump_height_per_width: tuple[float, float] = (0.35, 2.0)
-    stereo_baseline_m: float = 0.018
-    disparity_sigma_px: float = 0.08
     #: blobs of one small kind closer than this on the surface [mm] are one colony
     colony_link_mm: float = 8.0
-    #: detections below this confidence are dropped (0.7 from the tuning split: on 2 scenes x 3
-    #: crops x 6 aimed views it kept every true positive of 0.3 and halved the false aphids)
+    #: detections below this confidence are dropped
     min_confidence: float = 0.7
 
     def size(self, kind: str) -> KindSize:
         return getattr(self, kind)
 
-    def validate(self) -> None:
+    def check(self) -> None:
+        super().check()
         if not 0 < self.min_depth_m < self.max_depth_m:
-            raise ConfigError("blob.min_depth_m and max_depth_m: need 0 < min < max")
-        if self.min_delta_e <= 0 or self.background_mm <= 0 or self.near_m <= 0:
-            raise ConfigError("blob.min_delta_e, background_mm and near_m must be > 0")
+            raise ConfigError("detector.blob.min_depth_m and max_depth_m: need 0 < min < max")
+        for name in ("min_delta_e", "background_mm", "near_m"):
+            require_positive(f"detector.blob.{name}", getattr(self, name))
         if not 0 <= self.min_confidence < 1:
-            raise ConfigError(f"blob.min_confidence: need 0-1, got {self.min_confidence}")
+            raise ConfigError(f"detector.blob.min_confidence: need 0-1, got {self.min_confidence}")
 
 
 @dataclass
-class ModelConfig:
+class ModelConfig(ConfigSection):
     """A detection model from a local file: a TorchScript module (``torch.jit.save``) taking a
     float tensor 1x3xHxW (RGB, 0-1) and returning an Nx6 tensor of x0, y0, x1, y1, score, class
     index; its class names in ``classes`` (or a ``<path>.classes.json`` list beside it)."""
@@ -111,19 +139,19 @@ class ModelConfig:
     device: str = "cpu"
     min_score: float = 0.5
 
-    def validate(self) -> None:
+    def check(self) -> None:
         if not 0 <= self.min_score <= 1:
-            raise ConfigError(f"model.min_score: need 0-1, got {self.min_score}")
+            raise ConfigError(f"detector.model.min_score: need 0-1, got {self.min_score}")
 
 
 @dataclass
-class FusionConfig:
+class FusionConfig(StereoNoiseConfig):
     """Detections to 3D pests: a new detection joins the pest of its class within ``gate_sigma``
-    of its combined position uncertainty, else starts a new one."""
+    of its combined position uncertainty (stereo depth noise, pose error, size), else starts a
+    new one."""
 
-    #: stereo depth noise sigma_z = z^2 sigma_d / (f B) (D405: 18 mm baseline, ~0.08 px)
-    stereo_baseline_m: float = 0.018
-    disparity_sigma_px: float = 0.08
+    SECTION: ClassVar[str] = "fusion."
+
     #: SLAM pose error per view [m] (drift between the views of one pest, and the box centre's
     #: offset from the group's centroid are added per detection from its size)
     pose_sigma_m: float = 0.004
@@ -131,49 +159,44 @@ class FusionConfig:
     #: confidence a pest needs to be reported; views combine as independent evidence
     min_confidence: float = 0.5
 
-    def validate(self) -> None:
+    def check(self) -> None:
+        super().check()
         if self.gate_sigma <= 0 or self.pose_sigma_m < 0:
-            raise ConfigError("fusion.gate_sigma must be > 0 and pose_sigma_m >= 0")
+            raise ConfigError("fusion.gate_sigma must be > 0 and fusion.pose_sigma_m >= 0")
 
 
 @dataclass
-class DetectorConfig:
+class DetectorBackendConfig(ConfigSection):
     """Which backend, and the settings of each (only the chosen one is used)."""
 
     backend: str = "blob"
     blob: BlobConfig = field(default_factory=BlobConfig)
     model: ModelConfig = field(default_factory=ModelConfig)
 
-    def validate(self) -> None:
+    def check(self) -> None:
         from services.semantics.detector.registry import BACKENDS
 
-        if self.backend not in BACKENDS:
-            raise ConfigError(f"backend {self.backend!r} is unknown; known: {', '.join(BACKENDS)}")
+        require_one_of("detector.backend", self.backend, BACKENDS)
         if self.backend == "model":  # refused with the config, before any bus is opened
-            from pathlib import Path
-
             if not self.model.path:
                 raise ConfigError("detector.model.path: the model backend needs a local TorchScript file "
                                   "(x0 y0 x1 y1 score class per row); nothing is downloaded")
             if not Path(self.model.path).is_file():
                 raise ConfigError(f"detector.model.path: no model file at {self.model.path}")
-        self.blob.validate()
-        self.model.validate()
 
 
 @dataclass
-class DetectorServiceConfig:
+class DetectorConfig(ConfigSection):
     """The detector process: its backend, how often it runs, and the fusion of its detections."""
 
-    detector: DetectorConfig = field(default_factory=DetectorConfig)
+    detector: DetectorBackendConfig = field(default_factory=DetectorBackendConfig)
     fusion: FusionConfig = field(default_factory=FusionConfig)
     #: most frames a second; the blob backend takes a few ms per 424x240 frame
     max_rate_hz: float = 5.0
     #: how long a frame waits for its pose (``slam/pose`` of the same seq) before it is not fused
     pose_wait_s: float = 2.0
 
-    def validate(self) -> None:
-        if not self.max_rate_hz > 0:
-            raise ConfigError(f"max_rate_hz: need > 0, got {self.max_rate_hz}")
-        self.detector.validate()
-        self.fusion.validate()
+    def check(self) -> None:
+        require_positive("max_rate_hz", self.max_rate_hz)
+        if self.pose_wait_s < 0:
+            raise ConfigError(f"pose_wait_s: need >= 0, got {self.pose_wait_s}")

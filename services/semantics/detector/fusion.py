@@ -65,7 +65,7 @@ def observe(det: Detection, intrinsics, seq: int, config: FusionConfig) -> Obser
     k = intrinsics
     z = float(det.depth_m)
     p = np.array([(u - k.cx) / k.fx * z, (v - k.cy) / k.fy * z, z])
-    sz = z * z * config.disparity_sigma_px / (k.fx * config.stereo_baseline_m)
+    sz = config.depth_sigma_m(z, k.fx)
     size = float(det.size_m) if det.size_m > 0 else float(max(b[2] - b[0], b[3] - b[1])) * z / k.fx
     sigma = math.sqrt(sz ** 2 + config.pose_sigma_m ** 2 + (0.5 * size) ** 2)
     return Observation(seq, det.label, p, sigma, float(det.confidence), size, tuple(float(x) for x in b))

@@ -24,7 +24,7 @@ from common.messages import Detections, Frame, Pose, Trajectory, now_ns
 from common.runtime import Interface, Service
 from services.semantics.frame_stats import FrameStats, serve_newest
 from services.semantics.detector.base import Detector, DetectorError
-from services.semantics.detector.config import DetectorServiceConfig
+from services.semantics.detector.config import DetectorConfig
 from services.semantics.detector.fusion import PestFusion
 from services.semantics.detector.registry import make_detector
 
@@ -47,7 +47,7 @@ class NodeStats(FrameStats):
 class DetectorNode:
     """Glue between the bus, a ``Detector`` and a ``PestFusion``."""
 
-    def __init__(self, service: Service, config: DetectorServiceConfig, detector: Detector | None = None) -> None:
+    def __init__(self, service: Service, config: DetectorConfig, detector: Detector | None = None) -> None:
         self.service = service
         self.config = config
         self.detector = detector or make_detector(config.detector)
@@ -139,7 +139,7 @@ class DetectorNode:
         serve_newest(self.service, self.frames, self.config.max_rate_hz, self.handle)
 
 
-def build(service: Service, config: DetectorServiceConfig, detector: Detector | None = None) -> Callable[[], None]:
+def build(service: Service, config: DetectorConfig, detector: Detector | None = None) -> Callable[[], None]:
     """``run_service`` hook: a backend that cannot start (the model backend without its file) is a
     configuration error, so the service exits 2 with the reason."""
     try:

@@ -9,22 +9,22 @@ from __future__ import annotations
 from typing import Callable
 
 from services.semantics.detector.base import Detector, DetectorError
-from services.semantics.detector.config import DetectorConfig
+from services.semantics.detector.config import DetectorBackendConfig
 
 
-def _blob(config: DetectorConfig) -> Detector:
+def _blob(config: DetectorBackendConfig) -> Detector:
     from services.semantics.detector.blob import BlobDetector
 
     return BlobDetector(config.blob)
 
 
-def _model(config: DetectorConfig) -> Detector:
+def _model(config: DetectorBackendConfig) -> Detector:
     from services.semantics.detector.model import load_model
 
     return load_model(config.model)
 
 
-BACKENDS: dict[str, Callable[[DetectorConfig], Detector]] = {
+BACKENDS: dict[str, Callable[[DetectorBackendConfig], Detector]] = {
     "blob": _blob,    # default: colour contrast + metric size, no weights
     "model": _model,  # a TorchScript detection model from model.path
 }
@@ -35,9 +35,9 @@ DESCRIPTIONS: dict[str, str] = {
 }
 
 
-def make_detector(config: DetectorConfig | None = None) -> Detector:
+def make_detector(config: DetectorBackendConfig | None = None) -> Detector:
     """Build the backend named by ``config.backend``; ``DetectorError`` if it cannot start."""
-    config = config or DetectorConfig()
+    config = config or DetectorBackendConfig()
     try:
         build = BACKENDS[config.backend]
     except KeyError:
