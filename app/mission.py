@@ -172,7 +172,7 @@ def build_mission(cfg: MissionConfig):
         d_tof = cfg.d_tof_m if cfg.d_tof_m is not None else (paper.d_tof_mm / 1000 if paper else 0.020)
         mission = custom_mission(plant, kind, point, d_tof_m=d_tof)
     else:
-        mission = mission_for(plant, climb_m=cfg.climb_m)
+        mission = paper_mission(plant, cfg.seed, cfg.climb_m, cfg.step_voxels)
         if cfg.d_tof_m is not None:
             import dataclasses
 
@@ -182,6 +182,31 @@ def build_mission(cfg: MissionConfig):
     except ValueError as exc:
         raise MissionError(f"the robot cannot be put on {plant.name}: {exc}") from None
     return plant, mission, T0
+
+
+_PAPER_MISSIONS: dict[tuple, Any] = {}
+"""``paper_mission``'s choices per (plant, seed, climb, step): a run builds its mission several
+times (the bench's check, ``run_mission``, the report) and the rule check takes seconds."""
+
+
+def paper_mission(plant, seed: int, climb_m: float | None, step_voxels: float):
+    """The preset's own mission (``sim.missions.mission_for``). A paper visibility mission takes the
+    first target candidate that the paper's rules reach (``app.paper_rules.RuleChecker`` on the
+    complete map): the paper's targets are out of view at first and then observed, so a target
+    no stem state sees, or none connected to the start, is no such mission (olea seed 0)."""
+    from app.paper_rules import RuleCheckConfig, RuleChecker
+    from sim.missions import PAPER, mission_for
+
+    key = (plant.name, seed, climb_m, step_voxels)
+    if key not in _PAPER_MISSIONS:
+        paper = PAPER.get(plant.name)
+        if paper is None or paper.goal_spec != "visibility" or climb_m is not None:
+            mission = mission_for(plant, climb_m=climb_m)
+        else:
+            checker = RuleChecker(plant, RuleCheckConfig(step_voxels=step_voxels))
+            mission = mission_for(plant, climb_m=climb_m, accept=checker.reachable)
+        _PAPER_MISSIONS[key] = mission
+    return _PAPER_MISSIONS[key]
 
 
 def add_plant_arguments(p) -> None:

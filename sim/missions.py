@@ -24,6 +24,10 @@ the start faces the way the feature needs (towards the branch; inside the bend).
 plant (the crops) gets a point 30 cm up the main stem (less if a branch leaves lower: the goal
 stays 6 cm below it), a quarter turn round.
 
+A visibility target is the first of a list of candidates (``_visibility_targets``) that the
+caller's ``accept`` takes: the app passes the paper's rule check on the complete map
+(``app.paper_rules``), which the simulator does not import.
+
 ``custom_mission`` places a lab's own goal on any plant (an imported scan): a point goal must lie
 on the stem (it is moved onto the nearest stem surface point), a visibility target within the
 camera's range of the plant; anything else is a ``MissionError`` saying how far off it is.
@@ -31,7 +35,9 @@ camera's range of the plant; anything else is a ``MissionError`` saying how far 
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
+from typing import Callable
 
 import numpy as np
 
@@ -169,20 +175,33 @@ def _start_camera(plant: Plant, segment: int, s: float, angle: float) -> np.ndar
     return SimRobot(plant, start=RobotState(segment, s, angle)).camera_pose()[:3, 3]
 
 
-def _visibility_target(plant: Plant, start_s: float, yaw_rad: float) -> tuple[np.ndarray, int, float]:
-    """A point 3 cm out from the stem surface, a quarter turn round from the start, on the upward
-    path where it first lies ``HIDDEN_RANGE_M`` from the start camera (else at the path's top)."""
+def _visibility_targets(plant: Plant, start_s: float, yaw_rad: float):
+    """Candidate targets (point, segment, s, angle), each 3 cm out from the stem surface a quarter
+    turn round from the start, in order: on the upward path where it first lies
+    ``HIDDEN_RANGE_M`` from the start camera (else at the path's top), then the other quarter
+    turn there, then both a step of ``TARGET_STEP_M`` higher at a time up the path."""
     cam = _start_camera(plant, 0, start_s, 0.0)
-    best = None
+    found, last = False, None
     for seg, a, b in _upward_path(plant):
         for s in np.arange(a if seg else start_s, b, 0.005):
             e, p, _, r = plant.skeleton[seg].radial(float(s), yaw_rad)
             q = p + (r + 0.03) * e
-            best = (q, seg, float(s))
-            if np.linalg.norm(q - cam) >= HIDDEN_RANGE_M:
-                return best
-    assert best is not None
-    return best
+            last = (q, seg, float(s), yaw_rad)
+            if not found and np.linalg.norm(q - cam) < HIDDEN_RANGE_M:
+                continue
+            if not found or (float(s) - found_s) >= TARGET_STEP_M - 1e-9 or seg != found_seg:
+                found, found_s, found_seg = True, float(s), seg
+                for angle in (yaw_rad, -yaw_rad):
+                    e, p, _, r = plant.skeleton[seg].radial(float(s), angle)
+                    yield p + (r + 0.03) * e, seg, float(s), angle
+    if not found and last is not None:
+        yield last
+
+
+TARGET_STEP_M = 0.02
+"""Visibility candidates further up the path are this far apart (``_visibility_targets``)."""
+MAX_TARGET_CANDIDATES = 24
+"""At most this many visibility candidates are offered to ``mission_for``'s ``accept``."""
 
 
 TRAVERSAL_FEATURES = {"bench_7mm": "straight", "bench_16mm": "straight", "bench_20mm": "straight",
@@ -303,9 +322,15 @@ def _clear_of_support(plant: Plant, start_s: float, s_goal: float, yaw_rad: floa
     return 0.0, away, "away_from_support"
 
 
-def mission_for(plant: Plant, *, climb_m: float | None = None, yaw_rad: float = np.pi / 2) -> Mission:
+def mission_for(plant: Plant, *, climb_m: float | None = None, yaw_rad: float = np.pi / 2,
+                accept: Callable[["Mission"], bool] | None = None) -> Mission:
     """The paper's mission for a preset, the traversal bench's for a bench preset (unless
-    ``climb_m`` asks for a plain climb), or a plain climb on any other plant."""
+    ``climb_m`` asks for a plain climb), or a plain climb on any other plant.
+
+    A visibility mission's target is the first candidate (``_visibility_targets``) that
+    ``accept`` takes (the app passes the paper's rule check: a target no stem state sees, or
+    none connected to the start, is no mission); with none taken, the first candidate, and
+    ``extra["accepted"]`` False says so."""
     if plant.skeleton is None:
         raise MissionError(f"plant {plant.name!r} has no skeleton: a mission needs stem axes")
     name = plant.name
@@ -325,13 +350,28 @@ def mission_for(plant: Plant, *, climb_m: float | None = None, yaw_rad: float = 
                        f"point on the main stem, {GOAL_SIDES[side]} from the start",
                        {"goal_side": side})
     # visibility: a point beside the stem, out of the camera's range from the start
-    target, seg, s = _visibility_target(plant, start_s, yaw_rad)
-    d = float(np.linalg.norm(target - _start_camera(plant, 0, start_s, 0.0)))
-    where = ("out of the camera's range from the start" if d >= HIDDEN_RANGE_M else
-             "at the top of the stem (the plant is too short to put it out of range)")
-    return Mission(name, "visibility", target, 0, start_s, 0.0, d_tof, 0.0, paper,
-                   f"a point 3 cm beside the stem (segment {seg}, s={s:.2f} m), a quarter turn round, {d:.2f} m "
-                   f"from the start camera: {where}", {"target_segment": seg, "target_s": s, "start_range_m": d})
+    cam = _start_camera(plant, 0, start_s, 0.0)
+    first = None
+    for k, (target, seg, s, angle) in enumerate(_visibility_targets(plant, start_s, yaw_rad)):
+        if k >= MAX_TARGET_CANDIDATES:
+            break
+        d = float(np.linalg.norm(target - cam))
+        where = ("out of the camera's range from the start" if d >= HIDDEN_RANGE_M else
+                 "at the top of the stem (the plant is too short to put it out of range)")
+        turn = "a quarter turn round" if angle == yaw_rad else "a quarter turn the other way round"
+        mission = Mission(name, "visibility", target, 0, start_s, 0.0, d_tof, 0.0, paper,
+                          f"a point 3 cm beside the stem (segment {seg}, s={s:.2f} m), {turn}, {d:.2f} m "
+                          f"from the start camera: {where}",
+                          {"target_segment": seg, "target_s": s, "start_range_m": d, "candidate": k,
+                           "accepted": accept is None})
+        if first is None:
+            first = mission
+        if accept is None:
+            return mission
+        if accept(mission):
+            return dataclasses.replace(mission, extra={**mission.extra, "accepted": True})
+    assert first is not None
+    return dataclasses.replace(first, extra={**first.extra, "accepted": False})
 
 
 def custom_mission(plant: Plant, kind: str, point, *, d_tof_m: float = 0.020, start_s: float = 0.04) -> Mission:

@@ -425,9 +425,10 @@ class RecedingHorizon:
             return _Step(result.primitives[0], float(result.magnitudes[0]),
                          f"{len(result.primitives)} actions to go, {result.planning_ms:.1f} ms", PlannerCause.EXECUTING,
                          radius_m=_radius(result), motion=_plan_motion(result), plan=result)
-        return self._explore(start, result, ahead, p, b)
+        return self._explore(start, result, ahead, p, n, b)
 
-    def _explore(self, start: int, failed: PlanResult, ahead: bool, p: np.ndarray, b: np.ndarray) -> "_Step | _Stop | None":
+    def _explore(self, start: int, failed: PlanResult, ahead: bool, p: np.ndarray, n: np.ndarray,
+                 b: np.ndarray) -> "_Step | _Stop | None":
         """No plan to a goal state: move along the mapped manifold to where one may appear
         (``Planner.explore``), within the budget and while it makes progress; else stop."""
         assert self.goal is not None
@@ -439,19 +440,26 @@ class RecedingHorizon:
             return None if ahead else _Stop("unreachable", f"exploring spent its budget of {ec.max_steps} actions "
                                             f"without a plan to a goal state ({failed.reason})",
                                             PlannerCause.BUDGET_EXHAUSTED, plan=failed)
+        axis = self._stem_axis(start, b)
+        if failed.cause == PlannerCause.NO_PATH:
+            # a point goal cut off within the camera's blind reach ahead (it sees the stem only from
+            # offset_b + near in front of the body on): no view maps that gap, climbing through does
+            blind = self.config.camera.offset_b + self.config.camera.near
+            toward = self._toward_point_goal(p, n, b, axis, start, failed.reason, within_m=blind)
+            if toward is not None:
+                return toward
         result = self.planner.explore(start, self.goal, failed, bans=self._bans, keep=self._explore_keep)
         if result is None:
             # goal states cut off across an unmapped band (no path) are for the camera to map first,
             # unless the robot's own scrap of map is all it can reach (a handful of states)
             isolated = failed.cause != PlannerCause.NO_PATH or failed.expansions <= ISOLATED_STATES
-            along = self._along_stem_to_point_goal(p, b) if isolated else None
-            if along is not None:
-                # nothing mapped leads nearer, but the robot stands on a stem that runs towards the
-                # goal (it climbs on a stem, whatever the map holds): follow it, within the budget
-                step = min(abs(along), self._max_step())
-                return _Step("UP" if along > 0 else "DOWN", step, f"{failed.reason}; following the stem "
-                             f"{abs(along) * 1000:.0f} mm {'up' if along > 0 else 'down'} towards the goal",
-                             PlannerCause.EXPLORING, explore_score=abs(along))
+            # nothing mapped leads nearer, but the robot stands on a stem that runs towards the goal
+            # (it climbs on a stem, whatever the map holds): follow it, within the budget
+            toward = self._toward_point_goal(p, n, b, axis, start, failed.reason) if isolated else None
+            if toward is None and isolated:
+                toward = self._climb_to_mapped_stem(p, n, b, failed.reason)
+            if toward is not None:
+                return toward
             cause = PlannerCause.NO_PATH if failed.cause == PlannerCause.NO_PATH else PlannerCause.NO_GOAL_STATE
             return None if ahead else _Stop("unreachable", f"{failed.reason}; no reachable mapped state is nearer "
                                             "to it than the robot's", cause, plan=failed)
@@ -617,17 +625,88 @@ class RecedingHorizon:
         out.actions.append(action)
         return out
 
-    def _along_stem_to_point_goal(self, p: np.ndarray, b: np.ndarray) -> float | None:
-        """Signed distance along the heading ``b`` to a point goal that lies on the robot's own
-        stem line (within ``approach_radius_m`` of it) and more than d_goal away; else None."""
+    def _along_stem_to_point_goal(self, p: np.ndarray, b: np.ndarray, axis: np.ndarray | None = None) -> float | None:
+        """Signed distance along the robot's stem line to a point goal that lies on it (within
+        ``approach_radius_m``); else None. The line is the body's heading ``b`` or the stem's
+        axis under the robot (``axis``), whichever passes nearer the goal: the pitch loop tilts
+        the body ~17 degrees off the stem, 50 mm off the axis over a 17 cm climb (a tomato's
+        start on a scrap of map stopped on "no reachable state nearer" 176 mm below its goal)."""
         if not isinstance(self.goal, StateGoal):
             return None
         d = np.asarray(self.goal.point) - p
-        along = float(np.dot(d, b))
-        off = float(np.linalg.norm(d - along * b))
-        if abs(along) <= self.config.search.d_goal or off > self.config.horizon.approach_radius_m:
+        best = None
+        for line in (b, axis):
+            if line is None:
+                continue
+            along = float(np.dot(d, line))
+            off = float(np.linalg.norm(d - along * line))
+            if off <= self.config.horizon.approach_radius_m and (best is None or off < best[1]):
+                best = (along, off)
+        return None if best is None else best[0]
+
+    def _stem_axis(self, start: int, b: np.ndarray) -> np.ndarray | None:
+        """The manifold's heading at the start node, signed along the body's heading ``b``; None
+        where it lies more than ``STEM_AXIS_MAX_DEG`` off ``b`` (a heading from a few voxels of
+        map, not the stem: the body rides on the stem, pitched back only ~17 degrees)."""
+        graph = self.planner.graph
+        if graph is None:
             return None
-        return along
+        axis = np.asarray(graph.state(start)[2], float)
+        dot = float(np.dot(axis, b))
+        if abs(dot) < math.cos(math.radians(STEM_AXIS_MAX_DEG)):
+            return None
+        return axis if dot >= 0 else -axis
+
+    def _toward_point_goal(self, p: np.ndarray, n: np.ndarray, b: np.ndarray, axis: np.ndarray | None,
+                           start: int, why: str, within_m: float | None = None) -> "_Step | None":
+        """A step straight towards a point goal on the robot's own stem, without the map: UP or
+        DOWN along the stem while it is more than d_goal along it (at most ``within_m`` ahead,
+        when given), then a yaw round the stem towards it at its height. None when the goal is
+        not on the robot's stem line, or is reached by neither (the own-state test decides)."""
+        along = self._along_stem_to_point_goal(p, b, axis)
+        if along is None:
+            return None
+        d_goal = self.config.search.d_goal
+        if abs(along) > d_goal:
+            if within_m is not None and not (0 < along <= within_m):
+                return None
+            step = min(abs(along), self._max_step())
+            return _Step("UP" if along > 0 else "DOWN", step, f"{why}; following the stem "
+                         f"{abs(along) * 1000:.0f} mm {'up' if along > 0 else 'down'} towards the goal",
+                         PlannerCause.EXPLORING, explore_score=abs(along))
+        # at the goal's height: the goal lies round the stem from the robot's face
+        line = axis if axis is not None else b
+        r = float(self.planner.graph.radius[start >> 2]) if self.planner.graph is not None else 0.0
+        m = np.cross(b, n)
+        u = np.asarray(self.goal.point) - (p - r * n)
+        u = u - float(np.dot(u, line)) * line
+        angle = math.atan2(float(np.dot(u, m)), float(np.dot(u, n)))
+        if abs(angle) < math.radians(10.0):
+            return None
+        turn = "LEFT" if angle > 0 else "RIGHT"  # LEFT moves the contact along b x n
+        if self._banned(turn, p, n):
+            return None
+        magnitude = min(abs(angle), math.radians(45.0))
+        return _Step(turn, magnitude, f"{why}; at the goal's height, {turn} {math.degrees(abs(angle)):.0f} deg "
+                     "round the stem towards it", PlannerCause.EXPLORING, radius_m=r,
+                     explore_score=float(np.linalg.norm(np.asarray(self.goal.point) - p)))
+
+    def _climb_to_mapped_stem(self, p: np.ndarray, n: np.ndarray, b: np.ndarray, why: str) -> "_Step | None":
+        """UP towards mapped stem ahead, beyond the robot's own scrap of map (two steps): where the
+        robot's few states lead nowhere, the stem it stands on still does, and standing still the
+        camera maps nothing new (olea: the approach ended 13 mm below mapped stem on a scrap of one
+        state, and five re-sends of a visibility goal found the same). Scored by the distance to
+        the goal's point, so exploring's patience stops a climb that leads away from it."""
+        ahead_m = self._mapped_stem_ahead(p, b, beyond=2.0 * self._max_step())
+        if ahead_m is None or self._banned("UP", p, n):
+            return None
+        point = getattr(self.goal, "point", None)
+        point = getattr(self.goal, "target", None) if point is None else point
+        if point is None:
+            return None
+        return _Step("UP", self._approach_step(ahead_m), f"{why}; climbing to the mapped stem "
+                     f"{ahead_m * 1000:.0f} mm ahead", PlannerCause.EXPLORING,
+                     explore_score=float(np.linalg.norm(np.asarray(point, float) - p)))
 
     def _point_goal_behind(self, p: np.ndarray, b: np.ndarray) -> float | None:
         """How far back along the heading ``b`` a point goal lies, when the robot has passed it by
@@ -695,6 +774,10 @@ class RecedingHorizon:
             self.goal = None if state in ("reached", "unreachable", "stopped") else self.goal
         return out
 
+
+STEM_AXIS_MAX_DEG = 35.0
+"""The stem's axis under the robot counts only within this angle of the body's heading (the pitch
+loop tilts the body ~17 degrees off the stem; a scrap of map's heading can point anywhere)."""
 
 ISOLATED_STATES = 16
 """A start whose search reaches no more states than this stands on a scrap of map (a few voxels of

@@ -170,3 +170,32 @@ def test_the_rule_check_tells_a_goal_nobody_reaches_from_a_reachable_one():
 def test_every_traversal_goal_is_reachable_by_the_papers_rules(name):
     plant = make_plant(name)
     assert check_goal(plant, mission_for(plant)).reachable
+
+
+def test_a_visibility_mission_takes_the_first_target_candidate_its_check_accepts():
+    """``mission_for``'s ``accept``: candidates in order (out of range first, then the other
+    quarter turn, then higher up); none accepted gives the first, marked as such."""
+    plant = make_plant("olea", seed=0)
+    seen = []
+
+    def third(m):
+        seen.append(m.extra["candidate"])
+        return m.extra["candidate"] == 2
+
+    m = mission_for(plant, accept=third)
+    assert seen == [0, 1, 2] and m.extra["candidate"] == 2 and m.extra["accepted"] is True
+    first = mission_for(plant)
+    assert first.extra["candidate"] == 0 and np.allclose(first.goal, mission_for(plant, accept=lambda m: False).goal)
+    assert mission_for(plant, accept=lambda m: False).extra["accepted"] is False
+    assert m.extra["target_s"] >= first.extra["target_s"] and m.goal_kind == "visibility"
+
+
+def test_the_olea_mission_on_seed_0_is_one_the_papers_rules_reach():
+    """Seed 0's first candidate is seen by no stem point (the bench counted it unreachable by
+    rule); the mission the app builds takes the next one that the rule check reaches."""
+    from app.mission import MissionConfig, build_mission
+
+    plant, mission, _ = build_mission(MissionConfig(plant="olea", seed=0))
+    assert check_goal(plant, mission_for(plant)).verdict is Verdict.NO_GOAL_STATE
+    assert mission.extra["accepted"] is True and mission.extra["candidate"] > 0
+    assert check_goal(plant, mission).reachable

@@ -365,3 +365,106 @@ def test_a_robot_on_an_isolated_scrap_of_map_follows_its_stem_towards_a_point_go
         out = h.set_goal("g", StateGoal(p + dz * np.asarray(b)), 0)
         assert out.status.cause == PlannerCause.EXPLORING, h.reason
         assert out.actions and out.actions[0].primitive == primitive, h.reason
+
+
+def _scrap(z: float, plant: str = "bench_16mm"):
+    """``plant`` with only the robot's own few voxels at height ``z`` mapped: (planner, cfg, p, n, b)."""
+    _, trav, obs = gt_map(plant, RES)
+    cfg = PlannerConfig()
+    planner = Planner(cfg)
+    planner.set_map(trav, obs, RES)
+    p, n, b = planner.state(planner.locate([0.0, -0.008, z]))
+    planner.set_map(trav[np.linalg.norm(trav - p, axis=1) < 0.006], obs, RES)
+    p, n, b = planner.state(planner.locate(p))
+    return planner, cfg, np.asarray(p), np.asarray(n), np.asarray(b)
+
+
+def test_a_pitched_robot_on_a_scrap_of_map_follows_the_stem_axis_not_its_body_line():
+    """The pitch loop tilts the body ~17 degrees back off the stem, so the body's own line passes
+    50 mm beside a goal 17 cm up the stem: a tomato start stopped on "no reachable mapped state
+    is nearer". The stem's axis under the robot runs through the goal: it climbs."""
+    planner, cfg, p, n, b = _scrap(0.10)
+    goal = p + 0.17 * b
+    tilt = np.radians(17)
+    bp, np_ = np.cos(tilt) * b + np.sin(tilt) * n, np.cos(tilt) * n - np.sin(tilt) * b
+    d = goal - p
+    assert np.linalg.norm(d - (d @ bp) * bp) > cfg.horizon.approach_radius_m  # off the body's line
+    h = RecedingHorizon(planner, cfg)
+    h.on_map(0)
+    h.on_pose(0, state_transform(p, np_, bp) @ state_camera(cfg.camera), "ok", 0)
+    out = h.set_goal("g", StateGoal(goal), 0)
+    assert out.actions and out.actions[0].primitive == "UP", h.reason
+    assert h.cause == PlannerCause.EXPLORING and "following the stem" in h.reason
+
+
+@pytest.mark.parametrize("side, primitive", [(1.0, "LEFT"), (-1.0, "RIGHT")])
+def test_at_a_point_goals_height_the_robot_yaws_round_the_stem_towards_it(side, primitive):
+    """At the goal's height, the goal a quarter turn round and cut off from the robot's face by
+    unmapped bands both ways round (no path): no view from the robot's patch maps them (they are
+    beside it, not ahead), so it turns towards the goal, the short way round (LEFT moves the
+    contact along b x n)."""
+    _, trav, obs = gt_map("bench_33mm", RES)
+    cfg = PlannerConfig()
+    planner = Planner(cfg)
+    planner.set_map(trav, obs, RES)
+    p, n, b = (np.asarray(v) for v in planner.state(planner.locate([0.0165, 0.0, 0.20])))
+    a0 = np.arctan2(p[1], p[0])
+    rel = (np.arctan2(trav[:, 1], trav[:, 0]) - a0 + np.pi) % (2 * np.pi) - np.pi
+    cut = (np.abs(rel) > np.radians(20)) & (np.abs(rel) < np.radians(80))
+    planner.set_map(trav[~cut], obs, RES)
+    p, n, b = (np.asarray(v) for v in planner.state(planner.locate(p, n, b)))
+    m = np.cross(b, n)
+    goal = p - 0.0165 * n + side * 0.0165 * m
+    h = RecedingHorizon(planner, cfg)
+    h.on_map(0)
+    h.on_pose(0, state_transform(p, n, b) @ state_camera(cfg.camera), "ok", 0)
+    out = h.set_goal("g", StateGoal(goal), 0)
+    assert out.actions and out.actions[0].primitive == primitive, h.reason
+    assert "round the stem towards it" in h.reason
+
+
+def test_a_point_goal_cut_off_within_the_cameras_blind_reach_is_climbed_to_not_looked_at():
+    """The camera sees the stem only from ~12 cm ahead of the body (its mount plus the D405's
+    7 cm), so a gap between the robot's patch and a goal 9 cm up can never be mapped by looking
+    at it: the robot climbs through (before, it explored down and round the stem to look, and a
+    live tomato turned onto its stake)."""
+    _, trav, obs = gt_map("bench_16mm", RES)
+    keep = (trav[:, 2] < 0.09) | (trav[:, 2] > 0.13)
+    cfg = PlannerConfig()
+    planner = Planner(cfg)
+    planner.set_map(trav[keep], obs, RES)
+    node = planner.locate([0.0, -0.008, 0.06])
+    h = RecedingHorizon(planner, cfg)
+    h.on_map(0)
+    h.on_pose(0, _pose_of(planner, node, cfg), "ok", 0)
+    out = h.set_goal("g", StateGoal([0.0, -0.008, 0.15]), 0)
+    assert out.actions and out.actions[0].primitive == "UP", h.reason
+    assert "following the stem" in h.reason
+    # beyond the blind reach the gap is for the camera to map: exploring as before
+    h = RecedingHorizon(planner, cfg)
+    h.on_map(0)
+    h.on_pose(0, _pose_of(planner, planner.locate([0.0, -0.008, 0.02]), cfg), "ok", 0)
+    h.set_goal("g2", StateGoal([0.0, -0.008, 0.15]), 0)
+    assert "following the stem" not in h.reason
+
+
+def test_a_robot_on_a_scrap_of_map_climbs_to_the_mapped_stem_ahead_for_a_visibility_goal():
+    """A scrap of one state under the robot, the stem mapped again from 4 cm up, a target beyond
+    the camera's range: nothing on the scrap leads anywhere, so the robot climbs to the mapped
+    stem ahead rather than stand while the supervisor re-sends (olea: five re-sends, no motion)."""
+    from services.planner.planner import VisibilityGoal
+
+    _, trav, obs = gt_map("bench_16mm", RES)
+    cfg = PlannerConfig()
+    planner = Planner(cfg)
+    planner.set_map(trav, obs, RES)
+    p, n, b = (np.asarray(v) for v in planner.state(planner.locate([0.0, -0.008, 0.10])))
+    keep = (np.linalg.norm(trav - p, axis=1) < 0.006) | (trav[:, 2] > p[2] + 0.04)
+    planner.set_map(trav[keep], obs, RES)
+    p, n, b = (np.asarray(v) for v in planner.state(planner.locate(p, n, b)))
+    h = RecedingHorizon(planner, cfg)
+    h.on_map(0)
+    h.on_pose(0, state_transform(p, n, b) @ state_camera(cfg.camera), "ok", 0)
+    out = h.set_goal("v", VisibilityGoal([0.0, -0.1, 0.9]), 0)  # far above, out of any camera's range
+    assert out.actions and out.actions[0].primitive == "UP", h.reason
+    assert h.cause == PlannerCause.EXPLORING and "climbing to the mapped stem" in h.reason
