@@ -183,7 +183,7 @@ def bench(sequences: Iterable[str], n: int | None, threads: int, cache: Path | N
             seeds = pin_seeds or [0]
             for seed in seeds:  # PIN's result depends on its seed (initialisation, sampling)
                 name = "pin" if len(seeds) == 1 else f"pin:s{seed}"
-                runs[name] = run_ours(replace(cfg, backend_options={"seed": seed}), frames, "pin")
+                runs[name] = run_ours(replace(cfg, pin=replace(cfg.pin, seed=seed)), frames, "pin")
         if "kiss-icp" in methods:
             runs["kiss-icp"] = run_peer(KissIcpOdometry, cfg, frames)
         if "small_gicp" in methods:

@@ -163,6 +163,12 @@ class BackendBase:
     """``process`` takes ``odometry=`` (the commanded motion, ``services.slam.odometry``)."""
     slide_axis = None
     """The learnt slide axis (``odometry.SlideAxis``, ``angle_rad``) where the backend learns one."""
+    supports_mesh: bool = False
+    """``mesh()`` gives the backend's map as a triangle mesh (an implicit surface: pin)."""
+
+    def mesh(self):
+        """The map as a mesh (``services.slam.pin.surface.Mesh``); only where ``supports_mesh``."""
+        raise NotImplementedError(f"backend {self.name!r} has no surface to mesh")
 
     def reanchor(self, T_world_camera: np.ndarray) -> None:
         """Before the first frame: the world pose of the first tracked frame. Default: ignored

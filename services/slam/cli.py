@@ -106,7 +106,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         print(choice.message(), flush=True)
         cfg = resolve_config(choice.name, file=args.config, overrides=overrides)
         backend = make_backend(cfg)
-        if args.mesh_out and getattr(backend, "map", None) is None:
+        if args.mesh_out and not backend.supports_mesh:
             from services.slam.backend import SlamError
 
             raise SlamError(f"--mesh-out needs a backend with an implicit map (pin), not {backend.name!r}")
@@ -173,11 +173,11 @@ def cmd_replay(args: argparse.Namespace) -> int:
 def _write_mesh(backend, path: str) -> None:
     from services.slam.backend import SlamError
 
-    if getattr(backend, "map", None) is None:
+    if not backend.supports_mesh:
         raise SlamError(f"--mesh-out needs a backend with an implicit map (pin), not {backend.name!r}")
-    from services.slam.pin.surface import extract_mesh, write_mesh
+    from services.slam.pin.surface import write_mesh
 
-    mesh = extract_mesh(backend.map)
+    mesh = backend.mesh()
     write_mesh(path, mesh)
     print(f"mesh: {len(mesh.vertices)} vertices, {len(mesh.triangles)} triangles written to {path}")
 

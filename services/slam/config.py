@@ -1,5 +1,10 @@
 """SLAM service configuration: one dataclass per concern, two presets, resolved in one place.
 
+Every section derives from ``common.config.ConfigSection`` (its own ``check()``, nested sections
+checked by ``validate()``), as every service's config does. The D405's range comes from
+``common.d405``; the camera mount is not a setting here: it arrives with each frame
+(``Frame.T_body_camera``, from ``common.robot_geometry``).
+
 Every length is in metres and scales with the sensing range. The default preset (``d405``) is
 for the RealSense D405 at 7-50 cm on a plant stem; ``room`` is the same pipeline with every length
 scaled for 1-3 m indoor data (the living-room sequence, TUM RGB-D). Resolution order (see
@@ -9,27 +14,28 @@ scaled for 1-3 m indoor data (the living-room sequence, TUM RGB-D). Resolution o
 
 from __future__ import annotations
 
-import math
 import os
 from dataclasses import dataclass, field
 from typing import Any, Callable, Mapping
 
-from common.config import load_config
+from common import d405
+from common.config import ConfigSection, load_config, require_one_of
 from common.errors import ConfigError
 from services.slam.odometry import OdometryConfig
+from services.slam.pin.config import PinConfig, d405_pin_config, room_pin_config
 
 ENV_PREFIX = "STEMBOT_SLAM_"
 
 
 @dataclass(frozen=True)
-class PreprocessConfig:
+class PreprocessConfig(ConfigSection):
     """Depth image -> point cloud."""
 
-    min_range_m: float = 0.07
-    """Closer depth is dropped: the D405's stereo matching is unreliable below ~7 cm."""
-    max_range_m: float = 0.50
-    """Farther depth is dropped: D405 depth error grows with z^2 (~1 % at 50 cm) and background
-    beyond the plant (walls) would dominate the point count."""
+    min_range_m: float = d405.NEAR_M
+    """Closer depth is dropped: the D405's stereo matching is unreliable there (``d405.NEAR_M``)."""
+    max_range_m: float = d405.FAR_M
+    """Farther depth is dropped: depth error grows with z^2 and background beyond the plant
+    (walls) would dominate the point count (``d405.FAR_M``)."""
     pixel_stride: int = 2
     """Back-project every n-th pixel in both directions. At 424x240 a stride of 2 still leaves
     ~4 samples per 4 mm voxel at 20 cm, so the voxel grid, not the stride, sets the density."""
@@ -39,13 +45,26 @@ class PreprocessConfig:
     max_source_points: int = 3000
     """Cap on the registration source (a fixed-seed uniform subset above it): a close leaf can fill
     the view with >5000 voxels, which costs time without adding constraint."""
+    mask_artifacts: bool = False
+    """Drop the pixels ``common.depth_artifacts`` flags before back-projection: the far side of
+    every depth jump (flying pixels between a leaf and the wall or curtain behind it, and the
+    half-covered background beside it) and returns no neighbour confirms, from the D405's
+    baseline and disparity noise. Off by default: it helped the tuning scenes with many flying
+    pixels (``d405_rough``) and hurt those with the ``d405`` profile (docs/slam.md)."""
     map_voxel_m: float = 0.0025
     """Voxel size of keyframe clouds (the model registered against): finer than the source so each
     source point finds a neighbour on the surface, not a voxel centre up to half a voxel off."""
 
+    def check(self) -> None:
+        if not 0 <= self.min_range_m < self.max_range_m:
+            raise ConfigError(f"need 0 <= preprocess.min_range_m < max_range_m, got {self.min_range_m}, "
+                              f"{self.max_range_m}")
+        if self.pixel_stride < 1 or self.voxel_m <= 0 or self.map_voxel_m <= 0:
+            raise ConfigError("preprocess.pixel_stride must be >= 1 and voxel sizes positive")
+
 
 @dataclass(frozen=True)
-class RegistrationConfig:
+class RegistrationConfig(ConfigSection):
     """Frame-to-model Gauss-Newton registration (point-to-plane or GICP) with a robust kernel."""
 
     method: str = "point_to_plane"
@@ -81,13 +100,27 @@ class RegistrationConfig:
     is a twentieth of the D405's depth noise at 20 cm; smaller steps only chase noise (halves
     the iterations at equal or better ATE on the simulated climbs)."""
     converge_rotation_rad: float = 5e-4
+    degenerate_floor: float = 0.0
+    """Per-point information (``degeneracy``'s normalised eigenvalue) that noisy normals give a
+    direction the geometry does not fix; each direction's data is discounted by it
+    (``registration.discount_degenerate``), so the motion prior decides where the view is
+    degenerate. 0: off. Set from ``tracking.degeneracy_min_eigenvalue`` for the commanded-motion
+    prior (``odometry.discount_degenerate``), the one prior that observes the slide."""
     normal_neighbours: int = 10
     """Neighbours for normal / covariance estimation of the model."""
     num_threads: int = 1
 
+    def check(self) -> None:
+        require_one_of("registration.method", self.method, ("point_to_plane", "gicp"))
+        if (self.max_iterations < 1 or self.max_correspondence_m <= 0 or self.kernel_m <= 0
+                or self.point_sigma_m <= 0):
+            raise ConfigError("registration needs max_iterations >= 1 and positive lengths")
+        if self.degenerate_floor < 0:
+            raise ConfigError(f"registration.degenerate_floor must be >= 0, got {self.degenerate_floor}")
+
 
 @dataclass(frozen=True)
-class TrackingConfig:
+class TrackingConfig(ConfigSection):
     """When a registration is not trusted (state ``lost``)."""
 
     min_inliers: int = 150
@@ -133,14 +166,15 @@ class TrackingConfig:
 
 
 @dataclass(frozen=True)
-class KeyframeConfig:
+class KeyframeConfig(ConfigSection):
     """Keyframes and the local map made of them."""
 
     translation_m: float = 0.015
     """New keyframe after this much motion: ~5 % of the working range, so consecutive keyframes
     overlap by > 80 % at 20-30 cm."""
     rotation_rad: float = 0.17
-    """... or after this much rotation (10 deg, ~1/8 of the D405's 87 deg field of view)."""
+    """... or after this much rotation (10 deg, about an eighth of the horizontal field of view,
+    ``d405.HFOV_DEG``)."""
     local_map_keyframes: int = 8
     """The model is the union of the newest keyframes (a sliding window)."""
     min_overlap: float = 0.6
@@ -150,9 +184,15 @@ class KeyframeConfig:
     below ``tracking.min_inlier_ratio`` (0.35) first, a loss no relocalisation could end,
     because the map never held the new view."""
 
+    def check(self) -> None:
+        if self.local_map_keyframes < 1:
+            raise ConfigError("keyframes.local_map_keyframes must be >= 1")
+        if not 0 <= self.min_overlap <= 1:
+            raise ConfigError(f"keyframes.min_overlap must be within [0, 1], got {self.min_overlap}")
+
 
 @dataclass(frozen=True)
-class LoopConfig:
+class LoopConfig(ConfigSection):
     """Loop closure: candidate by proximity, verification by registration, pose-graph optimisation."""
 
     enabled: bool = True
@@ -184,9 +224,13 @@ class LoopConfig:
     each new keyframe, each correcting by a fraction of a millimetre. Smaller corrections stay
     in the keyframes and go out with the next one that counts."""
 
+    def check(self) -> None:
+        if self.publish_min_correction_m < 0 or self.publish_min_correction_rad < 0:
+            raise ConfigError("loop.publish_min_correction_m and loop.publish_min_correction_rad must be >= 0")
+
 
 @dataclass(frozen=True)
-class RelocalisationConfig:
+class RelocalisationConfig(ConfigSection):
     """Recovery after ``lost``: register against stored keyframes."""
 
     candidates: int = 4
@@ -199,9 +243,13 @@ class RelocalisationConfig:
     """After a restart with a saved local map (``resume_file``): frames (1 s at 15 Hz) that may
     fail to relocalise against it before it is dropped and a new map starts at the saved pose."""
 
+    def check(self) -> None:
+        if not self.max_correspondence_m:
+            raise ConfigError("relocalisation.max_correspondence_m needs at least one gate")
+
 
 @dataclass(frozen=True)
-class SlamConfig:
+class SlamConfig(ConfigSection):
     """Everything the SLAM service needs. ``backend`` picks an entry of ``backend.BACKENDS``."""
 
     backend: str = "fast"
@@ -216,8 +264,9 @@ class SlamConfig:
     odometry: OdometryConfig = field(default_factory=OdometryConfig)
     """Command odometry from ``robot/state`` as the motion prior (``services/slam/odometry.py``):
     it carries tracking across views whose geometry is degenerate (a bare stem)."""
-    backend_options: dict[str, Any] = field(default_factory=dict)
-    """Settings of a backend whose config lives in its own package (``pin``: ``services/slam/pin``)."""
+    pin: PinConfig = field(default_factory=d405_pin_config)
+    """Settings of the ``pin`` backend (``services/slam/pin/config.py``), typed like every other
+    section (``--set pin.voxel_m=0.005``); the preset picks its scale."""
     initial_pose: tuple[float, ...] = ()
     """World pose of the first tracked camera frame: 16 numbers, row-major 4x4 (empty: identity,
     so the world frame is the first camera frame). The simulator's start pose goes here when
@@ -241,8 +290,12 @@ class SlamConfig:
     files are written atomically and fsynced; a failed write (a full disk) is logged and the
     service goes on; a torn, empty or non-rigid file is ignored with a warning (a fresh start)."""
 
-    def validate(self) -> None:
-        validate(self)
+    def check(self) -> None:
+        """The top-level fields (each section checks its own)."""
+        require_one_of("preset", self.preset, PRESETS)
+        require_one_of("anchor", self.anchor, ("initial_pose", "sim_truth"))
+        if self.initial_pose and (len(self.initial_pose) != 16 or abs(self.initial_pose[15] - 1.0) > 1e-9):
+            raise ConfigError("initial_pose must be 16 numbers of a 4x4 rigid transform (row-major)")
 
 
 def d405_config() -> SlamConfig:
@@ -272,6 +325,7 @@ def room_config() -> SlamConfig:
                         odometry_sigma_translation_m=0.02, loop_sigma_translation_m=0.01),
         relocalisation=RelocalisationConfig(max_correspondence_m=(0.4, 0.2, 0.1),
                                             max_residual_m=0.03),
+        pin=room_pin_config(),
     )
 
 
@@ -297,36 +351,3 @@ def resolve_config(preset: str | None = None, file: str | None = None,
     env = {k: v for k, v in env.items() if k != "STEMBOT_SLAM_PRESET"}
     return load_config(SlamConfig, file=file, env_prefix=ENV_PREFIX, overrides=overrides,
                        env=env, base=preset_config(name))
-
-
-def validate(cfg: SlamConfig) -> None:
-    """Raise ``ConfigError`` on values no backend can work with."""
-    p = cfg.preprocess
-    if not 0 <= p.min_range_m < p.max_range_m:
-        raise ConfigError(f"need 0 <= min_range_m < max_range_m, got {p.min_range_m}, {p.max_range_m}")
-    if p.pixel_stride < 1 or p.voxel_m <= 0 or p.map_voxel_m <= 0:
-        raise ConfigError("pixel_stride must be >= 1 and voxel sizes positive")
-    r = cfg.registration
-    if r.method not in ("point_to_plane", "gicp"):
-        raise ConfigError(f"registration.method must be 'point_to_plane' or 'gicp', got {r.method!r}")
-    if r.max_iterations < 1 or r.max_correspondence_m <= 0 or r.kernel_m <= 0 or r.point_sigma_m <= 0:
-        raise ConfigError("registration needs max_iterations >= 1 and positive lengths")
-    if cfg.loop.publish_min_correction_m < 0 or cfg.loop.publish_min_correction_rad < 0:
-        raise ConfigError("loop.publish_min_correction_m and loop.publish_min_correction_rad must be >= 0")
-    if cfg.keyframes.local_map_keyframes < 1:
-        raise ConfigError("keyframes.local_map_keyframes must be >= 1")
-    if not 0 <= cfg.keyframes.min_overlap <= 1:
-        raise ConfigError(f"keyframes.min_overlap must be within [0, 1], got {cfg.keyframes.min_overlap}")
-    if not cfg.relocalisation.max_correspondence_m:
-        raise ConfigError("relocalisation.max_correspondence_m needs at least one gate")
-    o = cfg.odometry
-    if o.blind_max_m < 0 or o.slide_axis_min_m < 0 or not 0 < o.slide_axis_max_rad <= math.pi / 2:
-        raise ConfigError("odometry.blind_max_m and odometry.slide_axis_min_m must be >= 0, "
-                          f"odometry.slide_axis_max_rad in (0, pi/2], got {o.blind_max_m}, "
-                          f"{o.slide_axis_min_m}, {o.slide_axis_max_rad}")
-    if cfg.anchor not in ("initial_pose", "sim_truth"):
-        raise ConfigError(f"anchor must be 'initial_pose' or 'sim_truth', got {cfg.anchor!r}")
-    if cfg.initial_pose and (len(cfg.initial_pose) != 16 or abs(cfg.initial_pose[15] - 1.0) > 1e-9):
-        raise ConfigError("initial_pose must be 16 numbers of a 4x4 rigid transform (row-major)")
-    if cfg.preset not in PRESETS:
-        raise ConfigError(f"unknown SLAM preset {cfg.preset!r}; known: {', '.join(PRESETS)}")

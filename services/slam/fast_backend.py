@@ -29,7 +29,7 @@ from services.slam.backend import (
     TrajectoryUpdate,
     check_next_frame,
 )
-from services.slam.config import SlamConfig, validate
+from services.slam.config import SlamConfig
 from services.slam.geometry import inv, orthonormalise, pose_distance, se3_exp, se3_log, transform_points
 from services.slam.keyframes import KeyframeStore
 from services.slam.loop_closure import LoopCloser
@@ -49,7 +49,7 @@ class FastBackend(BackendBase):
     def __init__(self, config: SlamConfig | None = None,
                  initial_pose: np.ndarray | None = None) -> None:
         self.config = config or SlamConfig()
-        validate(self.config)
+        self.config.validate()
         c = self.config
         if initial_pose is None:
             initial_pose = np.array(c.initial_pose, float).reshape(4, 4) if c.initial_pose else np.eye(4)
@@ -60,8 +60,10 @@ class FastBackend(BackendBase):
         self._reloc_registration = replace(c.registration, prior_sigma_translation_m=1e3,
                                            prior_sigma_rotation_rad=1e3)
         o = c.odometry
-        self._odometry_registration = replace(c.registration, prior_sigma_translation_m=o.prior_sigma_translation_m,
-                                              prior_sigma_rotation_rad=o.prior_sigma_rotation_rad)
+        self._odometry_registration = replace(
+            c.registration, prior_sigma_translation_m=o.prior_sigma_translation_m,
+            prior_sigma_rotation_rad=o.prior_sigma_rotation_rad,
+            degenerate_floor=c.tracking.degeneracy_min_eigenvalue if o.discount_degenerate else 0.0)
         # the camera's real slide direction (the body leans on the stem): a property of the
         # robot, not of the map, so it outlives reset()
         self.slide_axis = SlideAxis(c.odometry)

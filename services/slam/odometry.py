@@ -23,17 +23,21 @@ body's lean.
 from __future__ import annotations
 
 import bisect
+import math
 import threading
 from dataclasses import dataclass
 
 import numpy as np
+
+from common.config import ConfigSection
+from common.errors import ConfigError
 
 from services.slam.geometry import inv, rotation_angle, so3_exp
 from services.slam.surface_follow import SurfaceFollowConfig
 
 
 @dataclass(frozen=True)
-class OdometryConfig:
+class OdometryConfig(ConfigSection):
     """Command odometry (``SlamConfig.odometry``)."""
 
     enabled: bool = True
@@ -59,6 +63,12 @@ class OdometryConfig:
     """Plus this fraction of the commanded motion of the interval: wheels slip by a fraction of
     what they are told (the simulator: 5 % sigma, and slip events at a fifth of the grip), and
     a slow camera (frames far apart) must not pin a long interval to the command."""
+    discount_degenerate: bool = True
+    """With the commanded motion as the prior, each direction's registration data is discounted
+    by what noisy normals alone give it (``tracking.degeneracy_min_eigenvalue`` per point;
+    ``registration.discount_degenerate``): along and about a bare stem the commands, the only
+    observation of the slide, decide instead of the noise (the ficus's trunk slid short by
+    ~4 % of the climb). False: the data's information as it is."""
     min_inliers: int = 40
     """Inliers a degenerate view needs while the commanded motion is the prior (the tracker's
     own floor is 150, kept for views with structure): a 16 mm bare stem at 7-50 cm leaves
@@ -107,6 +117,12 @@ class OdometryConfig:
     surface: SurfaceFollowConfig = SurfaceFollowConfig()
     """Blind slides follow the mapped surface with both wheel pairs on it (``surface_follow``):
     the body turns through a bend or round a junction's inner corner as the robot's does."""
+
+    def check(self) -> None:
+        if self.blind_max_m < 0 or self.slide_axis_min_m < 0 or not 0 < self.slide_axis_max_rad <= math.pi / 2:
+            raise ConfigError("odometry.blind_max_m and odometry.slide_axis_min_m must be >= 0, "
+                              f"odometry.slide_axis_max_rad in (0, pi/2], got {self.blind_max_m}, "
+                              f"{self.slide_axis_min_m}, {self.slide_axis_max_rad}")
 
 
 class CommandOdometry:

@@ -9,6 +9,7 @@ from __future__ import annotations
 import numpy as np
 import small_gicp
 
+from common.depth_artifacts import artifact_mask
 from services.slam.backend import DepthFrameLike, check_frame
 from services.slam.config import PreprocessConfig
 
@@ -42,6 +43,10 @@ class DepthProjector:
         rays = self._rays_for(frame)
         z = frame.depth[::s, ::s].astype(np.float64) * (1.0 / float(frame.depth_scale))
         valid = (z >= max(self.config.min_range_m, 1e-6)) & (z <= self.config.max_range_m)
+        if self.config.mask_artifacts:
+            k = frame.intrinsics
+            full = frame.depth.astype(np.float32) * np.float32(1.0 / float(frame.depth_scale))
+            valid &= ~artifact_mask(full, float(k.fx), float(k.fy), float(k.cx), float(k.cy))[::s, ::s]
         zv = z[valid]
         r = rays[valid]
         return np.column_stack([r[:, 0] * zv, r[:, 1] * zv, zv])

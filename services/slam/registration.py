@@ -142,6 +142,8 @@ def register(source: np.ndarray, model: Model, T_init: np.ndarray, config: Regis
             Jw = J * w[:, None]
             H = (Jw.T @ J) * inv_var
             g = (Jw.T @ r) * inv_var
+            if config.degenerate_floor > 0:
+                H, g = discount_degenerate(H, g, ps, w, inv_var, config.degenerate_floor)
         e_prior = se3_log(T_prior_inv @ T)
         H = H + info_prior
         g = g + info_prior @ e_prior
@@ -155,6 +157,36 @@ def register(source: np.ndarray, model: Model, T_init: np.ndarray, config: Regis
             converged = True
             break
     return evaluate(source, model, T, config, gate, iterations=it, converged=converged)
+
+
+def discount_degenerate(H: np.ndarray, g: np.ndarray, points: np.ndarray, w: np.ndarray,
+                        inv_var: float, floor: float) -> tuple[np.ndarray, np.ndarray]:
+    """The data's normal equations (``H = sum w J^T J inv_var``, ``g`` likewise) with each
+    direction's information cut by the part that normal noise alone gives (``floor``, per unit
+    weight, in ``degeneracy``'s normalised units).
+
+    A bare cylinder has no information along or about its axis, but noisy normals fake some
+    (~0.002 per point), and thousands of points of it outweigh the motion prior: the slide then
+    follows the noise and sticks to the map. In the normalised eigenbasis (translation of the
+    weighted centroid, rotation times the RMS spread) each direction's information and gradient
+    are scaled by ``max(0, 1 - floor / eigenvalue)``: at the noise floor the prior alone decides;
+    well-observed directions (eigenvalues 10-100x the floor) keep nearly all their data."""
+    norm = float(np.sum(w)) * inv_var
+    if norm <= 0:
+        return H, g
+    c = (points * w[:, None]).sum(axis=0) * inv_var / norm
+    d = points - c
+    L = max(float(np.sqrt(np.sum(w * np.sum(d * d, axis=1)) * inv_var / norm)), 1e-9)
+    # delta_n = A delta: the centroid's translation (v + w x c) and the rotation times L
+    A = np.eye(6)
+    A[:3, 3:] = np.array([[0.0, c[2], -c[1]], [-c[2], 0.0, c[0]], [c[1], -c[0], 0.0]])
+    A[3:, 3:] *= L
+    A_inv = np.linalg.inv(A)
+    lam, U = np.linalg.eigh(A_inv.T @ H @ A_inv)
+    f = np.clip(1.0 - floor * norm / np.maximum(lam, 1e-300), 0.0, 1.0)
+    Hn = (U * (lam * f)) @ U.T
+    gn = U @ (f * (U.T @ (A_inv.T @ g)))
+    return A.T @ Hn @ A, A.T @ gn
 
 
 def _gicp_system(ps: np.ndarray, diff: np.ndarray, R: np.ndarray, cs: np.ndarray, cq: np.ndarray,

@@ -19,12 +19,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from common.config import ConfigSection
 from common.robot_geometry import WHEEL_BASE_M
 from services.slam.geometry import inv
 
 
 @dataclass(frozen=True)
-class SurfaceFollowConfig:
+class SurfaceFollowConfig(ConfigSection):
     """How the contact line is read from the map (``OdometryConfig.surface``)."""
 
     enabled: bool = True

@@ -46,3 +46,24 @@ def test_bad_settings_raise_config_error(overrides):
 def test_unknown_preset():
     with pytest.raises(ConfigError):
         preset_config("moon")
+
+
+def test_every_section_has_the_common_config_shape_and_the_d405_defaults_come_from_common():
+    import dataclasses
+
+    from common import d405
+    from common.config import ConfigSection
+    from services.slam.pin.config import PinConfig
+
+    cfg = SlamConfig()
+    sections = [cfg] + [getattr(cfg, f.name) for f in dataclasses.fields(cfg)
+                        if dataclasses.is_dataclass(getattr(cfg, f.name))]
+    assert all(isinstance(s, ConfigSection) for s in sections), [type(s).__name__ for s in sections]
+    assert isinstance(cfg.odometry.surface, ConfigSection) and isinstance(cfg.pin, PinConfig)
+    assert (cfg.preprocess.min_range_m, cfg.preprocess.max_range_m) == (d405.NEAR_M, d405.FAR_M)
+    # a nested section's own check runs through the top level's validate()
+    bad = dataclasses.replace(cfg, keyframes=dataclasses.replace(cfg.keyframes, min_overlap=2.0))
+    with pytest.raises(ConfigError, match="min_overlap"):
+        bad.validate()
+    with pytest.raises(ConfigError, match="knn"):
+        dataclasses.replace(cfg, pin=dataclasses.replace(cfg.pin, knn=0)).validate()

@@ -61,3 +61,49 @@ def test_degeneracy_measure(rng):
     plane = score(plane_points(rng, 4000, [0, 0, 0.2], [1, 0, 0], [0, 1, 0], 0.1))
     assert corner > 0.03
     assert cyl < 0.003 and plane < 0.003
+
+
+def _normalised(H, points):
+    """``H`` in ``degeneracy``'s units: translation of the centroid, rotation times the RMS spread,
+    per point (unit weights, unit inverse variance)."""
+    c = points.mean(axis=0)
+    L = np.sqrt(np.mean(np.sum((points - c) ** 2, axis=1)))
+    A = np.eye(6)
+    A[:3, 3:] = np.array([[0.0, c[2], -c[1]], [-c[2], 0.0, c[0]], [c[1], -c[0], 0.0]])
+    A[3:, 3:] *= L
+    Ai = np.linalg.inv(A)
+    return Ai.T @ H @ Ai / len(points)
+
+
+def test_directions_at_the_normal_noise_floor_are_left_to_the_prior(rng):
+    # A bare stem: noisy normals fake a little information along and about its axis; discounted
+    # by that floor, those directions carry none (the commanded motion decides them), while a
+    # view with structure keeps its data nearly as it was.
+    from services.slam.registration import discount_degenerate
+
+    def system(points, normals):
+        J = np.hstack([normals, np.cross(points, normals)])
+        r = rng.normal(0, 1e-3, len(points))
+        return J.T @ J, J.T @ r
+
+    floor = 0.003
+    stem = cylinder_points(rng, 3000)
+    axis_dist = stem - np.array([0.0, 0.0, 0.11]) * [1, 0, 1]  # radial direction (axis along y at z = 0.11)
+    n = axis_dist * [1, 0, 1]
+    n = n / np.linalg.norm(n, axis=1, keepdims=True) + rng.normal(0, 0.03, stem.shape)
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    H, g = system(stem, n)
+    before = np.linalg.eigvalsh(_normalised(H, stem))
+    assert before[0] < floor and before[1] < floor < before[2]  # the slide and the turn
+    H2, g2 = discount_degenerate(H, g, stem, np.ones(len(stem)), 1.0, floor)
+    after = np.linalg.eigvalsh(_normalised(H2, stem))
+    assert abs(after[0]) < 1e-12 and abs(after[1]) < 1e-12
+    assert np.allclose(after[2:], before[2:] - floor, rtol=1e-6)
+
+    corner = corner_scene(rng, 3000)
+    model = Model(corner)
+    Hc, gc = system(corner[model.valid], model.normals[model.valid])
+    Hc2, gc2 = discount_degenerate(Hc, gc, corner[model.valid], np.ones(int(model.valid.sum())), 1.0, floor)
+    assert np.linalg.norm(Hc2 - Hc) < 0.1 * np.linalg.norm(Hc)
+    step, step2 = np.linalg.solve(Hc, -gc), np.linalg.solve(Hc2, -gc2)
+    assert np.linalg.norm(step2 - step) < 0.1 * np.linalg.norm(step)

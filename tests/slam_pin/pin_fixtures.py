@@ -2,10 +2,13 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 
 from services.slam.backend import DepthFrame, Intrinsics
 from services.slam.config import PreprocessConfig, SlamConfig
+from services.slam.pin.config import PinConfig
 
 FPS = 30.0
 
@@ -59,4 +62,4 @@ class SimSequence:
 
 def d405_config(**pin_options) -> SlamConfig:
     return SlamConfig(backend="pin", preprocess=PreprocessConfig(pixel_stride=2),
-                      backend_options=dict(pin_options))
+                      pin=dataclasses.replace(PinConfig(), **pin_options))

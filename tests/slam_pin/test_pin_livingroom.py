@@ -37,7 +37,7 @@ def open_or_skip():
 def pin(cfg, stride=4):
     return make_backend(dataclasses.replace(
         cfg, backend="pin", preprocess=dataclasses.replace(cfg.preprocess, pixel_stride=stride),
-        backend_options={"first_iterations": 60}))
+        pin=dataclasses.replace(cfg.pin, first_iterations=60)))
 
 
 def test_room_preset_tracks_the_living_room():

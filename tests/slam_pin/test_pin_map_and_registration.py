@@ -11,7 +11,8 @@ torch = pytest.importorskip("torch")
 
 from common.errors import ConfigError  # noqa: E402
 from services.slam.geometry import pose_distance, se3_exp  # noqa: E402
-from services.slam.pin.config import PinConfig, pin_config_for, room_pin_config, scaled  # noqa: E402
+from services.slam.config import resolve_config  # noqa: E402
+from services.slam.pin.config import PinConfig, room_pin_config, scaled  # noqa: E402
 from services.slam.pin.downsample import voxel_pick  # noqa: E402
 from services.slam.pin.mapper import Mapper  # noqa: E402
 from services.slam.pin.neural_points import NeuralPointMap  # noqa: E402
@@ -154,20 +155,22 @@ def test_config_scales_with_the_voxel_and_rejects_bad_options():
     for name in ("source_voxel_m", "kernel_m", "input_voxel_m"):
         assert getattr(room, name) == pytest.approx(getattr(scaled(0.04), name))
     assert scaled(d405.voxel_m).sigma_m == pytest.approx(d405.sigma_m)
-    assert pin_config_for("d405", {"voxel_m": "0.005"}).voxel_m == 0.005
-    assert pin_config_for("d405", {"pin": {"knn": 4}}).knn == 4
+    # typed settings: a section of SlamConfig, set and checked like every other one
+    assert resolve_config("d405", overrides={"pin.voxel_m": "0.005"}, env={}).pin.voxel_m == 0.005
+    assert resolve_config("d405", env={"STEMBOT_SLAM_PIN__KNN": "4"}).pin.knn == 4
+    assert resolve_config("room", env={}).pin == room_pin_config()
+    with pytest.raises(ConfigError, match="no_such_option"):
+        resolve_config("d405", overrides={"pin.no_such_option": "1"}, env={})
+    with pytest.raises(ConfigError, match="seed"):
+        resolve_config("d405", overrides={"pin.seed": "one"}, env={})
     with pytest.raises(ConfigError):
-        pin_config_for("d405", {"no_such_option": 1})
-    with pytest.raises(ConfigError):
-        pin_config_for("d405", {"map_every_frames": 0})
+        resolve_config("d405", overrides={"pin.map_every_frames": "0"}, env={})
     with pytest.raises(ConfigError, match="relocalise_residual_ratio"):
-        pin_config_for("d405", {"relocalise_residual_ratio": 0.8})
+        resolve_config("d405", overrides={"pin.relocalise_residual_ratio": "0.8"}, env={})
     with pytest.raises(ConfigError, match="behind_samples"):
-        pin_config_for("d405", {"behind_samples": -1})
+        resolve_config("d405", overrides={"pin.behind_samples": "-1"}, env={})
     with pytest.raises(ConfigError):
-        pin_config_for("d405", {"knn": 40})
-    with pytest.raises(ConfigError):
-        pin_config_for("nowhere")
+        resolve_config("d405", overrides={"pin.knn": "40"}, env={})
 
 
 def test_range_weights_follow_the_depth_noise():

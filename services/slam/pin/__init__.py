@@ -14,8 +14,8 @@ if TYPE_CHECKING:
 
 
 def make_pin_backend(config: "SlamConfig") -> "SlamBackend":
-    """Build the PIN-style backend for ``config`` (``config.backend_options`` hold its own
-    settings, see ``services.slam.pin.config.PinConfig``). Raises ``BackendUnavailable`` when
+    """Build the PIN-style backend for ``config`` (its own settings are ``config.pin``, a
+    ``services.slam.pin.config.PinConfig``). Raises ``BackendUnavailable`` when
     torch is missing, ``ConfigError`` on bad options."""
     try:
         import torch  # noqa: F401

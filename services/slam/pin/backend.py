@@ -34,9 +34,9 @@ from services.slam.backend import (
     TrajectoryUpdate,
     check_next_frame,
 )
-from services.slam.config import SlamConfig, validate
+from services.slam.config import SlamConfig
 from services.slam.geometry import inv, orthonormalise, pose_distance, se3_exp, se3_log
-from services.slam.pin.config import PinConfig, pin_config_for
+from services.slam.pin.config import PinConfig
 from services.slam.pin.device import pick_device
 from services.slam.pin.loop import LoopCloser, PinKeyframe
 from services.slam.pin.mapper import Mapper
@@ -54,17 +54,24 @@ class PinBackend(BackendBase):
     """Neural-implicit SLAM backend (see the module docstring)."""
 
     name = "pin"
+    supports_mesh = True
 
     def __init__(self, config: SlamConfig | None = None, pin: PinConfig | None = None,
                  initial_pose: np.ndarray | None = None) -> None:
         self.config = config or SlamConfig(backend="pin")
-        validate(self.config)
-        self.pin = pin or pin_config_for(self.config.preset, self.config.backend_options)
+        self.config.validate()
+        self.pin = pin or self.config.pin
         self.pin.validate()
         self.device = pick_device(self.pin.device, self.pin.cpu_threads)
         self.initial_pose = np.eye(4) if initial_pose is None else np.asarray(initial_pose, float)
         self.projector = DepthProjector(self.config.preprocess, self.config.registration.num_threads)
         self.reset()
+
+    def mesh(self):
+        """The learnt SDF's zero level set as a triangle mesh (``pin.surface.extract_mesh``)."""
+        from services.slam.pin.surface import extract_mesh
+
+        return extract_mesh(self.map)
 
     # -- SlamBackend -------------------------------------------------------------------------
 

@@ -23,14 +23,15 @@ is given in metres; ``scaled(v)`` builds a config for any voxel from the ratios.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, fields, replace
-from typing import Any, Mapping
+from dataclasses import dataclass
+from typing import Any
 
+from common.config import ConfigSection
 from common.errors import ConfigError
 
 
 @dataclass(frozen=True)
-class PinConfig:
+class PinConfig(ConfigSection):
     """PIN-style backend settings. Lengths in metres; see the module docstring for the ratios."""
 
     # -- map ---------------------------------------------------------------------------------
@@ -216,7 +217,7 @@ class PinConfig:
     small tensors (see ``device.py``)."""
     seed: int = 0
 
-    def validate(self) -> None:
+    def check(self) -> None:
         positive = ("voxel_m", "input_voxel_m", "surface_range_m", "behind_m", "sigma_m",
                     "source_voxel_m", "kernel_m", "kernel_grad", "point_sigma_m",
                     "prior_sigma_translation_m", "prior_sigma_rotation_rad", "local_radius_m",
@@ -282,39 +283,3 @@ def room_pin_config() -> PinConfig:
 
 
 PIN_PRESETS = {"d405": d405_pin_config, "room": room_pin_config}
-
-
-def pin_config_for(preset: str, options: Mapping[str, Any] | None = None) -> PinConfig:
-    """The preset's ``PinConfig`` with ``options`` (``SlamConfig.backend_options``) applied.
-
-    Options may be given flat (``{"voxel_m": 0.005}``) or under a ``"pin"`` key. Text values
-    (from environment variables or ``--set``) are parsed by the field's type. Raises
-    ``ConfigError`` on unknown fields or bad values."""
-    try:
-        base = PIN_PRESETS[preset]()
-    except KeyError:
-        raise ConfigError(f"no PIN settings for preset {preset!r}; known: {', '.join(PIN_PRESETS)}") from None
-    opts = dict(options or {})
-    if isinstance(opts.get("pin"), Mapping):
-        opts = {**{k: v for k, v in opts.items() if k != "pin"}, **opts["pin"]}
-    known = {f.name: f for f in fields(PinConfig)}
-    changes: dict[str, Any] = {}
-    for key, value in opts.items():
-        if key not in known:
-            raise ConfigError(f"unknown pin backend option {key!r}; known: {', '.join(sorted(known))}")
-        default = getattr(base, key)
-        try:
-            if isinstance(default, bool):
-                value = value if isinstance(value, bool) else str(value).strip().lower() in ("1", "true", "yes", "on")
-            elif isinstance(default, int):
-                value = int(value)
-            elif isinstance(default, float):
-                value = float(value)
-            else:
-                value = str(value)
-        except (TypeError, ValueError) as exc:
-            raise ConfigError(f"pin option {key}: cannot use {value!r}: {exc}") from None
-        changes[key] = value
-    cfg = replace(base, **changes)
-    cfg.validate()
-    return cfg

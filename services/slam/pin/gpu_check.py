@@ -40,7 +40,7 @@ def run_one(plant: str, width: int, height: int, n: int, stride: int, device: st
     frames, truth = list(src.frames()), src.ground_truth or []
     cfg = preset_config(src.preset)
     cfg = replace(cfg, preprocess=replace(cfg.preprocess, pixel_stride=stride))
-    pin = make_backend(replace(cfg, backend="pin", backend_options={"device": device}))
+    pin = make_backend(replace(cfg, backend="pin", pin=replace(cfg.pin, device=device)))
     cuda = pin.device.type == "cuda"
     sync = torch.cuda.synchronize if cuda else (lambda: None)
     for f in frames[:2]:
