@@ -11,14 +11,21 @@ two are timed frame by frame, alternately, so a busy machine slows both alike.
 Rows (``--json`` prints them as a JSON list of flat objects), one per (size, resolution, impl):
 
 - ``impl``: ``mapper`` (insertion only, as OctoMap), ``mapper+delta`` (also extracting the changed
-  voxels with their new state for ``map/delta``, the service's real per-frame work), ``octomap``;
+  voxels with their new state for ``map/delta``, the service's real per-frame work), ``coarse``
+  (the coarse free-space mode, ``octree.free_level`` = ``--free-level``, default 1), ``octomap``;
 - ``fps``, ``points_per_s`` (valid depth points per second), ``cpu_ms_per_frame``: from the
   process CPU time of each insertion (robust to other jobs on a shared machine; both are
   single-threaded, except OpenCV's morphology, whose extra thread is counted against us), and
   ``wall_ms_per_frame``;
 - ``memory_mb``: the tree's own accounting (OctoMap ``memoryUsage()``; ours: block table and
   slab capacity) after the last frame; ``known_voxels`` (leaf voxels, pruned nodes expanded);
-- ``speedup`` (CPU time) and ``wall_speedup``: this row's rate over OctoMap's on the same frames.
+- ``speedup`` (CPU time) and ``wall_speedup``: this row's rate over OctoMap's on the same frames;
+  ``mem_ratio``: this row's memory over OctoMap's;
+- ``agree`` (on the ``mapper`` row): the share of the voxels both know on which a binary
+  (one-class, ``OctreeConfig.binary()``, fed the same scans untimed) tree makes OctoMap's
+  free/occupied decision, ``occ_agree`` the share of OctoMap's occupied voxels it calls occupied;
+  ``occ_kept`` (on the ``coarse`` row): the share of the exact tree's occupied voxels that the
+  coarse tree calls occupied.
 
 Accuracy (``--accuracy``): maps built from true poses and true labels through the offline
 ``stembot map build`` path (``services.semantics.mapper.offline.build_map``) on each scene of a
@@ -75,7 +82,53 @@ def _inputs(f, min_range: float):
     return depth, classes, pts, int(valid.sum())
 
 
-def run_case(frames: list, res: float, max_range: float = 0.6, min_range: float = 0.03) -> list[dict]:
+def octomap_leaves(tree, res: float) -> tuple[np.ndarray, np.ndarray]:
+    """Every finest-level voxel an OctoMap tree knows (pruned leaves expanded) and its log-odds."""
+    rows = [(*leaf.getCoordinate(), leaf.getSize(), leaf.getValue()) for leaf in tree.begin_leafs()]
+    if not rows:
+        return np.empty((0, 3), np.int64), np.empty(0, np.float32)
+    a = np.asarray(rows, np.float64)
+    n = np.rint(a[:, 3] / res).astype(np.int64)  # leaf edge in voxels (pruned leaves: 2, 4, ...)
+    lo = np.floor((a[:, :3] - a[:, 3:4] / 2) / res + 0.5).astype(np.int64)
+    idx, val = [], []
+    for e in np.unique(n):  # one vectorised expansion per leaf size
+        m = n == e
+        g = np.stack(np.meshgrid(*(np.arange(e),) * 3, indexing="ij"), -1).reshape(-1, 3)
+        idx.append((lo[m][:, None, :] + g[None]).reshape(-1, 3))
+        val.append(np.repeat(a[m, 4], len(g)).astype(np.float32))
+    return np.concatenate(idx), np.concatenate(val)
+
+
+def agreement(ours, ref, res: float) -> tuple[float, float]:
+    """(share of the voxels both trees know with the same free/occupied decision, share of
+    OctoMap's occupied voxels that ours calls occupied); ``ours`` a binary (one-class) tree."""
+    from services.semantics.mapper import octree_keys as K
+
+    oi, ov = octomap_leaves(ref, res)
+    mi, mv = ours.voxels()
+    _, io, im = np.intersect1d(K.pack_voxels(oi), K.pack_voxels(mi), return_indices=True)
+    occ_ref, occ_ours = ov[io] >= 0, mv[im, 0] >= 0  # OctoMap's isNodeOccupied: log-odds >= 0
+    return float((occ_ref == occ_ours).mean()), float(occ_ours[occ_ref].mean()) if occ_ref.any() else 1.0
+
+
+def occupied_kept(exact, coarse) -> float:
+    """Share of the exact tree's occupied voxels that the coarse free-space tree calls occupied."""
+    from services.semantics.mapper import octree_keys as K
+    from services.semantics.mapper.logodds import decide
+
+    ei, ev = exact.voxels()
+    ci, cv = coarse.voxels()
+    occ = K.pack_voxels(ei[decide(ev) > 0])
+    if len(occ) == 0:
+        return 1.0
+    return float(np.isin(occ, K.pack_voxels(ci[decide(cv) > 0])).mean())
+
+
+IMPLS = ("mapper", "mapper+delta", "coarse", "octomap")
+
+
+def run_case(frames: list, res: float, max_range: float = 0.6, min_range: float = 0.03,
+             free_level: int = 1) -> list[dict]:
     import octomap
 
     from services.semantics.mapper.config import OctreeConfig
@@ -85,14 +138,18 @@ def run_case(frames: list, res: float, max_range: float = 0.6, min_range: float 
     cfg = OctreeConfig(resolution=res, max_range=max_range, min_range=min_range)
     ours = SemanticOctree(cfg)
     ours_d = SemanticOctree(cfg)
+    coarse = SemanticOctree(OctreeConfig(resolution=res, max_range=max_range, min_range=min_range,
+                                         free_level=free_level))
+    binary = SemanticOctree(OctreeConfig.binary(resolution=res, max_range=max_range, min_range=min_range))
     ref = octomap.OcTree(res)
-    t = {"mapper": 0.0, "mapper+delta": 0.0, "octomap": 0.0}  # wall time
+    t = {impl: 0.0 for impl in IMPLS}  # wall time
     c = dict(t)  # process CPU time: on a shared machine it counts only our own work
     points = 0
-    # warm-up (imports, first-call allocations) on a throwaway tree
+    # warm-up (imports, compilation, first-call allocations) on throwaway trees
     d0, c0, _, _ = _inputs(frames[0], min_range)
     k = frames[0].intrinsics
-    SemanticOctree(cfg).insert_scan(Scan(d0, k.fx, k.fy, k.cx, k.cy, frames[0].T_world_camera, c0))
+    for wcfg in (cfg, coarse.cfg):
+        SemanticOctree(wcfg).insert_scan(Scan(d0, k.fx, k.fy, k.cx, k.cy, frames[0].T_world_camera, c0))
     for f in frames:
         depth, classes, pts, n = _inputs(f, min_range)
         k = f.intrinsics
@@ -100,24 +157,35 @@ def run_case(frames: list, res: float, max_range: float = 0.6, min_range: float 
         points += n
         for impl, fn in (("octomap", lambda: ref.insertPointCloud(pts, f.T_world_camera[:3, 3].copy(), max_range)),
                          ("mapper", lambda: ours.insert_scan(scan, changes=False)),
-                         ("mapper+delta", lambda: ours_d.insert_scan(scan, changes=True))):
+                         ("mapper+delta", lambda: ours_d.insert_scan(scan, changes=True)),
+                         ("coarse", lambda: coarse.insert_scan(scan, changes=False))):
             w0, c0 = time.perf_counter(), time.process_time()
             fn()
             t[impl] += time.perf_counter() - w0
             c[impl] += time.process_time() - c0
+        # untimed: the binary configuration, whose decisions are compared with OctoMap's
+        binary.insert_scan(Scan(depth, k.fx, k.fy, k.cx, k.cy, f.T_world_camera, None, f.seq), changes=False)
     nf = len(frames)
     k = frames[0].intrinsics
-    st = ours.stats()
     known_ref = sum(int(round(leaf.getSize() / res)) ** 3 for leaf in ref.begin_leafs())
-    mem = {"mapper": st.memory_bytes, "mapper+delta": ours_d.stats().memory_bytes, "octomap": ref.memoryUsage()}
-    known = {"mapper": st.known_voxels, "mapper+delta": ours_d.stats().known_voxels, "octomap": known_ref}
+    trees = {"mapper": ours, "mapper+delta": ours_d, "coarse": coarse}
+    mem = {name: tr.stats().memory_bytes for name, tr in trees.items()}
+    mem["octomap"] = ref.memoryUsage()
+    known = {name: tr.stats().known_voxels for name, tr in trees.items()}
+    known["octomap"] = known_ref
+    agree, occ_agree = agreement(binary, ref, res)
+    kept = occupied_kept(ours, coarse)
     rows = []
-    for impl in ("mapper", "mapper+delta", "octomap"):
+    for impl in IMPLS:
         rows.append({"size": f"{k.width}x{k.height}", "res_mm": round(res * 1e3, 1), "impl": impl, "frames": nf,
                      "fps": round(nf / c[impl], 2), "points_per_s": round(points / c[impl]),
                      "cpu_ms_per_frame": round(1e3 * c[impl] / nf, 1), "wall_ms_per_frame": round(1e3 * t[impl] / nf, 1),
-                     "memory_mb": round(mem[impl] / 1e6, 2), "known_voxels": int(known[impl]),
-                     "speedup": round(c["octomap"] / c[impl], 2), "wall_speedup": round(t["octomap"] / t[impl], 2)})
+                     "memory_mb": round(mem[impl] / 1e6, 2), "mem_ratio": round(mem[impl] / max(mem["octomap"], 1), 2),
+                     "known_voxels": int(known[impl]),
+                     "speedup": round(c["octomap"] / c[impl], 2), "wall_speedup": round(t["octomap"] / t[impl], 2),
+                     "agree": round(agree, 4) if impl == "mapper" else None,
+                     "occ_agree": round(occ_agree, 4) if impl == "mapper" else None,
+                     "occ_kept": round(kept, 4) if impl == "coarse" else None})
     return rows
 
 
@@ -223,8 +291,9 @@ def _defaults_with(sets: list[str] | None):
 
 
 def table(rows: list[dict], cols: list[str] | None = None) -> str:
-    return format_table(rows, cols or ["size", "res_mm", "impl", "frames", "fps", "points_per_s", "cpu_ms_per_frame",
-                                       "wall_ms_per_frame", "memory_mb", "known_voxels", "speedup", "wall_speedup"],
+    return format_table(rows, cols or ["size", "res_mm", "impl", "frames", "fps", "cpu_ms_per_frame",
+                                       "wall_ms_per_frame", "memory_mb", "mem_ratio", "known_voxels", "speedup",
+                                       "wall_speedup", "agree", "occ_agree", "occ_kept"],
                         align="right")
 
 
@@ -236,6 +305,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--res", default="2,3,5", help="comma-separated resolutions [mm]")
     ap.add_argument("--max-range", type=float, default=0.6, help="range limit of both trees [m]")
     ap.add_argument("--quick", action="store_true", help="2 frames, 424x240 only")
+    ap.add_argument("--free-level", type=int, default=1, help="the coarse rows' octree.free_level (nodes of 2^l voxels)")
     ap.add_argument("--json", action="store_true", help="print a JSON list of rows")
     ap.add_argument("--accuracy", action="store_true", help="map accuracy per scene of a split (see above)")
     ap.add_argument("--split", default="held_out", choices=("held_out", "tuning", "paper"), help="--accuracy scenes")
@@ -263,9 +333,10 @@ def main(argv: list[str] | None = None) -> int:
         w, h = (int(x) for x in size.lower().split("x"))
         frames = sim_frames(args.plant, n, w, h)
         for r in (float(x) for x in args.res.split(",")):
-            rows.extend(run_case(frames, r * 1e-3, args.max_range))
+            rows.extend(run_case(frames, r * 1e-3, args.max_range, free_level=args.free_level))
+            n_impl = len(IMPLS)
             if not args.json:
-                print(table(rows[-3:]).split("\n", 2)[2] if len(rows) > 3 else table(rows), flush=True)
+                print(table(rows[-n_impl:]).split("\n", 2)[2] if len(rows) > n_impl else table(rows), flush=True)
     if args.json:
         print(json.dumps(rows))
     else:

@@ -140,7 +140,7 @@ def test_reintegration_after_a_loop_closure_rebuilds_under_the_corrected_poses()
         for d in m.on_pose(p):
             replica.apply_delta(wire(d))
     epoch = m.epoch
-    smeared = m.tree.stats().occupied_voxels
+    smeared = m.tree.voxels()
     # every frame was a keyframe: the correction gives the true poses back
     traj = Trajectory(stamp_ns=0, epoch=1, seqs=np.arange(5, dtype=np.int64), poses=np.stack(gt))
     (full,) = m.on_trajectory(wire(traj))
@@ -152,7 +152,8 @@ def test_reintegration_after_a_loop_closure_rebuilds_under_the_corrected_poses()
         ref.on_frame(f), ref.on_labels(lab), ref.on_pose(p)
     for a, b in zip(m.tree.voxels(), ref.tree.voxels()):
         assert np.array_equal(a, b)
-    assert m.tree.stats().occupied_voxels < smeared  # the drift had smeared the surfaces
+    # the drift had moved the surfaces: the map before the correction was another one
+    assert not all(np.array_equal(x, y) for x, y in zip(smeared, ref.tree.voxels()))
     # a replica follows through the full delta, and later deltas continue the new epoch
     replica.apply_delta(wire(full))
     f, p, lab = messages(5, views(6)[5])

@@ -47,10 +47,13 @@ def test_softmax_with_free_as_the_reference_class():
     assert decide(h).tolist() == [1, 2, 0]  # a tie with free is occupied, as OctoMap's >= threshold
 
 
-def test_tree_applies_the_same_rule_as_the_formula():
+@pytest.mark.parametrize("storage, atol", [("float32", 1e-5), ("int16", 5 * 0.5 / 4000)])
+def test_tree_applies_the_same_rule_as_the_formula(storage, atol):
     """Five observations of one voxel through the tree, against the sums done by hand (no
-    occupancy prior: the prior and weighted hits are in test_mapper_noise_model.py)."""
-    cfg = OctreeConfig(resolution=0.01, psi=PSI, phi=PHI, clamp_min=LO, clamp_max=HI, prior=0.0)
+    occupancy prior: the prior and weighted hits are in test_mapper_noise_model.py); int16
+    storage rounds each increment to its ~2^-12 step (five of them: at most 2.5 steps off)."""
+    cfg = OctreeConfig(resolution=0.01, psi=PSI, phi=PHI, clamp_min=LO, clamp_max=HI, prior=0.0,
+                       storage_dtype=storage)
     tree = SemanticOctree(cfg)
     from services.semantics.mapper import octree_keys as K
 
@@ -62,9 +65,9 @@ def test_tree_applies_the_same_rule_as_the_formula():
         ch = tree.integrate(FrameUpdate(block, obs))
         val, known = tree.lookup(np.array([[3, -4, 5]]))
         assert known[0]
-        np.testing.assert_allclose(val[0], want, atol=1e-5)
+        np.testing.assert_allclose(val[0], want, atol=atol)
         assert len(ch) == 1 and ch.index.tolist() == [[3, -4, 5]]
-        np.testing.assert_allclose(ch.logodds[0], want, atol=1e-5)
+        np.testing.assert_allclose(ch.logodds[0], want, atol=atol)
     # the neighbours were never observed
     val, known = tree.lookup(np.array([[3, -4, 4], [2, -4, 5]]))
     assert not known.any()

@@ -87,7 +87,7 @@ def test_hierarchy_equals_the_per_voxel_test(res, angle):
     scan = Scan(depth, fx, fy, cx, cy, T, lab)
     dfree = np.where(depth > cfg.min_range, np.minimum(depth, cfg.max_range), 0).astype(np.float32)
     fr = rays._Frame(scan, cfg, dfree)
-    keys, state, base = rays._frustum_blocks(fr)
+    keys, state, base, _, _ = rays._frustum_blocks(fr)
     brute = np.full((len(keys), 512), NONE, np.int8)
     rays._refine(fr, brute, np.arange(len(keys)), base, leaf_edge=8)  # every voxel tested
     fast = np.full_like(brute, NONE)

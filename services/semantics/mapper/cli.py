@@ -178,166 +178,28 @@ def _mapper_config(args: argparse.Namespace):
     return load_config(ServiceConfig, file=args.config, overrides=sets)
 
 
+def build_request(args: argparse.Namespace):
+    """The ``map build`` arguments as the offline pipeline's request (``app.offline``)."""
+    from app.offline import BuildRequest
+    from common.datasets import parse_intrinsics_arg
+
+    return BuildRequest(source=args.source, plant=args.plant or "dracaena", seed=args.seed, frames=args.frames,
+                        width=args.width, height=args.height, noise=not args.no_noise,
+                        intrinsics=parse_intrinsics_arg(args.intrinsics) if args.intrinsics else None,
+                        depth_scale=args.depth_scale, poses=args.poses, slam=args.slam,
+                        slam_preset=args.slam_preset, labels=args.labels, segmenter=args.segmenter,
+                        segmenter_set=tuple(args.segmenter_set or ()), max_dt_ms=args.max_dt_ms,
+                        every=args.every, limit=args.limit)
+
+
 def cmd_build(args: argparse.Namespace) -> int:
-    from common.datasets import Progress
-    from services.semantics.mapper.evaluate import GT_LABEL, occupied_voxels
-    from services.semantics.mapper.files import save_snapshot, write_ply
-    from services.semantics.mapper.offline import build_map
+    from app.offline import build, write
 
     cfg = _mapper_config(args)
-    if args.source:
-        items, total, what = _source_items(args)
-    else:
-        items, total, what = _plant_items(args)
-    progress = Progress("fused", total)
-    om = build_map(items, cfg, progress.step)
-    progress.done()
-    snap = om.snapshot()
-    save_snapshot(args.out, snap)
-    st = om.mapper.tree.stats()
-    print(f"{what}; {om.stats.fused} of {om.stats.frames} frames fused"
-          + (f" ({om.stats.no_pose} without a pose)" if om.stats.no_pose else "")
-          + (f" ({om.stats.mismatched} with labels of another size)" if om.stats.mismatched else ""))
-    print(f"wrote {args.out}: {st.known_voxels} voxels ({st.occupied_voxels} occupied), "
-          f"{st.memory_bytes / 1e6:.1f} MB in the tree")
-    if args.ply:
-        pts, names = occupied_voxels(snap.keys, snap.logodds, snap.resolution, snap.classes)
-        write_ply(args.ply, pts, np.array([GT_LABEL.get(x, 3) for x in names], np.int32))
-        print(f"wrote {len(pts)} voxel centroids to {args.ply}")
+    result = build(build_request(args), cfg)
+    for line in write(result, args.out, args.ply):
+        print(line)
     return 0
-
-
-def _plant_items(args: argparse.Namespace):
-    from common.datasets import labels_from_ids
-    from common.messages import Frame
-    from sim.sequence import climb_sequence
-
-    plant = args.plant or "dracaena"
-    every = max(1, args.every)
-
-    def items():
-        n = 0
-        for f in climb_sequence(plant, n_frames=args.frames, width=args.width, height=args.height,
-                                seed=args.seed, noise=not args.no_noise):
-            if f.seq % every or (args.limit is not None and n >= args.limit):
-                continue
-            n += 1
-            frame = Frame(seq=f.seq, stamp_ns=f.stamp_ns, intrinsics=f.intrinsics, depth_scale=f.depth_scale,
-                          depth=f.depth, rgb=f.rgb, source="sim")
-            yield frame, f.T_world_camera, labels_from_ids(f.seq, f.stamp_ns, f.labels, backend="sim")
-
-    total = -(-args.frames // every)
-    return items(), (min(total, args.limit) if args.limit is not None else total), \
-        f"simulated climb of {plant} (ground-truth poses and labels)"
-
-
-def _source_items(args: argparse.Namespace):
-    from common.datasets import DatasetError, LabelFolder, PoseMatcher, labels_from_ids, read_trajectory, source_from_args
-
-    source = source_from_args(args)
-    every = max(1, args.every)
-    total = -(-len(source) // every)
-    if args.limit is not None:
-        total = min(total, args.limit)
-    max_dt = args.max_dt_ms / 1e3
-
-    # labels: a label folder, a segmenter, or the folder's own labels/
-    label_folder, segmenter, label_what = None, None, ""
-    if args.labels:
-        label_folder = LabelFolder(args.labels)
-        if source.folder is not None:
-            label_folder.check(source.folder.names[::every][:total])
-        label_what = f"labels from {label_folder.path}"
-    elif args.segmenter:
-        segmenter = _make_segmenter(args.segmenter, args.segmenter_set)
-        label_what = f"labels by the {segmenter.name} segmenter"
-    elif source.has_labels:
-        label_what = "the folder's labels/"
-    else:
-        raise DatasetError(f"{args.source} has no labels/ folder: pass --labels DIR (e.g. stembot segment's "
-                           "OUT/labels) or --segmenter NAME")
-
-    # poses: a trajectory file, an offline SLAM run, or the source's ground truth
-    by_seq = None
-    if args.slam:
-        by_seq = _slam_poses(source, args, every, total)
-        pose_what = f"poses by SLAM ({args.slam})"
-        traj = None
-    elif args.poses:
-        traj = read_trajectory(args.poses)
-        pose_what = f"poses from {args.poses}"
-    elif source.ground_truth:
-        traj = source.ground_truth
-        pose_what = "ground-truth poses"
-    else:
-        raise DatasetError(f"{args.source} has no ground-truth trajectory: pass --poses TRAJ.txt (TUM format, "
-                           "e.g. from stembot slam run) or --slam BACKEND")
-
-    find = PoseMatcher(traj, max_dt) if traj is not None else None
-
-    def items():
-        from services.semantics.segmenter.offline import label_frame
-
-        own_labels = label_folder is None and segmenter is None
-        for name, frame, ids in source.items(with_rgb=segmenter is not None, every=every, limit=args.limit,
-                                             with_labels=own_labels):
-            T = by_seq.get(frame.seq) if by_seq is not None else find(frame.stamp_ns)  # type: ignore[misc]
-            if T is None:
-                labels = None
-            elif label_folder is not None:
-                labels = label_folder.labels(frame, name)
-            elif segmenter is not None:
-                labels = label_frame(segmenter, frame)
-            else:
-                labels = labels_from_ids(frame.seq, frame.stamp_ns, ids)
-            yield frame, T, labels
-
-    return items(), total, f"{args.source}: {pose_what}, {label_what}"
-
-
-def _make_segmenter(name: str, sets: list[str] | None):
-    from common.config import load_config, parse_sets
-    from services.semantics.segmenter.config import SegmenterConfig
-    from services.semantics.segmenter.registry import make_segmenter
-
-    overrides = parse_sets(sets)
-    overrides["backend"] = name
-    return make_segmenter(load_config(SegmenterConfig, overrides=overrides))
-
-
-def _slam_poses(source, args: argparse.Namespace, every: int, total: int) -> dict:
-    """Run a SLAM backend over the frames (all of them up to the last one fused); ``seq -> T``
-    of every tracked frame, after the backend's loop closures. With ground truth, the SLAM world
-    is anchored at the first frame's ground-truth pose, so the map compares with the truth."""
-    import dataclasses
-
-    from common.datasets import Progress, match_poses
-    from services.slam.backend import make_backend
-    from services.slam.config import resolve_config
-
-    n_slam = min(len(source), total * every)
-    frames = source.items(with_rgb=False, limit=n_slam, with_labels=False)
-    _, first, _ = next(iter(source.items(with_rgb=False, limit=1, with_labels=False)))
-    from services.slam.presets import choose_for_frames  # the one rule, as stembot slam run
-
-    choice = choose_for_frames((f for _, f, _ in source.items(with_rgb=False, with_labels=False)),
-                               source.folder.depth_range_m if source.folder is not None else None,
-                               args.slam_preset)
-    print(choice.message(), flush=True)
-    preset = choice.name
-    cfg = resolve_config(preset, overrides={"backend": args.slam})
-    if source.ground_truth:
-        T0 = match_poses([first.stamp_ns], source.ground_truth, args.max_dt_ms / 1e3)[0]
-        if T0 is not None:
-            cfg = dataclasses.replace(cfg, initial_pose=tuple(float(v) for v in T0.ravel()))
-    backend = make_backend(cfg)
-    progress = Progress(f"SLAM ({backend.name}, {preset})", n_slam)
-    for _, frame, _ in frames:
-        backend.process(frame)
-        backend.trajectory_updates()  # offline: the final trajectory holds every correction
-        progress.step()
-    progress.done()
-    return {int(seq): np.asarray(T, np.float64) for seq, _, T in backend.trajectory()}
 
 
 def cmd_save(args: argparse.Namespace) -> int:

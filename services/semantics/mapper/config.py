@@ -77,6 +77,22 @@ class OctreeConfig:
     max_blocks: int = 0
     """Memory bound: if > 0, blocks (8^3 voxels) beyond this count are evicted, least recently
     updated first. 0: no bound besides pruning."""
+    free_level: int = 0
+    """Coarse free-space mode: free space is decided per node of ``2^free_level`` voxels per edge
+    (one test per node, at its centre's pixel, which a ray must reach past at the node's farthest
+    leaf centre; all its leaves freed together) while hits stay exact per leaf. 0: every voxel is
+    tested (exact, OctoMap's decisions). 1 (6 mm nodes at 3 mm): ~2x faster, >= 98 % of the exact
+    mode's occupied voxels (docs/mapper.md, "Throughput against OctoMap")."""
+    compiled: bool = True
+    """Run the per-voxel pass-through test and the block update compiled (numba, when installed:
+    the same answer, bit for bit, several times faster); False or without numba: numpy."""
+    storage_dtype: str = "int16"
+    """Log-odds of the tree's leaves: int16 fixed point in steps of about 2^-12 (psi a whole
+    multiple of 32 steps, so the dyadic hit weights and the prior -psi sum exactly as in floats;
+    within +-8) halves the memory of float32 (OctoMap holds one float per node, we a vector of K):
+    the step is 100x under the smallest update (a hit of weight 1/32: 0.026), the sums are exact
+    integers, and the deltas and snapshots carry the stored values as float32, so a replica is
+    still bit-identical. "float32": the update in floats."""
     chunk_voxels: int = 1 << 16
     """Voxels updated per vectorised batch: big enough to amortise numpy's per-call cost, small
     enough to keep the temporaries in cache (64 Ki voxels ~ 1 MB per temporary)."""
@@ -97,6 +113,12 @@ class OctreeConfig:
             raise ConfigError("mapper needs 0 <= min_range < max_range")
         if not (self.prior <= 0 and self.free_sigma_k >= 0):
             raise ConfigError("mapper needs prior <= 0 and free_sigma_k >= 0")
+        if self.storage_dtype not in ("int16", "float32"):
+            raise ConfigError(f"mapper storage_dtype {self.storage_dtype!r} must be int16 or float32")
+        if self.storage_dtype == "int16" and max(abs(self.clamp_min), abs(self.clamp_max), abs(self.prior)) > 7.9:
+            raise ConfigError("mapper storage_dtype int16 holds log-odds within +-8: clamps and prior must fit")
+        if not (0 <= self.free_level <= 2):
+            raise ConfigError(f"mapper free_level {self.free_level} must be within 0..2 (nodes of 1..4 voxels)")
         if self.footprint_scale <= 0 or self.chunk_voxels < 512 or self.max_blocks < 0:
             raise ConfigError("mapper footprint_scale must be > 0, chunk_voxels >= 512, max_blocks >= 0")
 
@@ -159,11 +181,10 @@ class FusionConfig:
     ``sigma_z = z^2 sigma_d / (f B)`` and ``n`` the views the temporal filter averaged into it, is at
     most this many voxel edges; other pixels only clear free space. Why: an occupancy map has no
     negative evidence behind a surface, so every hit that the noise throws behind it stays and the
-    surface thickens. On one frame's noise (before the temporal filter) 0.75 halved the coverage
-    and left the olea preset with no obstacle voxel; on the fused noise a far leaf seen in 8 views
-    keeps its hits to 1.7x the depth. 1 (the noise fits the voxel) was chosen on the tuning scenes
-    (pepper s10 wall30 / cucumber s5 wall40, d405_rough: mean 1.83 -> 1.70 / 1.84 -> 1.71 mm,
-    p95 4.04 -> 3.67 / 4.17 -> 3.60, coverage -8 %; 1.5: 1.73 / 1.80 mm). 0: no limit."""
+    surface thickens. 1: the noise fits the voxel (chosen on the tuning scenes, docs/mapper.md).
+    0.74 is where the surface lies in the hit voxel more likely than not (``erf(res / (2 sqrt(2)
+    sigma)) >= 1/2``): the accuracy-first setting, 0.06-0.22 mm lower means on the tuning scenes,
+    but a map of few views keeps hardly any far leaf (olea over 6 frames: none). 0: no limit."""
 
     def validate(self) -> None:
         if not (0.0 <= self.min_confidence <= 1.0):

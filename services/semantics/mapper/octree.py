@@ -15,6 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from services.semantics.mapper import compiled as kernels
 from services.semantics.mapper import octree_keys as K
 from services.semantics.mapper.config import OctreeConfig
 from services.semantics.mapper.logodds import FREE, NONE, decide
@@ -22,6 +23,8 @@ from services.semantics.mapper.rays import FrameUpdate, Scan, compute_update, le
 
 
 SPARSE_BELOW = 64  # blocks with fewer observed leaves than this are updated leaf by leaf
+FIXED_SCALE = 4096.0  # int16 storage: log-odds in steps of about 2^-12, within +-8
+KNOWN_BYTES = K.BLOCK_VOXELS // 8  # the known mask of a block, one bit per leaf
 
 
 @dataclass
@@ -58,7 +61,39 @@ class SemanticOctree:
         self._lo = np.float32(self.cfg.clamp_min)
         self._hi = np.float32(self.cfg.clamp_max)
         self._prior = np.float32(self.cfg.prior)
+        # storage: float32, or int16 fixed point in steps of 1 / FIXED_SCALE; the update runs in
+        # the storage's own units (int32 sums for int16), so it is exact and the same everywhere
+        self._fixed = self.cfg.storage_dtype == "int16"
+        # units per log-odds: about FIXED_SCALE, chosen so that psi is a whole multiple of 32 units,
+        # so that the hit weights 1/2 .. 1/32 (every third step) and the prior -psi sum exactly as
+        # in floats (two half-weight hits on the prior tie with free, occupied as OctoMap's >=)
+        self._scale = float(max(1, round(abs(self.cfg.psi) * FIXED_SCALE / 32)) * 32 / abs(self.cfg.psi))
+        self._dtype = np.dtype(np.int16 if self._fixed else np.float32)
+        self._work = np.int32 if self._fixed else np.float32
+        self._lo_w, self._hi_w, self._prior_w = (self._units(x) for x in (self._lo, self._hi, self._prior))
+        # the lower clamp as stored: a block whose leaves all hold it cannot be changed by a pass-through
+        self._floor = np.float32(self._to_float(np.asarray([self._lo_w]))[0])
+        self._lut_w = self._units(self._lut())
         self.clear()
+
+    def _units(self, x):
+        """Log-odds (a float or an array) in the storage's arithmetic units."""
+        if self._fixed:
+            return np.rint(np.asarray(x, np.float64) * self._scale).astype(np.int32)
+        return np.asarray(x, np.float32) if np.ndim(x) else np.float32(x)
+
+    def _to_float(self, a: np.ndarray) -> np.ndarray:
+        """Stored (or work-unit) values as float32 log-odds (the nearest float to each step)."""
+        if self._fixed:
+            return (np.asarray(a, np.float64) * (1.0 / self._scale)).astype(np.float32)
+        return np.asarray(a, np.float32)
+
+    def _from_float(self, a: np.ndarray) -> np.ndarray:
+        """Float log-odds as stored (int16: rounded to the nearest step)."""
+        if self._fixed:
+            q = np.rint(np.asarray(a, np.float64) * self._scale)
+            return np.clip(q, -32768, 32767).astype(np.int16)
+        return np.asarray(a, np.float32)
 
     # -- state ----------------------------------------------------------------------------------
     def clear(self) -> None:
@@ -68,8 +103,8 @@ class SemanticOctree:
         self._slot = np.empty(0, np.int64)  # dense slot per block, -1 = pruned
         self._uniform = np.empty((0, k), np.float32)  # the state of a pruned block's leaves
         self._stamp = np.empty(0, np.int64)  # insert counter at the block's last change
-        self._data = np.zeros((0, k, K.BLOCK_VOXELS), np.float32)  # class-major: per-class rows are contiguous
-        self._known = np.zeros((0, K.BLOCK_VOXELS), bool)
+        self._data = np.zeros((0, k, K.BLOCK_VOXELS), self._dtype)  # class-major: per-class rows are contiguous
+        self._known = np.zeros((0, KNOWN_BYTES), np.uint8)  # a bit per leaf (little-endian within a byte)
         self._free_slots = np.empty(0, np.int64)
         self._used = 0  # slots ever handed out (the slab's high-water mark)
         self.inserts = 0
@@ -82,6 +117,20 @@ class SemanticOctree:
     def classes(self) -> tuple[str, ...]:
         return tuple(self.cfg.classes)
 
+    def _kn(self, slots: np.ndarray) -> np.ndarray:
+        """(n, 512) bool known masks of the dense slots."""
+        return np.unpackbits(self._known[slots], axis=1, bitorder="little").view(bool)
+
+    def _kn_at(self, slots: np.ndarray, local: np.ndarray) -> np.ndarray:
+        """Known bits of single leaves (slot, local number)."""
+        local = np.asarray(local)
+        return ((self._known[slots, local >> 3] >> (local & 7).astype(np.uint8)) & 1).astype(bool)
+
+    def _mark(self, slots: np.ndarray, local: np.ndarray) -> None:
+        """Sets the known bits of single leaves (pairs may share a byte: a buffered or)."""
+        local = np.asarray(local)
+        np.bitwise_or.at(self._known, (slots, local >> 3), np.left_shift(1, local & 7).astype(np.uint8))
+
     # -- insertion ------------------------------------------------------------------------------
     def insert_scan(self, scan: Scan, changes: bool = True) -> Changes | None:
         """Fuse one depth scan (hits, pass-throughs, one observation per voxel)."""
@@ -93,7 +142,7 @@ class SemanticOctree:
         pos, found = self._find(blocks)
         out = np.zeros(len(blocks), bool)
         fp = pos[found]
-        out[found] = (self._slot[fp] < 0) & (self._uniform[fp] <= self._lo).all(axis=1)
+        out[found] = (self._slot[fp] < 0) & (self._uniform[fp] <= self._floor).all(axis=1)
         return out
 
     def integrate(self, up: FrameUpdate, changes: bool = True) -> Changes | None:
@@ -111,7 +160,7 @@ class SemanticOctree:
             if found.any():
                 fp = pos[found]
                 pruned = self._slot[fp] < 0
-                at_floor = (self._uniform[fp] <= self._lo).all(axis=1)
+                at_floor = (self._uniform[fp] <= self._floor).all(axis=1)
                 skip = np.zeros(len(blocks), bool)
                 skip[np.nonzero(found)[0][pruned & at_floor & ~hits[found]]] = True
                 blocks, obs, pos, found = blocks[~skip], obs[~skip], pos[~skip], found[~skip]
@@ -159,9 +208,12 @@ class SemanticOctree:
         """Update the dense blocks ``slots``; return the changed leaves as (block row, local
         number) and their new state, and mark in ``_uniform_rows`` what became uniform.
 
-        Blocks with many observations are updated whole, in cache-sized chunks; blocks where a
-        few rays graze (most of them, with sparse depth) voxel by voxel."""
-        lut = self._lut()
+        Compiled (numba), every block in one pass; in numpy, blocks with many observations are
+        updated whole, in cache-sized chunks, and blocks where a few rays graze (most of them,
+        with sparse depth) voxel by voxel."""
+        if self.cfg.compiled and kernels.available():
+            return self._apply_compiled(slots, obs, changes)
+        lut = self._lut_w
         count = (obs != NONE).sum(axis=1)
         few = count < SPARSE_BELOW
         dense_rows = np.nonzero(~few)[0]
@@ -182,51 +234,65 @@ class SemanticOctree:
             sl = slots_d[s:s + step]
             code = obs_d[s:s + step].view(np.uint8)
             seen = code != (NONE & 0xFF)
-            old = self._data[sl]
-            kn = self._known[sl]
+            old = self._data[sl].astype(self._work)
+            kn = self._kn(sl)
             new = np.empty_like(old)
             ch = seen & ~kn if changes else None
-            first = (seen & ~kn).astype(np.float32) * self._prior if self._prior else None
+            first = (seen & ~kn).astype(self._work) * self._prior_w if self._prior else None
             for k in range(self.nclasses):  # a loop over classes, not voxels
                 nk = new[:, k, :]
                 np.add(old[:, k, :], lut[k][code], out=nk)
                 if first is not None:  # a voxel's first observation starts from the prior
                     nk += first
-                np.clip(nk, self._lo, self._hi, out=nk)
+                np.clip(nk, self._lo_w, self._hi_w, out=nk)
                 if changes:
                     ch |= nk != old[:, k, :]
             kn |= seen
             self._data[sl] = new
-            self._known[sl] = kn
+            self._known[sl] = np.packbits(kn, axis=1, bitorder="little")
             if self.cfg.prune:
                 uniform[dense_rows[s:s + step]] = kn.all(axis=1) & (new == new[:, :, :1]).all(axis=(1, 2))
             if changes:
                 b, l = np.nonzero(ch)
                 rows.append(dense_rows[s + b])
                 locs.append(l)
-                vals.append(new[b, :, l])
+                vals.append(self._to_float(new[b, :, l]))
         self._uniform_rows = uniform
         if not changes or not rows:
             e = np.empty(0, np.intp)
             return (e, e), np.empty((0, self.nclasses), np.float32)
         return (np.concatenate(rows), np.concatenate(locs)), np.concatenate(vals)
 
+    def _apply_compiled(self, slots: np.ndarray, obs: np.ndarray, changes: bool):
+        """``_apply`` with the compiled kernel (``compiled.update_blocks``): the same sums."""
+        changed = np.zeros(obs.shape, bool)
+        uniform = np.zeros(len(slots), bool)
+        kernels.update_blocks(self._data, self._known, np.ascontiguousarray(slots, np.int64),
+                              np.ascontiguousarray(obs).view(np.uint8), self._lut_w, self._prior_w, self._lo_w,
+                              self._hi_w, NONE & 0xFF, changed, uniform, bool(self.cfg.prune))
+        self._uniform_rows = uniform
+        if not changes:
+            e = np.empty(0, np.intp)
+            return (e, e), np.empty((0, self.nclasses), np.float32)
+        b, l = np.nonzero(changed)
+        return (b, l), self._to_float(self._data[slots[b], :, l])
+
     def _apply_sparse(self, slots: np.ndarray, obs: np.ndarray, lut: np.ndarray, changes: bool):
         """Voxel-by-voxel update of the observed leaves of blocks ``slots``."""
         b, l = np.nonzero(obs != NONE)
         sl = slots[b]
         code = obs[b, l].view(np.uint8)
-        old = self._data[sl, :, l]  # (n, K)
-        kn = self._known[sl, l]
+        old = self._data[sl, :, l].astype(self._work)  # (n, K)
+        kn = self._kn_at(sl, l)
         new = old + lut[:, code].T
         if self._prior:
-            new[~kn] += self._prior
-        np.clip(new, self._lo, self._hi, out=new)
+            new[~kn] += self._prior_w
+        np.clip(new, self._lo_w, self._hi_w, out=new)
         self._data[sl, :, l] = new
-        self._known[sl, l] = True
+        self._mark(sl, l)
         uniform = np.zeros(len(slots), bool)
         if self.cfg.prune:
-            full = self._known[slots].all(axis=1)  # rare: a block known whole, grazed again
+            full = (self._known[slots] == 255).all(axis=1)  # rare: a block known whole, grazed again
             if full.any():
                 d = self._data[slots[full]]
                 uniform[full] = (d == d[:, :, :1]).all(axis=(1, 2))
@@ -234,7 +300,7 @@ class SemanticOctree:
             e = np.empty(0, np.intp)
             return e, e, np.empty((0, self.nclasses), np.float32), uniform
         ch = ~kn | (new != old).any(axis=1)
-        return b[ch], l[ch], new[ch], uniform
+        return b[ch], l[ch], self._to_float(new[ch]), uniform
 
     def _find(self, blocks: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         pos = np.searchsorted(self._keys, blocks)
@@ -248,9 +314,10 @@ class SemanticOctree:
         self._free_slots = self._free_slots[: len(self._free_slots) - take]
         need = n - take
         if self._used + need > len(self._data):
-            cap = max(64, len(self._data) * 2, self._used + need)
-            data = np.zeros((cap, self.nclasses, K.BLOCK_VOXELS), np.float32)
-            known = np.zeros((cap, K.BLOCK_VOXELS), bool)
+            # grown by a quarter: the slab's spare capacity stays within 25 % of what is used
+            cap = max(64, len(self._data) + len(self._data) // 4, self._used + need)
+            data = np.zeros((cap, self.nclasses, K.BLOCK_VOXELS), self._dtype)
+            known = np.zeros((cap, KNOWN_BYTES), np.uint8)
             data[: self._used] = self._data[: self._used]
             known[: self._used] = self._known[: self._used]
             self._data, self._known = data, known
@@ -258,7 +325,7 @@ class SemanticOctree:
         self._used += need
         slots = np.concatenate([got, fresh])
         self._data[slots] = 0
-        self._known[slots] = False
+        self._known[slots] = 0
         return slots
 
     def _add_blocks(self, new: np.ndarray) -> None:
@@ -275,21 +342,21 @@ class SemanticOctree:
         if len(pos) == 0:
             return
         slots = self._alloc(len(pos))
-        self._data[slots] = self._uniform[pos][:, :, None]
-        self._known[slots] = True
+        self._data[slots] = self._from_float(self._uniform[pos])[:, :, None]
+        self._known[slots] = 255
         self._slot[pos] = slots
 
     def _prune(self, pos: np.ndarray) -> None:
         """Collapse the dense blocks at ``pos`` whose leaves are all known and equal."""
         slots = self._slot[pos]
-        kn = self._known[slots]
+        kn = self._kn(slots)
         d = self._data[slots]
         self._prune_uniform(pos[kn.all(axis=1) & (d == d[:, :, :1]).all(axis=(1, 2))])
 
     def _prune_uniform(self, p: np.ndarray) -> None:
         if len(p) == 0:
             return
-        self._uniform[p] = self._data[self._slot[p], :, 0]
+        self._uniform[p] = self._to_float(self._data[self._slot[p], :, 0])
         self._release(self._slot[p])
         self._slot[p] = -1
 
@@ -298,9 +365,9 @@ class SemanticOctree:
         dense = np.nonzero(self._slot >= 0)[0]
         used = self._slot[dense]
         n = len(used)
-        cap = max(64, n + n // 2)
-        data = np.zeros((cap, self.nclasses, K.BLOCK_VOXELS), np.float32)
-        known = np.zeros((cap, K.BLOCK_VOXELS), bool)
+        cap = max(64, n + n // 4)
+        data = np.zeros((cap, self.nclasses, K.BLOCK_VOXELS), self._dtype)
+        known = np.zeros((cap, KNOWN_BYTES), np.uint8)
         data[:n] = self._data[used]
         known[:n] = self._known[used]
         self._data, self._known = data, known
@@ -332,9 +399,9 @@ class SemanticOctree:
         slot = self._slot[pos]
         dense = slot >= 0
         dp = pos[dense]
-        b, l = np.nonzero(self._known[slot[dense]])
+        b, l = np.nonzero(self._kn(slot[dense]))
         idx_d = K.join(self._keys[dp][b], l)
-        val_d = self._data[slot[dense]][b, :, l] if len(b) else np.empty((0, self.nclasses), np.float32)
+        val_d = self._to_float(self._data[slot[dense]][b, :, l]) if len(b) else np.empty((0, self.nclasses), np.float32)
         pp = pos[~dense]
         nl = K.BLOCK_VOXELS
         idx_p = K.join(np.repeat(self._keys[pp], nl), np.tile(np.arange(nl), len(pp)))
@@ -359,8 +426,8 @@ class SemanticOctree:
         pos, loc = pos[found], loc[found]
         slot = self._slot[pos]
         d = slot >= 0
-        val[sub[d]] = self._data[slot[d], :, loc[d]]
-        known[sub[d]] = self._known[slot[d], loc[d]]
+        val[sub[d]] = self._to_float(self._data[slot[d], :, loc[d]])
+        known[sub[d]] = self._kn_at(slot[d], loc[d])
         val[sub[~d]] = self._uniform[pos[~d]]
         known[sub[~d]] = True
         return val, known
@@ -395,10 +462,10 @@ class SemanticOctree:
         dense = np.nonzero(slot >= 0)[0]
         parts_i, parts_v = [], []
         if len(dense):
-            d, l = np.nonzero(self._known[slot[dense]])
+            d, l = np.nonzero(self._kn(slot[dense]))
             idx = K.join(self._keys[dense][d], l).astype(np.int64) >> level
             parts_i.append(idx)
-            parts_v.append(self._data[slot[dense]][d, :, l])
+            parts_v.append(self._to_float(self._data[slot[dense]][d, :, l]))
         pr = np.nonzero(slot < 0)[0]
         if len(pr):
             org = K.block_origin(self._keys[pr])
@@ -433,8 +500,9 @@ class SemanticOctree:
         dense = int((self._slot >= 0).sum())
         pruned = len(self._keys) - dense
         slot = self._slot[self._slot >= 0]
-        known = int(self._known[slot].sum()) + pruned * K.BLOCK_VOXELS
-        occ = int((decide(self._data[slot].transpose(0, 2, 1)[self._known[slot]]) > 0).sum()) if dense else 0
+        known = int(self._kn(slot).sum()) + pruned * K.BLOCK_VOXELS
+        occ = int((decide(self._to_float(self._data[slot].transpose(0, 2, 1)[self._kn(slot)])) > 0).sum()) \
+            if dense else 0
         occ += int((decide(self._uniform[self._slot < 0]) > 0).sum()) * K.BLOCK_VOXELS if pruned else 0
         return TreeStats(len(self._keys), dense, pruned, known, occ, self.memory_bytes())
 
@@ -459,7 +527,7 @@ class SemanticOctree:
         self._expand(pos[self._slot[pos] < 0])
         p, _ = self._find(blk)
         slot = self._slot[p]
-        self._data[slot, :, loc] = logodds
-        self._known[slot, loc] = True
+        self._data[slot, :, loc] = self._from_float(logodds)
+        self._mark(slot, loc)
         if self.cfg.prune:
             self._prune(pos)

@@ -21,12 +21,14 @@ same scans is tested in ``tests/mapper/test_mapper_octomap.py``.
 
 from __future__ import annotations
 
+import threading
 from dataclasses import dataclass
 
 import cv2
 import numpy as np
 
 from services.semantics.mapper import octree_keys as K
+from services.semantics.mapper import compiled as kernels
 from services.semantics.mapper.config import OctreeConfig
 from services.semantics.mapper.logodds import FREE, NONE
 
@@ -152,6 +154,17 @@ def _level_table() -> np.ndarray:
 
 
 _LEVELS = _level_table()
+
+
+def quarter_levels() -> np.ndarray:
+    """``_level_of`` tabulated on quarter pixels (r in [q/4, (q+1)/4), q < 1024; beyond, the last
+    level): every bin of ``_level_table`` above 1/4 px starts on a multiple of 1/4 (1/4, 1/2, 1,
+    2, 3, 4, 6, ...) and all below share level 0, so ``table[int(4 r)]`` is the same level
+    without reading the float's bits (what the compiled kernels cannot do cheaply)."""
+    q = (np.arange(1024, dtype=np.float32) + np.float32(0.5)) / np.float32(4.0)
+    return _level_of(q).astype(np.int64)
+
+
 _CHUNK = 1 << 16  # voxels per vectorised pass of the per-voxel test (fits the L2 cache)
 
 
@@ -161,18 +174,36 @@ def _level_of(r: np.ndarray) -> np.ndarray:
     return _LEVELS[(np.asarray(r, np.float32).view(np.int32) >> 22) & 511]
 
 
-def depth_stacks(dfree: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+_QUARTER = quarter_levels()  # the compiled kernels' window levels
+
+
+_STACKS = threading.local()  # per thread: (image shape, (max, min) buffers) of the last reused call
+
+
+def depth_stacks(dfree: np.ndarray, reuse: bool = False) -> tuple[np.ndarray, np.ndarray]:
     """(max, min) stacks (len(RADII), H, W) float32: the largest and smallest free depth within
-    each window radius around each pixel (invalid pixels count as depth 0)."""
-    mx = np.empty((len(RADII),) + dfree.shape, np.float32)
-    mn = np.empty_like(mx)
-    mx[0] = mn[0] = dfree
+    each window radius around each pixel (invalid pixels count as depth 0).
+
+    ``reuse``: fill the buffers of the previous call of this image size instead of new ones (two
+    stacks are 2 x 15 images: at 640x480 36 MB, which would be page-faulted in afresh for every
+    scan, per thread); the previous result is then overwritten, so only a caller that is done with
+    it may ask."""
+    shape = (len(RADII),) + dfree.shape
+    last = getattr(_STACKS, "last", None) if reuse else None
+    if last is not None and last[0] == dfree.shape:
+        mx, mn = last[1]
+    else:
+        mx, mn = np.empty(shape, np.float32), np.empty(shape, np.float32)
+        if reuse:
+            _STACKS.last = (dfree.shape, (mx, mn))
+    mx[0] = dfree
+    mn[0] = dfree
     prev_r = 0
     for i, r in enumerate(RADII[1:], start=1):
         # growing the previous image by the difference in radius gives the new radius
         k = np.ones((2 * (r - prev_r) + 1,) * 2, np.uint8)
-        mx[i] = cv2.dilate(mx[i - 1], k)
-        mn[i] = cv2.erode(mn[i - 1], k)
+        cv2.dilate(mx[i - 1], k, dst=mx[i])
+        cv2.erode(mn[i - 1], k, dst=mn[i])
         prev_r = r
     return mx, mn
 
@@ -187,7 +218,7 @@ class _Frame:
         self.H, self.W = dfree.shape
         self.fx, self.fy, self.cx, self.cy = float(scan.fx), float(scan.fy), float(scan.cx), float(scan.cy)
         margin = np.float32(cfg.free_margin * self.res)
-        mx, mn = depth_stacks(dfree)
+        mx, mn = depth_stacks(dfree, reuse=True)  # compute_update is done with them when it returns
         # with the margin taken off, "a ray reaches past depth z" is one comparison
         self.mx, self.mn = (mx - margin, mn - margin) if margin else (mx, mn)
         self.flat_mx = self.mx.reshape(-1)
@@ -195,6 +226,7 @@ class _Frame:
         self.zmax = float(dfree.max())
         self.radii = np.asarray(RADII, np.float32)
         self.level_offset = (_LEVELS * (self.H * self.W)).astype(np.int32)  # start of each level
+        self.quarter_offset = _QUARTER * (self.H * self.W)  # the same, by quarter pixels (compiled)
 
     def classify(self, px: np.ndarray, py: np.ndarray, pz: np.ndarray,
                  half_edge: float) -> tuple[np.ndarray, np.ndarray]:
@@ -257,7 +289,10 @@ class _Frame:
             out[s:s + step] = self._voxels_free(xs[s:s + step], ys[s:s + step], zc[s:s + step])
         return out
 
-    def _voxels_free(self, xs: np.ndarray, ys: np.ndarray, zc: np.ndarray) -> np.ndarray:
+    def _voxels_free(self, xs: np.ndarray, ys: np.ndarray, zc: np.ndarray,
+                     dz: np.float32 = np.float32(0)) -> np.ndarray:
+        """``dz``: the coarse free-space mode's node test, whose ray must reach past the node's
+        farthest leaf centre, ``dz`` beyond its centre (0: the voxel's centre)."""
         f32 = np.float32
         front = zc > _Z_EPS
         iz = np.maximum(zc, f32(_Z_EPS))
@@ -288,7 +323,7 @@ class _Frame:
         vi *= self.W
         vi += ui
         vi += self.level_offset[(half.view(np.int32) >> 22) & 511]  # window level times H*W
-        free = self.flat_mx[vi] > zc
+        free = self.flat_mx[vi] > (zc + dz if dz else zc)
         free &= inside
         return free
 
@@ -332,17 +367,20 @@ def compute_update(scan: Scan, cfg: OctreeConfig, skip=None) -> FrameUpdate:
         else np.zeros(len(z), np.int16)
     if not ok.all():
         eidx, ecls, elev = eidx[ok], ecls[ok], elev[ok]
-    eblock, elocal = K.split(eidx)
+    eu = eidx.astype(np.int64) + K.KEY_OFFSET
+    lo3 = eu & (K.BLOCK_EDGE - 1)
+    elocal = (lo3[:, 0] << (2 * K.BLOCK_BITS)) | (lo3[:, 1] << K.BLOCK_BITS) | lo3[:, 2]
 
     # -- blocks of the frustum's bounding box, classified out / full / mixed ------------------
     fr = _Frame(scan, cfg, dfree)
-    bkeys, bstate, base = _frustum_blocks(fr)
-    # endpoints lie inside the box: mark their blocks (a block with an endpoint always counts)
-    erow = np.searchsorted(bkeys, eblock)
-    inbox = erow < len(bkeys)
-    inbox[inbox] = bkeys[erow[inbox]] == eblock[inbox]
+    bkeys, bstate, base, blo, dims = _frustum_blocks(fr)
+    # endpoints lie inside the box: mark their blocks (a block with an endpoint always counts);
+    # the box's blocks are in lexicographic order, so an endpoint's row is its block's place in it
+    bi = (eu >> K.BLOCK_BITS) - blo
+    inbox = ((bi >= 0) & (bi < dims)).all(axis=1)
+    erow = (bi[:, 0] * dims[1] + bi[:, 1]) * dims[2] + bi[:, 2]
     if not inbox.all():  # only by rounding at the box's edge: drop those few endpoints
-        erow, eblock, elocal, ecls, elev = erow[inbox], eblock[inbox], elocal[inbox], ecls[inbox], elev[inbox]
+        erow, elocal, ecls, elev = erow[inbox], elocal[inbox], ecls[inbox], elev[inbox]
     has_end = np.zeros(len(bkeys), bool)
     has_end[erow] = True
     if skip is not None and len(bkeys):
@@ -356,7 +394,10 @@ def compute_update(scan: Scan, cfg: OctreeConfig, skip=None) -> FrameUpdate:
     st = bstate[keep]
     obs[st == _FULL] = FREE
     m = st == _MIXED
-    _refine(fr, obs, np.nonzero(m)[0], base[keep][m], LEAF_EDGE)
+    if cfg.free_level > 0 or (cfg.compiled and kernels.available()):
+        _mixed_nodes(fr, obs, np.nonzero(m)[0], base[keep][m], 1 << cfg.free_level, cfg.compiled)
+    else:
+        _refine(fr, obs, np.nonzero(m)[0], base[keep][m], LEAF_EDGE)
 
     # -- endpoints win over pass-throughs; labelled endpoints vote for their voxel's class ----
     eflat = remap[erow] * K.BLOCK_VOXELS + elocal
@@ -389,11 +430,12 @@ _OUT, _FULL, _MIXED = 0, 1, 2
 LEAF_EDGE = 2  # cubes of this edge are tested voxel by voxel
 
 
-def _frustum_blocks(fr: _Frame) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _frustum_blocks(fr: _Frame) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Sorted packed keys, states and camera-frame corners [m] of the blocks in the frustum's
-    bounding box (the frustum cut at the scan's largest free depth)."""
+    bounding box (the frustum cut at the scan's largest free depth), with the box's lowest block
+    index and its size in blocks per axis (the keys run through it in lexicographic order)."""
     res, R, t, W, H = fr.res, fr.R, fr.t, fr.W, fr.H
-    e3 = (np.empty(0, np.int64), np.empty(0, np.int8), np.empty((0, 3)))
+    e3 = (np.empty(0, np.int64), np.empty(0, np.int8), np.empty((0, 3)), np.zeros(3, np.int64), np.zeros(3, np.int64))
     if fr.zmax <= 0:
         return e3
     us = np.array([-0.5, W - 0.5, -0.5, W - 0.5])
@@ -412,7 +454,7 @@ def _frustum_blocks(fr: _Frame) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     centre = (base + np.full(3, half) @ R).astype(np.float32)
     out, full = fr.classify(centre[:, 0].copy(), centre[:, 1].copy(), centre[:, 2].copy(), half)
     state = np.where(out, _OUT, np.where(full, _FULL, _MIXED)).astype(np.int8)
-    return K.pack_blocks(bi), state, base
+    return K.pack_blocks(bi), state, base, blo, bhi - blo + 1
 
 
 def _pack(c: np.ndarray) -> np.ndarray:
@@ -481,3 +523,57 @@ def _refine(fr: _Frame, obs: np.ndarray, rows: np.ndarray, base: np.ndarray, lea
     free = fr.voxels_free(xs, ys, zs).reshape(-1, 8)
     hit = np.nonzero(free)
     write(node[hit[0]] + _pack(g8)[hit[1]])
+
+
+def _node_tables(fr: _Frame, node: int) -> tuple[np.ndarray, np.ndarray, np.float32, np.float32]:
+    """Per node of ``node^3`` voxels in a block: its centre offset from the block corner in the
+    pixel-scaled camera frame as (group corner, offset in the group) float32 (nodes, 3, 2), as
+    ``_refine`` sums a voxel centre; its leaves' local numbers (nodes, node^3); half a voxel's
+    edge times the focal (the footprint tested); and the depth from the node's centre to its
+    farthest leaf centre."""
+    res, R = fr.res, fr.R
+    scale = np.array([fr.fx, fr.fy, 1.0])
+    if node == 1:
+        # the very expressions of ``_refine``, indexed per voxel, so every float is the same
+        loc = K.local_offsets()
+        corner = ((loc * res) @ R * scale).astype(np.float32)[_pack(loc & ~1)]
+        voff = (((_grid(2) + 0.5) * res) @ R * scale).astype(np.float32)[(loc & 1) @ np.array([4, 2, 1])]
+        members = np.arange(K.BLOCK_VOXELS, dtype=np.int32)[:, None]
+        dz = np.float32(0)
+    else:
+        g = _grid(K.BLOCK_EDGE // node) * node
+        corner = ((g * res) @ R * scale).astype(np.float32)
+        voff = np.broadcast_to(((np.full(3, 0.5 * node) * res) @ R * scale).astype(np.float32), corner.shape)
+        members = (_pack(g)[:, None] + _pack(_grid(node))[None, :]).astype(np.int32)
+        dz = np.float32(0.5 * (node - 1) * res * np.abs(R[:, 2]).sum())
+    vcentre = np.ascontiguousarray(np.stack([corner, voff], -1))
+    return vcentre, members, np.float32(fr.c_half), dz
+
+
+def _mixed_nodes(fr: _Frame, obs: np.ndarray, rows: np.ndarray, base: np.ndarray, node: int,
+                 compiled: bool = True) -> None:
+    """The per-voxel test (``node`` 1) or the coarse node test over every node of the mixed
+    blocks ``rows``: compiled where numba is installed, else vectorised in chunks. A coarse node
+    is tested once, at its centre's pixel with one voxel's footprint, and freed whole when a ray
+    there reaches past its farthest leaf centre: free space does not reach behind a surface
+    further than the exact test's (the exact mode's occupied voxels stay, >= 98 % measured)."""
+    if len(rows) == 0:
+        return
+    vcentre, members, c_half, dz = _node_tables(fr, node)
+    scale = np.array([fr.fx, fr.fy, 1.0])
+    bs = np.ascontiguousarray((np.asarray(base, np.float64).reshape(-1, 3) * scale).astype(np.float32))
+    rows = np.asarray(rows, np.int64)
+    if compiled and kernels.available():
+        kernels.mixed_free(obs, rows, bs, vcentre, members, fr.flat_mx, fr.quarter_offset, fr.W, fr.H,
+                                  np.float32(fr.cx + 1.5), np.float32(fr.cy + 1.5), c_half, dz, np.int8(FREE))
+        return
+    nn = len(vcentre)
+    per_chunk = max(1, _CHUNK // nn)
+    for s in range(0, len(rows), per_chunk):
+        r, b = rows[s:s + per_chunk], bs[s:s + per_chunk]
+        xs = ((b[:, None, 0] + vcentre[None, :, 0, 0]) + vcentre[None, :, 0, 1]).reshape(-1)
+        ys = ((b[:, None, 1] + vcentre[None, :, 1, 0]) + vcentre[None, :, 1, 1]).reshape(-1)
+        zs = ((b[:, None, 2] + vcentre[None, :, 2, 0]) + vcentre[None, :, 2, 1]).reshape(-1)
+        free = fr._voxels_free(xs, ys, zs, dz).reshape(len(r), nn)
+        bi, ni = np.nonzero(free)
+        obs[r[bi][:, None], members[ni]] = FREE
