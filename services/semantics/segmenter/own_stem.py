@@ -16,7 +16,7 @@ the contact line, and where it crosses in front of the stem the depth jumps, whi
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Optional
 
 import cv2
@@ -60,6 +60,9 @@ class OwnStemConfig:
     max_unmeasured: float = 1.0
     #: rows at the bottom of the image in which the seed must be found
     seed_rows: int = 40
+    #: gaps in a row's run up to this wide [px] are closed where nothing in them lies behind the
+    #: run (a string or tendril in front of the stem; ``bridge_occluders``)
+    max_bridge_px: int = 10
     #: relative depth change between consecutive tracked rows that ends the tube (an occluder)
     max_row_depth_step: float = 0.06
     #: the run's width may grow per row by this fraction plus 2 px; wider runs (a leaf or petiole
@@ -74,14 +77,22 @@ class OwnStemConfig:
     #: supports are judged only beside a tube this many rows long: the robot's own stem runs from
     #: the bottom edge far up the image, a leaf or twig crossing the bottom of another view does not
     support_min_tube_rows: int = 45
-    #: elongation 1 - l2/l1 of a support's points: a stake or post is straight over the view
-    support_min_elongation: float = 0.95
+    #: elongation 1 - l2/l1 of a support's points: a stake or post is straight over the view; a
+    #: piece of it between two leaves is still three times as long as wide (1 - 1/9 = 0.89)
+    support_min_elongation: float = 0.8
     #: a tube shorter than this many rows is not taken for the own stem: the robot's stem runs
     #: from the bottom edge far up the image, a leaf or twig crossing the bottom of another view
     #: rarely does
     min_tube_rows: int = 20
     #: the tube ends where it is narrower than this half-width [px]: too few pixels to follow
+    #: (coasting over such rows instead took the tube of olea's inspection views into other
+    #: branches: traversable IoU 0.85 -> 0.78)
     min_half_width_px: float = 1.5
+    #: the tube's depth further up is predicted from the inverse depth along its rows
+    #: (``_Tube.expected_depth``; off: each row is compared with the last row's depth)
+    depth_trend: bool = True
+    #: seed rows without any depth take the contact line's depth from the mount for the radius
+    seed_depth_from_mount: bool = True
 
 
 @dataclass(frozen=True)
@@ -155,13 +166,42 @@ class _Tube:
     half: float
     depth: Optional[float]
     radii: list
+    #: (row, 1/depth) of the rows taken with depth, for the depth the tube has further up
+    inverse_depths: list = field(default_factory=list)
+    #: the row at which ``depth`` was measured
+    depth_row: Optional[int] = None
 
     def radius(self) -> Optional[float]:
         return float(np.median(self.radii[-15:])) if self.radii else None
 
+    def expected_depth(self, v: int, fit_rows: int = 24, min_samples: int = 6) -> tuple[Optional[float], int]:
+        """The depth the tube should have at row ``v``, and how many rows that is extrapolated.
+
+        A straight piece of stem is a 3-D line, and along the image of a 3-D line the inverse
+        depth is an affine function of the row: so 1/z is fitted on the recent rows and carried
+        on. The camera looks up along its own stem, so the depth grows by several per cent a row
+        far up the image, faster than a fixed per-row tolerance allows."""
+        if self.depth is None:
+            return None, 0
+        since = abs(v - self.depth_row) if self.depth_row is not None else 0
+        recent = self.inverse_depths[-fit_rows:]
+        n = len(recent)
+        if n >= min_samples and abs(recent[-1][0] - recent[0][0]) >= min_samples:
+            # least squares of q = a + b r over at most fit_rows samples (plain sums: this runs
+            # once a row, and numpy's per-call cost would be most of it)
+            mr = sum(r for r, _ in recent) / n
+            mq = sum(q for _, q in recent) / n
+            srr = sum((r - mr) ** 2 for r, _ in recent)
+            if srr > 0:
+                b = sum((r - mr) * (q - mq) for r, q in recent) / srr
+                q = mq + b * (v - mr)
+                if q > 0:
+                    return 1.0 / q, 0
+        return self.depth, since
+
 
 def _seed(rows: np.ndarray, z: np.ndarray, valid: np.ndarray, f: float, column: float, v0: int,
-          config: OwnStemConfig) -> Optional[tuple[int, _Tube]]:
+          config: OwnStemConfig, line_depth: Optional[np.ndarray] = None) -> Optional[tuple[int, _Tube]]:
     """Where the tube starts: the lowest of the bottom ``seed_rows`` rows where a plant run covers
     the contact line's column at a near depth, and the stem's radius.
 
@@ -188,6 +228,11 @@ def _seed(rows: np.ndarray, z: np.ndarray, valid: np.ndarray, f: float, column: 
             radii.append(hw * zr / f)
     if not found:
         return None
+    if not radii and line_depth is not None and config.seed_depth_from_mount:
+        # no depth in the seed rows (the stem nearer than the camera measures): the mount says
+        # how far the contact line is at each row, which gives the radius from the width
+        radii = [0.5 * (b - a + 1) * float(line_depth[v]) / f for v, a, b, _ in found
+                 if a > 0 and b < w - 1 and np.isfinite(line_depth[v])]
     r = float(np.quantile(radii, 0.25)) if radii else None
     if r is not None and r < config.min_radius_m:
         return None
@@ -202,7 +247,7 @@ def _seed(rows: np.ndarray, z: np.ndarray, valid: np.ndarray, f: float, column: 
         expect = f * r / zr
         if half > expect * (1.0 + config.max_width_growth) + 1.5:
             centre, half = column, expect
-    return v, _Tube(centre, half, zr, [r] if r is not None else [])
+    return v, _Tube(centre, half, zr, [r] if r is not None else [], depth_row=v if zr is not None else None)
 
 
 def find_own_stem(plant: np.ndarray, z: np.ndarray, valid: np.ndarray, intrinsics: CameraIntrinsics,
@@ -227,11 +272,16 @@ def find_own_stem(plant: np.ndarray, z: np.ndarray, valid: np.ndarray, intrinsic
     # stem's axis: whatever the body's pitch, it is the same image line (for this mount a column)
     k = int(np.argmax(lv[inside]))
     column, v0 = float(lu[inside][k]), int(np.floor(lv[inside][k]))
+    # the contact line's depth at each image row (NaN where it is not in the image)
+    order = np.argsort(lv[inside])
+    rows_v = np.arange(h, dtype=np.float64)
+    line_depth = np.interp(rows_v, lv[inside][order], lz[inside][order], left=np.nan, right=np.nan)
     # runs: plant pixels, 1-2 px gaps (a highlight, a dropout) closed, cut at depth jumps
     closed = cv2.morphologyEx(plant.astype(np.uint8), cv2.MORPH_CLOSE, np.ones((1, 5), np.uint8)) > 0
     measured = np.isfinite(z) & (z > 0)
     rows_all = closed & ~row_jumps(z, measured, config.max_row_depth_step)
     rows_all = restrict_dropouts(rows_all, measured, config.max_dropout_px, config.max_unmeasured)
+    rows_all = bridge_occluders(rows_all, z, measured, config.max_row_depth_step, config.max_bridge_px)
     f = float(intrinsics.fx)
     # a bent stem or a vine winding round its string leaves the contact line's column within
     # the first centimetres: every plant run near it in the bottom rows is a candidate seed,
@@ -249,10 +299,35 @@ def find_own_stem(plant: np.ndarray, z: np.ndarray, valid: np.ndarray, intrinsic
                 seed_bark = bool(np.mean(bark[lo:v0 + 1, col][on]) > 0.5)
                 rows = rows_all & (bark == seed_bark)
                 closed_c = closed & (bark == seed_bark)
-        found = _track(rows, closed_c, z, valid, f, centre, v0, config)
+        found = _track(rows, closed_c, z, valid, f, centre, v0, config, line_depth)
         if found.found:
             return found
     return none
+
+
+def bridge_occluders(rows: np.ndarray, z: np.ndarray, measured: np.ndarray, ratio: float,
+                     max_px: int) -> np.ndarray:
+    """``rows`` with the gaps of at most ``max_px`` pixels closed where nothing in the gap lies
+    behind the two runs beside it, and those agree in depth (within ``ratio``): a string, a
+    tendril or a petiole in front of the stem splits its row in the image, not in the depth.
+    A gap showing something further away (the background between a stem and a stake) stays."""
+    h, w = rows.shape
+    cols = np.arange(w)[None, :]
+    rr = np.arange(h)[:, None]
+    last = np.maximum.accumulate(np.where(rows, cols, -1), axis=1)
+    nxt = np.minimum.accumulate(np.where(rows, cols, w)[:, ::-1], axis=1)[:, ::-1]
+    gap = ~rows & (last >= 0) & (nxt < w) & (nxt - last - 1 <= max_px)
+    if not gap.any():
+        return rows
+    zl = z[rr, np.clip(last, 0, w - 1)]
+    zr = z[rr, np.clip(nxt, 0, w - 1)]
+    both = measured[rr, np.clip(last, 0, w - 1)] & measured[rr, np.clip(nxt, 0, w - 1)]
+    near = np.minimum(zl, zr)
+    same = both & (np.abs(zl - zr) <= ratio * near)
+    behind = gap & measured & (z > near * (1.0 + ratio))
+    cb = np.cumsum(behind, axis=1)
+    nbad = cb[rr, np.clip(nxt, 0, w - 1)] - cb[rr, np.clip(last, 0, w - 1)]
+    return rows | (gap & same & (nbad == 0))
 
 
 def restrict_dropouts(rows: np.ndarray, measured: np.ndarray, max_dropout_px: int,
@@ -305,12 +380,12 @@ def seed_columns(rows: np.ndarray, column: float, v0: int, config: OwnStemConfig
 
 
 def _track(rows: np.ndarray, closed: np.ndarray, z: np.ndarray, valid: np.ndarray, f: float, column: float,
-           v0: int, config: OwnStemConfig) -> OwnStem:
+           v0: int, config: OwnStemConfig, line_depth: Optional[np.ndarray] = None) -> OwnStem:
     """Seed the tube at ``column`` in the bottom rows and follow it up the image row by row."""
     h, w = rows.shape
     mask = np.zeros((h, w), bool)
     none = OwnStem(mask, float("nan"), 0)
-    seeded = _seed(rows, z, valid, f, column, v0, config)
+    seeded = _seed(rows, z, valid, f, column, v0, config, line_depth)
     if seeded is None:
         return none
     v_start, tube = seeded
@@ -329,8 +404,9 @@ def _track(rows: np.ndarray, closed: np.ndarray, z: np.ndarray, valid: np.ndarra
         # going up its own stem the camera looks ever further: nearer is an occluder (a leaf in
         # front), much further is what lies behind; either way the tube coasts for a few rows
         step = config.max_row_depth_step
-        lost = run is None or (zr is not None and tube.depth is not None
-                               and not tube.depth * (1.0 - step) <= zr <= tube.depth * (1.0 + step * (1 + gap)))
+        z_ref, since = tube.expected_depth(v) if config.depth_trend else (tube.depth, 0)
+        lost = run is None or (zr is not None and z_ref is not None
+                               and not z_ref * (1.0 - step) <= zr <= z_ref * (1.0 + step * (1 + gap + since)))
         if lost:
             gap += 1
             if gap > config.max_gap_rows:
@@ -375,7 +451,8 @@ def _track(rows: np.ndarray, closed: np.ndarray, z: np.ndarray, valid: np.ndarra
         velocity = 0.7 * velocity + 0.3 * (centre - tube.centre)
         tube.centre, tube.half = centre, half
         if zr is not None:
-            tube.depth = zr
+            tube.depth, tube.depth_row = zr, v
+            tube.inverse_depths.append((v, 1.0 / zr))
     r = tube.radius()
     if n < config.min_tube_rows or r is None:
         # too short to be sure it is the robot's own stem, or never seen whole with depth
@@ -404,6 +481,11 @@ def supports_beside(stem: np.ndarray, own: OwnStem, z: np.ndarray, intrinsics: C
     out = np.zeros(stem.shape, bool)
     if own.rows < config.support_min_tube_rows:
         return out                                   # too short a tube to be sure it is the robot's stem
+    own_bark = bool(np.mean(bark[own.mask]) > 0.5) if bark is not None and own.mask.any() else None
+    if own_bark is not None:
+        # only the other colour class can be a support; split by class first, so a stake that
+        # touches the stem in the image (no depth jump between them) is a part of its own
+        stem = stem & (bark != own_bark)
     n, lab = cv2.connectedComponents(stem.astype(np.uint8), connectivity=8)
     if n <= 1:
         return out
@@ -418,7 +500,6 @@ def supports_beside(stem: np.ndarray, own: OwnStem, z: np.ndarray, intrinsics: C
         return np.stack([(uu - intrinsics.cx) * zz / intrinsics.fx, (vv - intrinsics.cy) * zz / intrinsics.fy, zz], 1)
 
     c0, d0, _ = _axis(points(v, u))
-    own_bark = bool(np.mean(bark[own.mask]) > 0.5) if bark is not None else None
     r0 = own.radius_m if np.isfinite(own.radius_m) else config.max_radius_m
     cos_max = np.cos(np.radians(config.support_max_angle_deg))
     flat = lab.reshape(-1)

@@ -181,3 +181,47 @@ def group_mean(labels: np.ndarray, values: np.ndarray, n: int) -> np.ndarray:
     out = s / np.maximum(cnt, 1)
     out[0] = 0.0
     return out
+
+
+def fill_by_depth(index: np.ndarray, conf: np.ndarray, holes: np.ndarray, z: np.ndarray, sources: np.ndarray,
+                  radius: int = 1, max_ratio: float = 0.03) -> tuple[np.ndarray, np.ndarray]:
+    """Give each pixel of ``holes`` that has a depth the label of the most confident ``sources``
+    pixel within ``radius`` whose depth agrees with its own (within ``max_ratio`` x depth): a
+    pixel belongs to a surface its depth lies on. Beside a depth jump the most confident
+    neighbour may be the other surface (a stem's label spread onto the stake behind it)."""
+    index, conf = index.copy(), conf.copy()
+    h, w = index.shape
+    todo = holes & (z > 0)
+    if not todo.any():
+        return index, conf
+    best = np.full((h, w), -1.0, np.float32)
+    lab = np.full((h, w), 255, np.uint8)
+    zp = np.pad(np.where(sources, z, np.nan).astype(np.float32), radius, constant_values=np.nan)
+    ip = np.pad(index, radius)
+    cp = np.pad(conf, radius)
+    tol = max_ratio * z
+    for dy in range(-radius, radius + 1):
+        for dx in range(-radius, radius + 1):
+            if dy == 0 and dx == 0:
+                continue
+            sl = (slice(radius + dy, radius + dy + h), slice(radius + dx, radius + dx + w))
+            better = todo & (np.abs(zp[sl] - z) <= tol) & (cp[sl] > best)   # NaN: no source there
+            best[better], lab[better] = cp[sl][better], ip[sl][better]
+    take = todo & (best >= 0)
+    index[take], conf[take] = lab[take], best[take]
+    return index, conf
+
+
+
+def dense(mask: np.ndarray, closed: np.ndarray, min_fill: float) -> np.ndarray:
+    """The pixels of ``mask`` in those 8-connected regions of ``closed`` (``mask`` with its
+    small gaps closed) that ``mask`` fills to at least ``min_fill``: a thin stem beyond the
+    range is a solid line, the speckle of a wall whose colour sits on a threshold a sieve."""
+    n, lab = cv2.connectedComponents(closed.astype(np.uint8), connectivity=8)
+    if n <= 1:
+        return np.zeros(mask.shape, bool)
+    total = np.bincount(lab.reshape(-1), minlength=n).astype(np.float64)
+    filled = np.bincount(lab.reshape(-1), weights=(mask & closed).reshape(-1).astype(np.float64), minlength=n)
+    keep = filled >= min_fill * np.maximum(total, 1.0)
+    keep[0] = False
+    return keep[lab] & mask

@@ -9,8 +9,11 @@ Steps for one frame:
    pixels live) are left out of the geometry and take a neighbour's label at the end.
 3. **The own stem** (``own_stem.py``): the camera mount (``common.robot_geometry``) puts the
    stem the robot stands on on a known image line entering the bottom edge; from there it is
-   followed up the image as one tube (smooth depth, one radius at every depth, coasting behind
-   occluders). Its pixels are stem whatever their colour, with or without depth.
+   followed up the image as one tube (one radius at every depth, coasting behind occluders; its
+   depth further up predicted from the inverse-depth trend of its rows, since a straight stem
+   is a 3-D line; a string or tendril in front of it does not split a row). Its pixels are stem
+   whatever their colour, with or without depth (without any, the mount gives the depth that
+   turns its width into a radius).
 4. **Features** (``features.py``): the plant pixels with depth are back-projected and, at a
    small (4 mm) and a middle (8 mm) ball radius, their curvature (centroid sag, 1/R on a stem
    of radius R, ~0 on a blade) and linearity are computed.
@@ -27,12 +30,16 @@ Steps for one frame:
    against, thin green cylinders are petioles). Parts too small for a median fall back to colour.
 7. **Supports** (``own_stem.supports_beside``): where the own stem is in view, a stem-like part
    not connected to it that runs parallel to it, beside its axis, in the other colour class
-   (a bamboo stake by a green stem, a post, a string) is a support, not a stem.
+   (a bamboo stake by a green stem, a post, a string) is a support, not a stem; the parts are
+   split by colour class first, so a stake touching the stem in the image is judged on its own.
 8. **Output.** Stem parts are ``trunk``; other green parts ``leaves``; other bark-coloured
    parts (soil, a pole, a stake) ``wall``. Stem regions smaller than a short piece of the
    thinnest stem are dropped. Plant pixels without depth are labelled by colour alone (stem
-   where on the own stem or in the dropped ring along a stem's silhouette), at a fixed lower
-   confidence; lamps are ``light`` and every other surface ``wall``. Confidence is the class
+   where on the own stem or in the dropped ring along a stem's silhouette; on the robot's own
+   climb, beyond the range only where solid or bordering plant seen in range, not a wall's
+   colour speckle), at a fixed lower confidence; lamps are ``light`` and every other surface
+   ``wall``. Occlusion-edge pixels take the label of a neighbouring plant surface their depth
+   lies on first, then of the most confident neighbour. Confidence is the class
    probability blended half-and-half with its region's mean, times the plant probability;
    pixels below ``min_confidence`` are left unlabelled (255).
 """
@@ -243,6 +250,13 @@ class GeometricSegmenter(Segmenter):
         edges = regions.depth_edges(z, valid, c.depth_edge_ratio)
         core = plant & valid & ~edges
         own = self.own_stem(plant, z, valid & ~edges, intrinsics, (bark > green) if rgb is not None else None)
+        if not own.found and rgb is not None and c.colour_class_window_px > 1:
+            # bark or green judged over a small window: on a stem of an in-between colour (olive,
+            # green turning brown) a pixel's class flickers, which cut the own stem's rows into
+            # pieces too thin for a stem; colour must not veto the robot's own stem
+            p_bark = bark / np.maximum(bark + green, 1e-6)
+            bark_class = regions.smooth_masked(p_bark, plant, c.colour_class_window_px) > 0.5
+            own = self.own_stem(plant, z, valid & ~edges, intrinsics, bark_class)
 
         p_stem, small = np.zeros((h, w), np.float32), np.zeros((h, w), bool)
         if core.any():
@@ -287,7 +301,15 @@ class GeometricSegmenter(Segmenter):
                 # bark threshold is a sieve of single pixels, each of them "thin")
                 far_stem = colour_stem & rest
                 solid = cv2.morphologyEx(far_stem.astype(np.uint8), cv2.MORPH_CLOSE, np.ones((5, 5), np.uint8)) > 0
-                colour_stem = continues | (far_stem & ~regions.wider_than(solid, far_half_px) & c.far_colour_stems)
+                far = far_stem & ~regions.wider_than(solid, far_half_px) & c.far_colour_stems
+                if c.far_stem_min_fill > 0 and own.rows >= c.far_stem_min_tube_rows:
+                    # on the robot's own climb (a long own-stem tube in view): a stem beyond the
+                    # range is a solid thin line, the colour speckle of a wall or curtain out
+                    # there a sieve; the dropouts along a branch's silhouette are a sieve too,
+                    # but they border the branch's measured pixels, so those stay
+                    beside = cv2.dilate(core.astype(np.uint8), np.ones((5, 5), np.uint8)) > 0
+                    far = regions.dense(far, solid, c.far_stem_min_fill) | (far & beside)
+                colour_stem = continues | far
             if support.any():
                 # nor where it continues a support
                 colour_stem &= ~self.connected_to(colour_stem & rest | support, support)
@@ -306,6 +328,10 @@ class GeometricSegmenter(Segmenter):
         holes = edges & plant
         index[holes], conf[holes] = NO_LABEL, 0.0
         plant_label = (index == TRUNK) | (index == LEAVES)
+        # first by depth: an edge pixel takes the label of the neighbouring surface its depth lies on
+        for _ in range(c.edge_fill_by_depth_px):   # a pixel a step: a thin stem's edge is reached from its middle
+            index, conf = regions.fill_by_depth(index, conf, holes, z, ((index == TRUNK) | (index == LEAVES)) & valid,
+                                                max_ratio=c.depth_edge_ratio)
         index, conf = regions.fill_from_neighbours(index, conf, holes, NO_LABEL, iterations=1, sources=plant_label)
         index, conf = regions.fill_from_neighbours(index, conf, holes, NO_LABEL, iterations=1)
 
