@@ -19,6 +19,7 @@ import time
 from dataclasses import dataclass, field
 from typing import Callable
 
+from app.mission_settings import ServiceSettings
 from common.errors import StembotError
 
 
@@ -38,7 +39,7 @@ class ServiceSpec:
 # The stack, in start order. The bridge comes last so that the frames it sends find their
 # consumers already subscribed.
 def default_services(sim: str | None) -> list[ServiceSpec]:
-    bridge_args = ["--set", "mode=sim", "--set", "camera.source=sim", "--set", f"sim.plant={sim}"] if sim else []
+    bridge_args = ServiceSettings("bridge", {"mode": "sim", "camera.source": "sim", "sim.plant": sim}).launcher_args() if sim else []
     return [
         ServiceSpec("slam", "services.slam"),
         ServiceSpec("segmenter", "services.semantics.segmenter"),

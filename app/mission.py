@@ -20,7 +20,6 @@ mission's settings from ``mission_env`` (``stembot demo --write-env``; docs/depl
 
 from __future__ import annotations
 
-import json
 import os
 import threading
 import time
@@ -33,9 +32,10 @@ import numpy as np
 from app.launcher import Launcher, ServiceSpec, default_services
 from app.live_feed import feed_mission_state
 from app.mission_policy import Decision, Limits, decide
+from app.mission_settings import ServiceSettings, check_all
 from app.mission_state import MissionStateTracker
 from common.bus import ZenohBus
-from common.errors import DecodeError, StembotError
+from common.errors import ConfigError, DecodeError, StembotError
 from common.messages import (Action, ActionStatus, Goal, MapDelta, MapSnapshot, Plan, PlannerCause, PlannerStatus, Pose,
                              RobotState, ServiceInfo, now_ns)
 from common.session import BusSettings, free_port, open_session
@@ -57,13 +57,14 @@ class MissionConfig:
     step_voxels: float = 2.5              # planner step (UP/DOWN and LEFT/RIGHT) in map voxels
     camera_rate_hz: float = 10.0          # the D405 gives 30; 10 keeps the whole stack (rendering
                                           # included) inside two cores with room to spare
-    segment_rate_hz: float = 2.0          # segmenter labels per second at most (see mission_args)
+    segment_rate_hz: float = 2.0          # segmenter labels per second at most (see mission_settings)
     restart: bool = True                  # restart a service process that dies
     max_resumes: int = 20
     unmapped_retries: int = 5             # re-sends after "unreachable" because the goal is not mapped yet
     unmapped_wait_s: float = 3.0          # ... each after this long (a few map fusions at ~1 Hz)
     quiet: bool = False
-    extra_args: dict[str, list[str]] = field(default_factory=dict)  # service -> extra CLI args
+    settings: dict[str, dict[str, Any]] = field(default_factory=dict)  # service -> {config key: typed value},
+                                          # over the mission's own (checked against the service's config)
     attach: BusSettings | None = None     # join a stack already running there (containers) instead of launching one
     stem_mesh: str | None = None          # an imported plant (sim.importer.load_plant) instead of the preset:
     leaf_mesh: str | None = None          #   the bridge hosts the same meshes (sim.stem_mesh, sim.leaf_mesh)
@@ -234,40 +235,60 @@ def imported_name(cfg: MissionConfig) -> str:
     return os.path.splitext(os.path.basename(cfg.stem_mesh or "imported"))[0] or "imported"
 
 
-def mission_services(cfg: MissionConfig, mission, T0: np.ndarray) -> list[ServiceSpec]:
+def mission_settings(cfg: MissionConfig, mission, T0: np.ndarray, state_dir: str | None = None) -> dict[str, ServiceSettings]:
+    """Each service's typed settings for this mission, checked against its config class (a bad
+    value is a ``ConfigError`` here, before any process starts). Resume files (SLAM's pose, the
+    map, the planner's goal) go to ``state_dir`` (default: the mission's ``out_dir``)."""
     from sim.missions import planner_step_voxels
 
-    specs = default_services(cfg.plant)
-    meshes = (["--set", f"sim.stem_mesh={os.path.abspath(cfg.stem_mesh)}",
-               "--set", f"sim.leaf_mesh={os.path.abspath(cfg.leaf_mesh)}"] if cfg.stem_mesh and cfg.leaf_mesh else [])
-    extra = {
-        "bridge": ["--set", f"sim.seed={cfg.seed}", "--set", f"sim.start_segment={mission.start_segment}",
-                   "--set", f"sim.start_s={mission.start_s}", "--set", f"sim.start_angle={mission.start_angle}",
-                   "--set", f"pid.setpoint_m={mission.d_tof_m}", "--set", f"actions.settle_s={cfg.settle_s}",
-                   "--set", f"camera.rate_hz={cfg.camera_rate_hz}", *meshes],
+    state = os.path.abspath(state_dir if state_dir is not None else cfg.out_dir)
+    bridge: dict[str, Any] = {"mode": "sim", "camera.source": "sim", "sim.plant": cfg.plant,
+                              "sim.seed": cfg.seed, "sim.start_segment": int(mission.start_segment),
+                              "sim.start_s": float(mission.start_s), "sim.start_angle": float(mission.start_angle),
+                              "pid.setpoint_m": float(mission.d_tof_m), "actions.settle_s": float(cfg.settle_s),
+                              "camera.rate_hz": float(cfg.camera_rate_hz)}
+    if cfg.stem_mesh and cfg.leaf_mesh:
+        bridge.update({"sim.stem_mesh": os.path.abspath(cfg.stem_mesh), "sim.leaf_mesh": os.path.abspath(cfg.leaf_mesh)})
+    settings = {
+        "slam": ServiceSettings("slam", {
+            # SLAM's world frame is the plant's at the first frame's true pose (docs/slam.md, "The
+            # world anchor"): the nominal start T0 is where the robot was put, but the pitch loop
+            # has tilted it by the time the first frame is captured, and any tilt there turns the
+            # whole live trajectory about the start (raw ATE grows with the climb).
+            "anchor": "sim_truth",
+            "initial_pose": tuple(float(v) for v in np.asarray(T0).ravel()),
+            "resume_file": os.path.join(state, "slam-resume.json")}),
         # The geometric segmenter takes ~0.3 s a frame; left at its 5 Hz cap it labels without a
         # pause and holds a whole core, and SLAM, starved, processed a third of the frames: the
         # turns between them outgrew its registration. The mapper fuses at ~1 Hz (the paper's
         # rate) whatever the segmenter does beyond that.
-        "segmenter": ["--set", f"max_rate_hz={cfg.segment_rate_hz}"],
-        "mapper": ["--set", f"resume_file={os.path.abspath(os.path.join(cfg.out_dir, 'mapper-map.bin'))}"],
-        # SLAM's world frame is the plant's at the first frame's true pose (docs/slam.md, "The
-        # world anchor"): the nominal start T0 is where the robot was put, but the pitch loop
-        # has tilted it by the time the first frame is captured, and any tilt there turns the
-        # whole live trajectory about the start (raw ATE grows with the climb).
-        "slam": ["--set", "anchor=sim_truth",
-                 "--set", "initial_pose=" + json.dumps([float(v) for v in T0.ravel()]),
-                 "--set", f"resume_file={os.path.abspath(os.path.join(cfg.out_dir, 'slam-resume.json'))}"],
+        "segmenter": ServiceSettings("segmenter", {"max_rate_hz": float(cfg.segment_rate_hz)}),
+        "mapper": ServiceSettings("mapper", {"resume_file": os.path.join(state, "mapper-map.bin")}),
         # A live map is sparser than the ground-truth maps the planner's defaults were tuned on:
         # a 2.5-voxel step (7.5 mm at 3 mm) leaves a voxel whose neighbour was never observed,
         # and 0.5 s at the robot's 15 mm/s full speed covers it. UP/DOWN scale with the paper's
         # delta_l per plant (Ficus: 0.2 mm, twice the others'; sim.missions.planner_step_voxels).
-        "planner": ["--set", f"resume_file={os.path.abspath(os.path.join(cfg.out_dir, 'planner-goal.bin'))}",
-                    "--set", f"horizon.action_duration_s={cfg.motion_s}",
-                    "--set", f"search.delta_l_voxels={planner_step_voxels(mission, cfg.step_voxels):g}", "--set", f"search.delta_a_voxels={cfg.step_voxels}"],
+        "planner": ServiceSettings("planner", {
+            "resume_file": os.path.join(state, "planner-goal.bin"),
+            "horizon.action_duration_s": float(cfg.motion_s),
+            "search.delta_l_voxels": float(f"{planner_step_voxels(mission, cfg.step_voxels):g}"),
+            "search.delta_a_voxels": float(cfg.step_voxels)}),
+        "bridge": ServiceSettings("bridge", bridge),
     }
+    for name, more in cfg.settings.items():
+        if name not in settings:
+            raise ConfigError(f"mission settings for {name!r}: no such service; known: {', '.join(settings)}")
+        settings[name].update(dict(more))
+    check_all(settings)
+    return settings
+
+
+def mission_services(cfg: MissionConfig, mission, T0: np.ndarray) -> list[ServiceSpec]:
+    """The launcher's specs of the five services, each with this mission's settings as flags."""
+    settings = mission_settings(cfg, mission, T0)
+    specs = default_services(None)
     for s in specs:
-        s.args = [*s.args, *extra.get(s.name, []), *cfg.extra_args.get(s.name, [])]
+        s.args = [*s.args, *settings[s.name].launcher_args()]
     return specs
 
 
@@ -298,20 +319,13 @@ class AttachedStack:
 
 def mission_env(cfg: MissionConfig, state_dir: str = "/var/lib/stembot") -> dict[str, str]:
     """The services' settings for this mission as ``STEMBOT_<SERVICE>_<FIELD>`` variables (the same
-    ``--set`` values the launcher passes), for a stack the launcher does not start: the compose
-    ``sim`` profile writes them with ``stembot demo --write-env`` and every container's entrypoint
-    reads them. Resume files (SLAM's pose, the map, the planner's goal) go to ``state_dir`` inside the
-    containers (a volume each)."""
+    typed settings the launcher passes as flags), for a stack the launcher does not start: the
+    compose ``sim`` profile writes them with ``stembot demo --write-env`` and every container's
+    entrypoint reads them. Resume files go to ``state_dir`` inside the containers (a volume each)."""
     plant, mission, T0 = build_mission(cfg)
     env: dict[str, str] = {}
-    for spec in mission_services(cfg, mission, T0):
-        for flag, item in zip(spec.args, spec.args[1:]):
-            if flag != "--set":
-                continue
-            key, _, value = item.partition("=")
-            if key == "resume_file":
-                value = f"{state_dir}/{os.path.basename(value)}"
-            env[f"STEMBOT_{spec.name.upper()}_{key.upper().replace('.', '__')}"] = value
+    for settings in mission_settings(cfg, mission, T0, state_dir=state_dir).values():
+        env.update(settings.env_vars())
     return env
 
 
@@ -324,6 +338,7 @@ def run_mission(cfg: MissionConfig, *, on_running: Callable[[Launcher, MissionLo
     """Run one mission; ``on_running`` is called once per second while the goal is active
     (fault-injection tests kill services from there)."""
     plant, mission, T0 = build_mission(cfg)
+    specs = mission_services(cfg, mission, T0) if cfg.attach is None else []  # settings checked before anything starts
     os.makedirs(cfg.out_dir, exist_ok=True)
     for name in ("slam-resume.json", "slam-resume.json.map.npz", "mapper-map.bin", "planner-goal.bin"):
         stale = os.path.join(cfg.out_dir, name)
@@ -331,7 +346,7 @@ def run_mission(cfg: MissionConfig, *, on_running: Callable[[Launcher, MissionLo
             os.remove(stale)  # a new mission starts from the robot's true start, not an old run's end
     port = cfg.port or free_port()
     launcher = AttachedStack(cfg.attach) if cfg.attach is not None else Launcher(
-        mission_services(cfg, mission, T0), listen=f"tcp/127.0.0.1:{port}", restart=cfg.restart,
+        specs, listen=f"tcp/127.0.0.1:{port}", restart=cfg.restart,
         log_dir=os.path.join(cfg.out_dir, "logs"), env={"STEMBOT_LOG": os.environ.get("STEMBOT_LOG", "INFO")})
     _say(cfg, mission.describe())
     log = MissionLog()

@@ -3,7 +3,7 @@ plant's ground-truth map, before any mission runs.
 
 The live planner answers on a map that is still growing; its "no goal state" may mean "not yet
 mapped" or "never". The bench separates the two by asking the same planner (same goal rules,
-same step sizes) on the complete map of the plant (``services.planner.groundtruth.plant_map``):
+same step sizes) on the complete map of the plant (``sim.groundtruth.plant_map``):
 if no state is a goal there (a point farther than d_goal from every traversable voxel, a target
 that no stem point sees within the camera's frustum unoccluded), or none is connected to the
 robot's start, the goal is unreachable by rule, and a run on it is not counted as a success
@@ -56,7 +56,7 @@ class RuleChecker:
     are built once per linear step (``check_goal`` builds them for one mission)."""
 
     def __init__(self, plant, config: RuleCheckConfig | None = None) -> None:
-        from services.planner.groundtruth import plant_map
+        from sim.groundtruth import plant_map
 
         self.plant = plant
         self.config = config or RuleCheckConfig()

@@ -28,8 +28,8 @@ import scipy.sparse.csgraph
 from cli.format import table
 from services.planner.astar import have_compiled
 from services.planner.config import PlannerConfig
-from services.planner.groundtruth import plant_map
 from services.planner.planner import Planner, StateGoal, VisibilityGoal
+from sim.groundtruth import plant_map
 from sim.plants import make_plant
 
 PRESETS = ("dracaena", "olea", "monstera", "ficus")

@@ -32,10 +32,10 @@ from cli.viewer.config import ViewerConfig
 from cli.viewer.draw import Polyline, annotation, class_colours, label_ids, plan_arrows, thin_voxels
 from common.errors import DecodeError
 from common.keys import TOPICS, topic_of
+from common.map_replica import GAP, MapReplica
 from common.messages import (NO_LABEL, Action, ActionStatus, EStop, Frame, Goal, Labels, MapDelta, MapSnapshot,
                              Plan, PlannerStatus, Pose, RobotState, TofReading, Trajectory, decode_any)
 from services.semantics.mapper.logodds import decide
-from services.semantics.mapper.replica import GAP, MapReplica
 
 log = logging.getLogger("stembot.view")
 

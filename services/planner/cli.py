@@ -25,8 +25,8 @@ import numpy as np
 
 from common.errors import StembotError
 from services.planner.config import PlannerConfig
-from services.planner.groundtruth import VoxelMap, plant_map
 from services.planner.planner import Planner, StateGoal, VisibilityGoal
+from sim.groundtruth import VoxelMap, plant_map
 
 
 def add_arguments(subparsers) -> None:
@@ -60,7 +60,7 @@ def add_arguments(subparsers) -> None:
 def load_map(args) -> VoxelMap:
     if args.plant:
         if args.plant == "leafy":
-            from services.planner.scenes import leafy_stem
+            from sim.planner_scenes import leafy_stem
             plant = leafy_stem()[0]
         else:
             from sim.plants import make_plant

@@ -1,8 +1,10 @@
 """Planner configuration: the paper's parameters as defaults, with the reasons where we differ.
 
-Every length is in metres, every angle in radians unless the name says otherwise. The nested
-dataclasses are resolved by ``common.config`` (defaults, file, environment, ``--set``), e.g.
-``--set search.weight=1.5`` or ``STEMBOT_PLANNER_MANIFOLD__R_BRANCH=0.1``.
+Every length is in metres, every angle in radians unless the name says otherwise. Every section
+derives from ``common.config.ConfigSection`` (its own ``check()``; ``validate()`` runs it and each
+nested section's) and is resolved by ``common.config`` (defaults, file, environment, ``--set``),
+e.g. ``--set search.weight=1.5`` or ``STEMBOT_PLANNER_MANIFOLD__R_BRANCH=0.1``. The camera view's
+defaults come from the robot's mount (``common.robot_geometry``) and the D405 (``common.d405``).
 """
 
 from __future__ import annotations
@@ -10,17 +12,15 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
+from common import d405
+from common.config import ConfigSection, require_one_of, require_positive
 from common.errors import ConfigError
+from common.robot_geometry import MOUNT_OUT_M, MOUNT_TILT_RAD, MOUNT_UP_M
 from services.planner.inspect_config import InspectConfig
 
 
-def _positive(name: str, value: float) -> None:
-    if not (value > 0 and math.isfinite(value)):
-        raise ConfigError(f"{name} must be a positive finite number, got {value!r}")
-
-
 @dataclass
-class ManifoldConfig:
+class ManifoldConfig(ConfigSection):
     """Local geometry estimation (paper: "Local Geometry Estimation", Table I)."""
 
     r_normal: float = 0.005
@@ -54,17 +54,16 @@ class ManifoldConfig:
     """Radius of the local centre that orients n outwards (n.(p - centre) >= 0). Stem scale,
     not r_branch: the r_branch mean at a junction lies outside the parent stem."""
 
-    def validate(self) -> None:
+    def check(self) -> None:
         for name in ("r_normal", "r_branch", "branch_cell", "r_orient"):
-            _positive(f"manifold.{name}", getattr(self, name))
-        if self.branch_method not in ("normals", "position"):
-            raise ConfigError(f"manifold.branch_method must be 'normals' or 'position', got {self.branch_method!r}")
+            require_positive(f"manifold.{name}", getattr(self, name))
+        require_one_of("manifold.branch_method", self.branch_method, ("normals", "position"))
         if self.normal_min_neighbors < 3 or self.normal_knn < 3:
             raise ConfigError("manifold.normal_min_neighbors and normal_knn must be >= 3 (a plane needs 3 points)")
 
 
 @dataclass
-class SearchConfig:
+class SearchConfig(ConfigSection):
     """Manifold-constrained A* (paper: "Motion Planning", Table I)."""
 
     delta_l_voxels: float = 1.5
@@ -116,9 +115,9 @@ class SearchConfig:
     max_expansions: int = 2_000_000
     """Hard stop for one search; a search that runs out reports unreachable, never loops."""
 
-    def validate(self) -> None:
+    def check(self) -> None:
         for name in ("delta_l_voxels", "delta_a_voxels", "d_goal", "weight", "yaw_radius_fallback"):
-            _positive(f"search.{name}", getattr(self, name))
+            require_positive(f"search.{name}", getattr(self, name))
         if not (0 < self.max_start_angle_deg <= 180):
             raise ConfigError(f"search.max_start_angle_deg must be within (0, 180], got {self.max_start_angle_deg}")
         if self.r_robot < 0 or self.w_theta < 0:
@@ -127,52 +126,48 @@ class SearchConfig:
             raise ConfigError(f"search.gamma must be within [-1, 1], got {self.gamma}")
         if self.epsilon < 0:
             raise ConfigError("search.epsilon must be >= 0")
-        if self.normal_sign not in ("outward", "continuity"):
-            raise ConfigError(f"search.normal_sign must be 'outward' or 'continuity', got {self.normal_sign!r}")
-        if self.heuristic not in ("paper", "graph"):
-            raise ConfigError(f"search.heuristic must be 'paper' or 'graph', got {self.heuristic!r}")
-        if self.engine not in ("auto", "compiled", "python"):
-            raise ConfigError(f"search.engine must be 'auto', 'compiled' or 'python', got {self.engine!r}")
+        require_one_of("search.normal_sign", self.normal_sign, ("outward", "continuity"))
+        require_one_of("search.heuristic", self.heuristic, ("paper", "graph"))
+        require_one_of("search.engine", self.engine, ("auto", "compiled", "python"))
         if self.max_expansions < 1:
             raise ConfigError("search.max_expansions must be >= 1")
 
 
 @dataclass
-class CameraViewConfig:
+class CameraViewConfig(ConfigSection):
     """The fixed robot-to-camera transform and the D405's view, for visibility goals.
 
     State frame: origin at the contact point p, x = b (heading), y = n x b, z = n (outward).
-    The robot's body frame (``sim.robot``, the bridge) is the same point with x = n, y = b x n,
+    The robot's body frame (``common.robot_geometry``) is the same point with x = n, y = b x n,
     z = b. The D405 sits ``offset_n`` out from the stem and ``offset_b`` along it, looking along b
     and tilted by ``pitch_deg`` (negative: towards the stem), image-down towards the stem.
-    The defaults are the robot's mount (``sim.robot.default_T_body_camera``: 30 mm out, 50 mm
-    up, tilted 0.2 rad towards the stem).
     """
 
-    offset_n: float = 0.03
-    """Camera centre distance from the contact point along n."""
-    offset_b: float = 0.05
-    """Camera centre offset along b."""
-    pitch_deg: float = -11.459156
-    """Camera tilt towards n, degrees (-0.2 rad: towards the stem, so the stem ahead is in view)."""
-    hfov_deg: float = 87.0
-    """D405 depth horizontal field of view."""
-    vfov_deg: float = 58.0
-    """D405 depth vertical field of view."""
-    near: float = 0.07
-    """Nearest range the D405 sees well (7 cm)."""
-    far: float = 0.5
-    """Farthest useful range (50 cm)."""
+    offset_n: float = MOUNT_OUT_M
+    """Camera centre distance from the contact point along n (``robot_geometry.MOUNT_OUT_M``)."""
+    offset_b: float = MOUNT_UP_M
+    """Camera centre offset along b (``robot_geometry.MOUNT_UP_M``)."""
+    pitch_deg: float = -math.degrees(MOUNT_TILT_RAD)
+    """Camera tilt towards n, degrees (``robot_geometry.MOUNT_TILT_RAD``, negative: towards the
+    stem, so the stem ahead is in view)."""
+    hfov_deg: float = d405.HFOV_DEG
+    """Horizontal field of view of the depth image (``d405.HFOV_DEG``)."""
+    vfov_deg: float = d405.VFOV_DEG
+    """Vertical field of view of the depth image (``d405.VFOV_DEG``)."""
+    near: float = d405.NEAR_M
+    """Nearest range the camera sees well (``d405.NEAR_M``)."""
+    far: float = d405.FAR_M
+    """Farthest useful range (``d405.FAR_M``)."""
 
-    def validate(self) -> None:
+    def check(self) -> None:
         for name in ("hfov_deg", "vfov_deg", "near", "far"):
-            _positive(f"camera.{name}", getattr(self, name))
+            require_positive(f"camera.{name}", getattr(self, name))
         if self.far <= self.near:
             raise ConfigError("camera.far must exceed camera.near")
 
 
 @dataclass
-class VisibilityConfig:
+class VisibilityConfig(ConfigSection):
     """Visibility goals by ray casting from the target (paper: "Goal Condition")."""
 
     n_rays: int = 2000
@@ -205,18 +200,18 @@ class VisibilityConfig:
     target among leaves: at 0.35 and 0.20 the planner still reached a view the simulator's truth
     refuses (the bench counts that as a failure). The rule check uses the camera's ``far``."""
 
-    def validate(self) -> None:
-        _positive("visibility.max_view_m", self.max_view_m)
+    def check(self) -> None:
+        require_positive("visibility.max_view_m", self.max_view_m)
         if self.n_rays < 1 or self.max_goals < 1 or self.max_camera_tests < 1:
             raise ConfigError("visibility.n_rays, max_goals and max_camera_tests must be >= 1")
         for name in ("max_range", "step_voxels"):
-            _positive(f"visibility.{name}", getattr(self, name))
+            require_positive(f"visibility.{name}", getattr(self, name))
         if self.skip_voxels < 0:
             raise ConfigError("visibility.skip_voxels must be >= 0")
 
 
 @dataclass
-class ExploreConfig:
+class ExploreConfig(ConfigSection):
     """Exploring the mapped manifold while it holds no goal state, or none the robot can reach
     (beyond the paper, which stops): the robot moves to the reachable mapped state that scores
     best on a geometric proxy of the goal (``services/planner/explore.py``), so the camera maps
@@ -258,11 +253,11 @@ class ExploreConfig:
     """Visibility goals: score added where the segment from the camera to the target crosses
     mapped voxels (a leaf between them)."""
 
-    def validate(self) -> None:
+    def check(self) -> None:
         if self.max_steps < 0 or self.patience < 1:
             raise ConfigError("explore.max_steps must be >= 0 and explore.patience >= 1")
         for name in ("radius_m",):
-            _positive(f"explore.{name}", getattr(self, name))
+            require_positive(f"explore.{name}", getattr(self, name))
         if not (0 <= self.view_near_m < self.view_far_m):
             raise ConfigError("explore.view_near_m must be >= 0 and below explore.view_far_m")
         for name in ("progress_m", "margin_m", "angle_weight_m", "occluded_m"):
@@ -271,7 +266,7 @@ class ExploreConfig:
 
 
 @dataclass
-class HorizonConfig:
+class HorizonConfig(ConfigSection):
     """Receding-horizon execution (paper: "Receding Horizon Re-planning")."""
 
     action_duration_s: float = 0.3
@@ -329,7 +324,7 @@ class HorizonConfig:
     else the bridge drops it (its plan assumed the robot at that end, and the robot has stood
     since): the deadline_ns of the Action. Covers the bridge's done margin and link latency."""
 
-    def validate(self) -> None:
+    def check(self) -> None:
         if self.stuck_window < 1 or self.stuck_max_bans < 1 or self.approach_patience < 1:
             raise ConfigError("horizon.stuck_window, stuck_max_bans and approach_patience must be >= 1")
         if not (0 <= self.stall_ban_deg <= 180):
@@ -343,13 +338,13 @@ class HorizonConfig:
         if self.ahead_s < 0 or self.ahead_deadline_s <= 0:
             raise ConfigError("horizon.ahead_s must be >= 0 and horizon.ahead_deadline_s > 0")
         for name in ("action_duration_s", "action_timeout_s", "map_stale_s", "pose_stale_s"):
-            _positive(f"horizon.{name}", getattr(self, name))
+            require_positive(f"horizon.{name}", getattr(self, name))
         if self.max_steps < 1:
             raise ConfigError("horizon.max_steps must be >= 1")
 
 
 @dataclass
-class PlannerConfig:
+class PlannerConfig(ConfigSection):
     """Everything the planner service reads."""
 
     manifold: ManifoldConfig = field(default_factory=ManifoldConfig)
@@ -366,7 +361,5 @@ class PlannerConfig:
     takes the goal up again, waiting for a fresh pose and map like after any goal. So a planner
     killed mid-mission and restarted by the launcher carries on without the operator."""
 
-    def validate(self) -> None:
-        for part in (self.manifold, self.search, self.camera, self.visibility, self.horizon, self.explore,
-                     self.inspect):
-            part.validate()
+    def check(self) -> None:
+        """Nothing of its own: every section checks itself (``ConfigSection.validate``)."""

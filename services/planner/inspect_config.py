@@ -9,11 +9,12 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from common.config import ConfigSection
 from common.errors import ConfigError
 
 
 @dataclass
-class InspectConfig:
+class InspectConfig(ConfigSection):
     """What "seen close enough" means, and how the planner picks views and stops.
 
     A surface element (surfel) counts as seen from a camera pose when it lies in the camera's
@@ -105,7 +106,7 @@ class InspectConfig:
         """Farthest range at which the smallest pest spans ``min_pixels``."""
         return self.fx_px * self.min_pest_m / self.min_pixels
 
-    def validate(self) -> None:
+    def check(self) -> None:
         for name in ("fx_px", "min_pest_m", "min_pixels", "near_m", "step_voxels", "budget_s", "radius_m",
                      "candidate_cell_m"):
             v = getattr(self, name)

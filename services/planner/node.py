@@ -18,6 +18,7 @@ import uuid
 import numpy as np
 
 from common.durable import write_atomic
+from common.map_replica import DUPLICATE, GAP, MapReplica
 from common.messages import (Action, ActionStatus, Goal, MapDelta, MapSnapshot, Plan, PlannerCause, PlannerStatus, Pose,
                              now_ns)
 from common.runtime import Interface, Service
@@ -28,7 +29,6 @@ from services.planner.horizon import Output, RecedingHorizon
 from services.planner.inspect import InspectGoal, Region
 from services.planner.mapinput import split_voxels
 from services.planner.planner import Planner
-from services.semantics.mapper.replica import DUPLICATE, GAP, MapReplica
 
 # map/snapshot is queried (at start and after a gap in the deltas), not subscribed
 INTERFACE = Interface(inputs=("map/delta", "map/snapshot", "slam/pose", "planner/goal", "cmd/status"),

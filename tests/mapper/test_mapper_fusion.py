@@ -11,7 +11,7 @@ from services.semantics.mapper.fusion import (FusionBuffer, Observation, Observa
                                               class_lut, corrected_pose)
 from services.semantics.mapper.logodds import decide
 from services.semantics.mapper.mapper import Mapper
-from services.semantics.mapper.replica import MapReplica
+from common.map_replica import MapReplica
 from services.semantics.mapper.temporal import TemporalConfig
 
 NO_TEMPORAL = TemporalConfig(max_frames=0)

@@ -13,7 +13,7 @@ from common.messages import MapDelta, MapSnapshot, Trajectory
 from common.runtime import Service
 from services.semantics.mapper.config import OctreeConfig, ServiceConfig
 from services.semantics.mapper.node import MapperNode, fetch_snapshot
-from services.semantics.mapper.replica import MapReplica
+from common.map_replica import MapReplica
 
 
 def test_node_on_the_memory_bus_publishes_deltas_a_replica_can_follow():

@@ -8,7 +8,7 @@ from conftest import intrinsics, pose, render, rot_y
 from common.messages import Frame, Intrinsics, Labels, MapDelta, MapSnapshot, Pose, SEGMENTER_CLASSES
 from services.semantics.mapper.config import OctreeConfig, ServiceConfig
 from services.semantics.mapper.mapper import Mapper
-from services.semantics.mapper.replica import APPLIED, DUPLICATE, GAP, STALE, MapReplica
+from common.map_replica import APPLIED, DUPLICATE, GAP, STALE, MapReplica
 
 W, H = 96, 64
 SCALE = 10000.0

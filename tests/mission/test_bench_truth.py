@@ -7,9 +7,9 @@ import numpy as np
 
 from app.paper_truth import camera_sees, final_view_seen
 from services.planner.frames import state_camera, state_transform
-from services.planner.groundtruth import plant_map
 from services.planner.planner import Planner, VisibilityGoal
-from services.planner.scenes import leafy_stem
+from sim.groundtruth import plant_map
+from sim.planner_scenes import leafy_stem
 from sim.scene import make_scene
 
 RES = 0.002

@@ -90,8 +90,8 @@ def _mission_with_outages(out_dir):
     motors stopped while a service is down) must hold in every attempt."""
     outages = Outages(["mapper", "slam", "segmenter", "planner"])
     cfg = MissionConfig(plant="dracaena", climb_m=0.22, timeout_s=300, out_dir=str(out_dir), quiet=True,
-                        extra_args={"planner": ["--set", f"horizon.map_stale_s={MAP_STALE_S}"],
-                                    "slam": ["--set", "anchor=sim_truth"]})
+                        settings={"planner": {"horizon.map_stale_s": MAP_STALE_S},
+                                    "slam": {"anchor": "sim_truth"}})
     result = run_mission(cfg, on_running=outages)
     log = result.log
     assert [w[0] for w in outages.windows] == ["mapper", "slam", "segmenter", "planner"], \

@@ -6,7 +6,7 @@ import functools
 
 import numpy as np
 
-from services.planner.groundtruth import plant_map
+from sim.groundtruth import plant_map
 from sim.plants import make_plant
 
 

@@ -9,14 +9,14 @@ from common.messages import Goal, PlannerCause
 from services.planner.config import PlannerConfig
 from services.planner.errors import PlannerInputError
 from services.planner.frames import camera_poses, state_camera, state_transform
-from services.planner.groundtruth import plant_map
 from services.planner.horizon import RecedingHorizon
 from services.planner.inspect import InspectGoal, Inspector
 from services.planner.inspect_surface import UNDERSIDE, Region
 from services.planner.inspect_view import seen_views
 from services.planner.node import goal_spec
 from services.planner.planner import Planner
-from services.planner.scenes import leafy_stem
+from sim.groundtruth import plant_map
+from sim.planner_scenes import leafy_stem
 
 RES = 0.004
 S = 1_000_000_000

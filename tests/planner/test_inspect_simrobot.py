@@ -15,13 +15,13 @@ from common.messages import PlannerCause
 from services.bridge.config import ActionConfig
 from services.bridge.motion import plan_motion
 from services.planner.config import PlannerConfig
-from services.planner.groundtruth import plant_map
 from services.planner.horizon import RecedingHorizon
 from services.planner.inspect import InspectGoal
 from services.planner.inspect_coverage import coverage_along
 from services.planner.inspect_surface import Region
 from services.planner.planner import Planner
-from services.planner.scenes import leafy_stem
+from sim.groundtruth import plant_map
+from sim.planner_scenes import leafy_stem
 from sim.robot import RobotState, SimRobot
 from sim.sequence import hold_pitch
 

@@ -14,8 +14,8 @@ from common.messages import (ActionStatus, Goal, MapDelta, MapSnapshot, Plan, Pl
 from common.runtime import Service
 from services.planner.config import PlannerConfig
 from services.planner.frames import state_camera, state_transform
-from services.planner.groundtruth import plant_map
 from services.planner.node import PlannerNode
+from sim.groundtruth import plant_map
 from sim.plants import make_plant
 
 RES = 0.004

@@ -9,11 +9,11 @@ import pytest
 
 from services.planner.config import CameraViewConfig, PlannerConfig
 from services.planner.frames import T_STATE_BODY, camera_poses, in_frustum, state_camera, state_transform
-from services.planner.groundtruth import plant_map
 from services.planner.planner import Planner, VisibilityGoal
-from services.planner.scenes import leafy_stem
 from services.planner.visibility import FREE, OBSTACLE, TRAVERSABLE, VoxelIndex, fibonacci_sphere
 from sim.camera import d405_intrinsics
+from sim.groundtruth import plant_map
+from sim.planner_scenes import leafy_stem
 from sim.robot import default_T_body_camera
 from sim.scene import make_scene
 

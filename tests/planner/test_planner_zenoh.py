@@ -9,7 +9,7 @@ import numpy as np
 from common.messages import Action, Goal, MapSnapshot, PlannerStatus, Pose, now_ns
 from services.planner.config import CameraViewConfig
 from services.planner.frames import state_camera, state_transform
-from services.planner.groundtruth import plant_map
+from sim.groundtruth import plant_map
 from sim.plants import make_plant
 
 RES = 0.004

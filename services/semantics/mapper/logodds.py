@@ -15,6 +15,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from common.map_replica import decide  # noqa: F401  (one class decision for the map and its replicas)
+
 FREE = -1  # observation code: a pass-through (no class)
 NONE = -2  # observation code: no observation
 
@@ -45,13 +47,3 @@ def probabilities(h: np.ndarray) -> np.ndarray:
     return e / e.sum(axis=1, keepdims=True)
 
 
-def decide(h: np.ndarray) -> np.ndarray:
-    """Most likely class per voxel: 0 free, 1..K the occupied classes.
-
-    The argmax of the softmax is the argmax of ``[0, h]``, so no exponentials are needed.
-    A tie with free counts as occupied, as OctoMap's ``isNodeOccupied`` (log-odds >= 0), so
-    for one class this is exactly OctoMap's decision.
-    """
-    h = np.asarray(h)
-    best = h.argmax(axis=1)
-    return np.where(h.max(axis=1) >= 0, best + 1, 0).astype(np.int8)

@@ -11,6 +11,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from common.map_replica import PACK_BITS as _VB, centres, pack_voxels  # noqa: F401  (the wire format's packing)
+
 KEY_BITS = 16
 KEY_OFFSET = 1 << (KEY_BITS - 1)  # 32768, OctoMap's tree_max_val
 BLOCK_BITS = 3  # 8 voxels per block edge
@@ -18,7 +20,6 @@ BLOCK_EDGE = 1 << BLOCK_BITS
 BLOCK_VOXELS = BLOCK_EDGE**3  # 512
 TREE_DEPTH = KEY_BITS
 _BK = KEY_BITS - BLOCK_BITS  # 13 bits per axis in a block key
-_VB = 21  # bits per axis in a packed voxel key
 
 
 def voxel_index(points: np.ndarray, resolution: float) -> np.ndarray:
@@ -31,20 +32,9 @@ def in_range(index: np.ndarray) -> np.ndarray:
     return ((index >= -KEY_OFFSET) & (index < KEY_OFFSET)).all(axis=-1)
 
 
-def centres(index: np.ndarray, resolution: float) -> np.ndarray:
-    """Voxel centres (N, 3) float64 of signed voxel indices."""
-    return (np.asarray(index, np.float64) + 0.5) * resolution
-
-
 def octomap_key(index: np.ndarray) -> np.ndarray:
     """OctoMap's unsigned keys (N, 3) uint16 of signed voxel indices."""
     return (np.asarray(index, np.int64) + KEY_OFFSET).astype(np.uint16)
-
-
-def pack_voxels(index: np.ndarray) -> np.ndarray:
-    """One sortable int64 per signed voxel index (N, 3), ordered by x, then y, then z."""
-    u = np.asarray(index, np.int64) + (1 << (_VB - 1))
-    return (u[..., 0] << (2 * _VB)) | (u[..., 1] << _VB) | u[..., 2]
 
 
 def unpack_voxels(packed: np.ndarray) -> np.ndarray:

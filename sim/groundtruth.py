@@ -1,4 +1,4 @@
-"""Planner maps from a simulated plant's ground truth (for tests, the benchmark and the CLI).
+"""Planner maps from a simulated plant's ground truth (a simulator fixture for the planner's tests, bench and CLI).
 
 The mapper's map holds only what the segmenter keeps: stems (traversable) and leaves
 (obstacle). So does this one: the plant's surface is sampled (area-uniform, ``samples_per_voxel``
@@ -15,10 +15,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from common.labels import LABEL_OBSTACLE as LABEL_LEAF
+from common.labels import LABEL_TRAVERSABLE as LABEL_STEM
+from common.messages import MAP_CLASSES
 from services.planner.mapinput import split_voxels
 
-MAP_CLASSES = ["traversable", "obstacle"]
-LABEL_STEM, LABEL_LEAF = 1, 2
 _CONFIDENT = 4.0  # log-odds of a voxel the map is sure of (p ~ 0.98 against free)
 
 

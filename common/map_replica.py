@@ -7,7 +7,8 @@ means something was lost, and the consumer re-fetches ``map/snapshot``. Deltas t
 while the replica waits for that snapshot are kept (bounded) and replayed on top of it, so
 nothing between the snapshot and the live stream is lost.
 
-Pure logic (no bus, no I/O): the planner, the CLI viewer and the tests share it.
+Pure logic (no bus, no I/O) on the wire format of ``common.messages.MapDelta`` only, so both the
+mapper's tests and its consumers (the planner, the CLI viewer) use it without importing the mapper.
 """
 
 from __future__ import annotations
@@ -16,8 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from services.semantics.mapper import octree_keys as K
-from services.semantics.mapper.logodds import decide
+PACK_BITS = 21  # bits per axis of a packed key: the map's signed 16-bit indices fit with room to spare
 
 APPLIED, DUPLICATE, STALE, GAP = "applied", "duplicate", "stale", "gap"
 
@@ -29,6 +29,25 @@ class ReplicaStats:
     stale: int = 0
     gaps: int = 0
     snapshots: int = 0
+
+
+def pack_voxels(index: np.ndarray) -> np.ndarray:
+    """One sortable int64 per signed voxel index (N, 3), ordered by x, then y, then z."""
+    u = np.asarray(index, np.int64) + (1 << (PACK_BITS - 1))
+    return (u[..., 0] << (2 * PACK_BITS)) | (u[..., 1] << PACK_BITS) | u[..., 2]
+
+
+def centres(index: np.ndarray, resolution: float) -> np.ndarray:
+    """Voxel centres (N, 3) of signed voxel indices: the wire format's ``(i + 0.5) * resolution``."""
+    return (np.asarray(index, np.float64) + 0.5) * resolution
+
+
+def decide(h: np.ndarray) -> np.ndarray:
+    """Most likely class per voxel, 0 free and 1..K occupied: the argmax of the softmax is the argmax
+    of ``[0, h]`` (no exponentials); a tie with free counts as occupied, as OctoMap's
+    ``isNodeOccupied``, so for one class this is exactly OctoMap's decision."""
+    h = np.asarray(h)
+    return np.where(h.max(axis=1) >= 0, h.argmax(axis=1) + 1, 0).astype(np.int8)
 
 
 class MapReplica:
@@ -58,7 +77,7 @@ class MapReplica:
     def _load(self, epoch: int, seq: int, resolution: float, classes: list[str], keys: np.ndarray,
               logodds: np.ndarray) -> None:
         keys = np.asarray(keys, np.int32).reshape(-1, 3)
-        codes = K.pack_voxels(keys)
+        codes = pack_voxels(keys)
         order = np.argsort(codes, kind="stable")
         self.epoch, self.seq = int(epoch), int(seq)
         self.resolution, self.classes = float(resolution), list(classes)
@@ -109,12 +128,12 @@ class MapReplica:
 
     def _merge(self, keys: np.ndarray, logodds: np.ndarray, removed: np.ndarray | None) -> None:
         if removed is not None and len(removed):
-            gone = K.pack_voxels(removed)
+            gone = pack_voxels(removed)
             keep = ~np.isin(self._codes, gone)
             self._codes, self.keys, self.logodds = self._codes[keep], self.keys[keep], self.logodds[keep]
         if len(keys) == 0:
             return
-        codes = K.pack_voxels(keys)
+        codes = pack_voxels(keys)
         order = np.argsort(codes, kind="stable")
         codes, keys, logodds = codes[order], keys[order], logodds[order]
         pos = np.searchsorted(self._codes, codes)
@@ -135,7 +154,7 @@ class MapReplica:
 
     def lookup(self, keys: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Log-odds (N, K) and known mask (N,) at signed voxel keys."""
-        codes = K.pack_voxels(np.asarray(keys).reshape(-1, 3))
+        codes = pack_voxels(np.asarray(keys).reshape(-1, 3))
         pos = np.clip(np.searchsorted(self._codes, codes), 0, max(len(self._codes) - 1, 0))
         known = (self._codes[pos] == codes) if len(self._codes) else np.zeros(len(codes), bool)
         val = np.zeros((len(codes), len(self.classes)), np.float32)
@@ -146,7 +165,7 @@ class MapReplica:
         """Centres (N, 3) [m] and decided class 1..K of every occupied voxel."""
         cls = decide(self.logodds) if len(self.logodds) else np.zeros(0, np.int8)
         m = cls > 0
-        return K.centres(self.keys[m], self.resolution), cls[m]
+        return centres(self.keys[m], self.resolution), cls[m]
 
     def centroids(self, name: str) -> np.ndarray:
         """Centres (N, 3) [m] of the voxels whose most likely class is ``name``."""
