@@ -46,6 +46,7 @@ if TYPE_CHECKING:
 
 PLANTS = ("dracaena", "olea", "monstera", "ficus")
 CATEGORIES = ("all", "traversable", "obstacle")
+STACK_NOT_UP = "stack_not_up"  # the run's stack never had poses and a map under the robot (its logs say why)
 STATS = ("mean", "std", "median")
 
 
@@ -224,11 +225,28 @@ def _run_one(name: str, cfg, attempt: int, keep_all: bool) -> dict[str, Any]:
     from app.mission import build_mission, run_mission
     from app.report import figures as mission_figures, write_report
 
+    from app.report import MissionFigures
+    from common.errors import StembotError
+
     plant, mission, _ = build_mission(cfg)
     with ThreadPoolExecutor(1) as pool:
         checking = pool.submit(check_goal, plant, mission, RuleCheckConfig(step_voxels=cfg.step_voxels))
-        with contextlib.redirect_stdout(sys.stderr):  # progress on stderr: stdout is the table / JSON
-            result = run_mission(cfg)
+        try:
+            with contextlib.redirect_stdout(sys.stderr):  # progress on stderr: stdout is the table / JSON
+                result = run_mission(cfg)
+        except StembotError as exc:  # the stack never came up: a failed run with its cause, not the bench's end
+            rule = checking.result()
+            _say(f"{name} seed {cfg.seed}: the mission did not start: {exc}")
+            nan = float("nan")
+            figs = MissionFigures(reached=False, reason=str(exc), steps=0, time_to_goal_s=nan, moving_fraction=nan,
+                                  ate_rmse_mm=nan, chamfer={}, voxels={})
+            row = bench_row(name, mission, figs, step_voxels=cfg.step_voxels, out_dir="", seed=cfg.seed,
+                            rule=rule, attempt=attempt)
+            row["target_seen_truth"] = None
+            if row["outcome"] == RunOutcome.FAILED:
+                row["cause"] = STACK_NOT_UP
+            row["logs"] = os.path.join(cfg.out_dir, "logs")
+            return row
         rule = checking.result()
     if not rule.reachable:
         _say(f"{name} seed {cfg.seed}: goal unreachable by the paper's rules ({rule.verdict}: {rule.detail}): "

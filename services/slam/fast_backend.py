@@ -157,7 +157,7 @@ class FastBackend(BackendBase):
         seq = int(frame.seq)
 
         if len(self.store) == 0:
-            return self._initialise(seq, stamp, points, source)
+            return self._initialise(seq, stamp, points, source, commanded=odometry is not None)
         commanded = odo = None
         if odometry is not None and self._last_tracked_stamp is not None:
             commanded = odometry(self._last_tracked_stamp, stamp)
@@ -185,7 +185,7 @@ class FastBackend(BackendBase):
                 self._resume_left = 0 if est.state is not TrackingState.LOST else self._resume_left - 1
                 if self._resume_left == 0 and est.state is TrackingState.LOST:
                     self.reset()  # the saved map does not fit what the camera sees: start a new one
-                    return self._initialise(seq, stamp, points, source)
+                    return self._initialise(seq, stamp, points, source, commanded=odometry is not None)
             return est
 
         dt = (stamp - (self._last_tracked_stamp or stamp)) * 1e-9
@@ -345,8 +345,12 @@ class FastBackend(BackendBase):
 
     # -- steps ---------------------------------------------------------------------------------
 
-    def _initialise(self, seq: int, stamp: int, points: np.ndarray, source: np.ndarray) -> PoseEstimate:
-        if len(source) < self.config.tracking.min_inliers:
+    def _initialise(self, seq: int, stamp: int, points: np.ndarray, source: np.ndarray,
+                    commanded: bool = False) -> PoseEstimate:
+        # With the robot's commanded motion to hold the directions a thin bare stem leaves
+        # unobserved, the degenerate view's floor (``odometry.min_inliers``) is enough to start.
+        floor = self.config.odometry.min_inliers if commanded else self.config.tracking.min_inliers
+        if len(source) < floor:
             # Nothing to build a map from (lens covered, everything out of range): wait.
             return PoseEstimate(seq, stamp, self._T.copy(), TrackingState.LOST, 0, 0.0,
                                 reason=f"too few points to start a map ({len(source)})")

@@ -199,3 +199,24 @@ def test_the_olea_mission_on_seed_0_is_one_the_papers_rules_reach():
     assert check_goal(plant, mission_for(plant)).verdict is Verdict.NO_GOAL_STATE
     assert mission.extra["accepted"] is True and mission.extra["candidate"] > 0
     assert check_goal(plant, mission).reachable
+
+
+def test_a_stack_that_never_comes_up_is_a_failed_run_and_the_bench_goes_on(monkeypatch, capsys):
+    import app.mission
+    import app.paper_rules
+    from common.errors import StembotError
+
+    calls = []
+
+    def run_mission(cfg):
+        calls.append(cfg.seed)
+        raise StembotError("the stack did not come up within 90 s (not alive: none; poses: 831, map voxels: 0)")
+
+    monkeypatch.setattr(app.mission, "run_mission", run_mission)
+    monkeypatch.setattr(app.paper_rules, "check_goal", lambda *a, **k: REACHABLE)
+    rc = main(["bench", "paper", "--plants", "bench_7mm", "--runs", "2", "--json"])
+    doc = json.loads(capsys.readouterr().out)
+    assert rc == 1 and calls == [0, 1]  # the second run ran after the first one's failure
+    assert [(r["outcome"], r["cause"]) for r in doc["runs"]] == [("failed", "stack_not_up")] * 2
+    assert "map voxels: 0" in doc["runs"][0]["reason"]
+    assert doc["plants"][0]["successes"] == 0 and doc["plants"][0]["causes"] == {"stack_not_up": 2}

@@ -228,3 +228,26 @@ def test_a_turn_is_corrected_about_the_body_origin_where_the_body_leans():
     assert np.linalg.norm(about_body[:3, 3] - real[:3, 3]) < 0.001
     assert np.linalg.norm(about_camera[:3, 3] - real[:3, 3]) > 0.003
     assert np.allclose(about_body[:3, :3], real[:3, :3], atol=0.01)
+
+
+def test_a_thin_bare_stem_starts_a_map_at_once_with_the_commanded_motion():
+    """A 7 mm stem leaves fewer points than the tracker's floor for views with structure; with
+    the robot's commands holding what the view leaves unobserved, the map starts at the first
+    frame instead of waiting for a view that never comes (the traversal bench's thinnest stem)."""
+    plant = "bench_7mm"
+    t0 = sequence.T0_NS
+    ctl = Recording(setpoint_m=0.020, t0_ns=t0)
+    frames = list(sequence.climb_sequence(plant, n_frames=20, fps=15.0, controller=ctl, t0_ns=t0))
+    without = FastBackend(SlamConfig(initial_pose=tuple(frames[0].T_world_camera.ravel())))
+    f0 = frames[0]
+    first = without.process(DepthFrame(seq=f0.seq, stamp_ns=f0.stamp_ns, depth=f0.depth, intrinsics=f0.intrinsics,
+                                       depth_scale=f0.depth_scale))
+    assert first.state.value == "lost" and "too few points" in first.reason  # no commands: it waits
+    states, est = [], []
+    for f, e, _ in replay_with_commands(frames, ctl):
+        states.append((e.state.value, e.reason))
+        est.append((f.stamp_ns, e.T_world_camera))
+    assert states[0][0] == "ok", states[0]
+    assert sum(s == "ok" for s, _ in states) >= len(states) - 1, states
+    err = evaluate(est, [(f.stamp_ns, f.T_world_camera) for f in frames])
+    assert err.ate_rmse_m < 0.005
