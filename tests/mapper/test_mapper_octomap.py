@@ -11,24 +11,10 @@ from services.semantics.mapper.octree import SemanticOctree
 from services.semantics.mapper.rays import Scan
 
 octomap = pytest.importorskip("octomap")
+from bench.octree import octomap_leaves  # noqa: E402  (the bench's expansion of pruned leaves, checked here too)
 
 W, H = 160, 120
 MAX_RANGE = 0.6
-
-
-def octomap_leaves(tree, res: float) -> tuple[np.ndarray, np.ndarray]:
-    """Every finest-level voxel OctoMap knows (pruned leaves expanded) and its log-odds."""
-    rows = [(*leaf.getCoordinate(), leaf.getSize(), leaf.getValue()) for leaf in tree.begin_leafs()]
-    a = np.asarray(rows, np.float64)
-    n = np.rint(a[:, 3] / res).astype(np.int64)  # leaf edge in voxels (pruned leaves: 2, 4, ...)
-    lo = np.floor((a[:, :3] - a[:, 3:4] / 2) / res + 0.5).astype(np.int64)
-    idx, val = [], []
-    for e in np.unique(n):  # one vectorised expansion per leaf size
-        m = n == e
-        g = np.stack(np.meshgrid(*(np.arange(e),) * 3, indexing="ij"), -1).reshape(-1, 3)
-        idx.append((lo[m][:, None, :] + g[None]).reshape(-1, 3))
-        val.append(np.repeat(a[m, 4], len(g)).astype(np.float32))
-    return np.concatenate(idx), np.concatenate(val)
 
 
 def cloud(depth: np.ndarray, T: np.ndarray) -> np.ndarray:
