@@ -1,5 +1,6 @@
 # Firmware builds. Everything goes under build/ (git-ignored).
-#   make            host build: unit tests, the host firmware (pty + plant channel), pid_tool
+#   make            host build: unit tests, the host firmware (pty + plant channel), pid_tool,
+#                   trace_tool (the core on a simulated clock against a ToF trace)
 #   make test       build and run the unit tests
 #   make avr        ATmega328P image (needs avr-g++ and avr-libc), build/avr/stembot.hex
 #   make flash PORT=/dev/ttyUSB0   upload with avrdude (Nano, old or new bootloader: BAUD=57600|115200)
@@ -12,7 +13,7 @@ SRC := src/protocol.cpp src/pid.cpp src/firmware.cpp
 HDR := $(wildcard src/*.h)
 B := build/host
 
-all: $(B)/test_firmware $(B)/stembot_fw_host $(B)/pid_tool
+all: $(B)/test_firmware $(B)/stembot_fw_host $(B)/pid_tool $(B)/trace_tool
 
 $(B)/test_firmware: tests/test_main.cpp $(SRC) $(HDR) | $(B)
 	$(CXX) $(CXXFLAGS) -o $@ tests/test_main.cpp $(SRC)
@@ -22,6 +23,9 @@ $(B)/stembot_fw_host: host/main.cpp $(SRC) $(HDR) | $(B)
 
 $(B)/pid_tool: host/pid_tool.cpp src/pid.cpp src/pid.h | $(B)
 	$(CXX) $(CXXFLAGS) -o $@ host/pid_tool.cpp src/pid.cpp
+
+$(B)/trace_tool: host/trace_tool.cpp $(SRC) $(HDR) | $(B)
+	$(CXX) $(CXXFLAGS) -o $@ host/trace_tool.cpp $(SRC)
 
 $(B):
 	mkdir -p $@

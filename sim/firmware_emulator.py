@@ -45,6 +45,11 @@ from services.bridge import protocol as P
 
 log = logging.getLogger("sim.firmware_emulator")
 
+# The plausibility gate's Fault code and State flag (firmware/src/protocol.h; an older host shows
+# "fault 6" and ignores the bit).
+FAULT_TOF_IMPLAUSIBLE = P.FaultCode.TOF_IMPLAUSIBLE  # detail: the implausible reading, 0.1 mm
+SF_TOF_HELD = P.StateFlags.TOF_HELD  # the last reading was implausible and the pitch is held
+
 REPO = Path(__file__).resolve().parent.parent
 NATIVE_BINARY = REPO / "firmware" / "build" / "host" / "stembot_fw_host"
 
@@ -72,6 +77,8 @@ class FirmwareParams:
     max_action_ms: int = 5000      # longest single motion accepted
     tof_lost_ticks: int = 9        # 100 ms without a ToF reading raises a fault
     ring: int = 16                 # action ids remembered for de-duplication
+    tof_jump_01mm: int = 40        # a reading this much nearer than the last accepted one is not the stem
+    tof_hold_ticks: int = 45       # a hold this long (500 ms) is reported: Fault(TOF_IMPLAUSIBLE)
     out_limit: float = 255.0       # PID output limit, Arduino PWM counts
     kp: float = 20.0               # paper gains, per mm and per 90 Hz tick
     ki: float = 0.1
@@ -165,6 +172,9 @@ class FirmwareCore:
         self.pitch_cmd = 0
         self.tof_valid = False
         self.tof_bad_ticks = 0
+        self.tof_ref: Optional[int] = None  # the last accepted reading (0.1 mm)
+        self.tof_held_ticks = 0
+        self.pitch_avg = 0.0  # average pitch command of the accepted ticks (1/8 per tick)
         self.ring: list[list[int]] = [[0, 0, 0] for _ in range(params.ring)]  # id, state, reason
         self.ring_next = 0
         self.started: list[int] = []  # every action id this core began to execute (for tests)
@@ -220,15 +230,41 @@ class FirmwareCore:
         if self.estop or self.watchdog:
             self.pid.reset()
             self.pitch_cmd = 0
+            self._forget_tof_ref()
         elif pitch_action:
             self.pitch_cmd = self.act_effort if self.act_prim == P.Primitive.PITCH_OUT else -self.act_effort
+            self._forget_tof_ref()
         elif self.pid_enabled and self.tof_valid:
-            out = self.pid.update(self.setpoint_mm, _f32(d / 10.0))
-            self.pitch_cmd = int(out * 1000.0 / 255.0)  # C++ truncates towards zero too
+            self._pid_tick(d)
         else:
             self.pitch_cmd = 0
             self.pid.reset()
+            self._forget_tof_ref()
         self._apply_motors()
+
+    def _pid_tick(self, d: int) -> None:
+        """The PID behind the plausibility gate: the stem cannot come nearer than
+        ``tof_jump_01mm`` in one tick, so a bigger jump nearer (something in the beam, which would
+        make the PID tip the body off) is held, not chased; a jump away is followed."""
+        seeded = self.tof_ref is not None
+        accept = (not seeded or d + self.p.tof_jump_01mm >= self.tof_ref
+                  or _f32((d + self.p.tof_jump_01mm) / 10.0) >= self.setpoint_mm)  # and below the setpoint
+        if accept:
+            self.tof_ref = d
+            self.tof_held_ticks = 0
+            out = self.pid.update(self.setpoint_mm, _f32(d / 10.0))
+            self.pitch_cmd = int(out * 1000.0 / 255.0)  # C++ truncates towards zero too
+            self.pitch_avg = (_f32(self.pitch_avg + _f32(_f32(self.pitch_cmd - self.pitch_avg) * 0.03125))
+                              if seeded else float(self.pitch_cmd))
+            return
+        self.tof_held_ticks = min(self.tof_held_ticks + 1, 255)
+        if self.tof_held_ticks == self.p.tof_hold_ticks:  # a hold that lasts is reported, once
+            self._send_fault(FAULT_TOF_IMPLAUSIBLE, d)
+        self.pitch_cmd = int(self.pitch_avg)  # the command that held the body, without the noise
+
+    def _forget_tof_ref(self) -> None:
+        self.tof_ref = None
+        self.tof_held_ticks = 0
 
     def _apply_motors(self) -> None:
         v = y = 0
@@ -341,6 +377,7 @@ class FirmwareCore:
                 self._ack(raw, P.AckCode.BAD_ARG, 0)
                 return
             self.pid.set_gains(msg.kp, msg.ki, msg.kd)
+            self._forget_tof_ref()
             self.setpoint_mm = _f32(msg.setpoint_mm)
             self.pid_enabled = bool(msg.flags & 1)
             self._ack(raw, P.AckCode.OK, 0)
@@ -370,6 +407,8 @@ class FirmwareCore:
             flags |= P.StateFlags.PID_SATURATED
         if self.estop:
             flags |= P.StateFlags.ESTOP_LATCHED
+        if self.tof_held_ticks > 0:
+            flags |= SF_TOF_HELD
         m = self.motors
         self._send(P.State(now_ms & 0xFFFFFFFF, self.mode, flags, self.act_id if self.running else 0,
                            m[0], m[1], m[2], m[3], int(self.pid.last_out), self.pid.last_error,

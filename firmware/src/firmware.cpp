@@ -28,6 +28,10 @@ Firmware::Firmware(Hal& hal) : hal_(hal), pid_(255.0f) {
   pitch_cmd_ = 0;
   tof_valid_ = false;
   tof_bad_ticks_ = 0;
+  tof_ref_valid_ = false;
+  tof_ref_ = 0;
+  tof_held_ticks_ = 0;
+  pitch_avg_ = 0.0f;
   memset(ring_, 0, sizeof(ring_));
   ring_next_ = 0;
 }
@@ -102,18 +106,51 @@ void Firmware::control_tick(uint32_t now_ms) {
   if (estop_ || watchdog_) {
     pid_.reset();
     pitch_cmd_ = 0;
+    forget_tof_ref();
   } else if (pitch_action) {
     // Open-loop pitch: PID paused (its integrator frozen), derivative restarts afterwards.
     pitch_cmd_ = act_prim_ == PITCH_OUT ? act_effort_ : (int16_t)-act_effort_;
+    forget_tof_ref();  // the distance moves at full pitch rate: the next reading starts afresh
   } else if (pid_enabled_ && tof_valid_) {
-    float out = pid_.update(setpoint_mm_, d / 10.0f);
-    pitch_cmd_ = (int16_t)(out * 1000.0f / 255.0f);
+    pid_tick(d);
   } else {
     // No reading (leaf in front of the sensor, out of range): do not chase a ghost; hold still.
     pitch_cmd_ = 0;
     pid_.reset();
+    forget_tof_ref();
   }
   apply_motors();
+}
+
+void Firmware::pid_tick(uint16_t d) {
+  // Only a jump nearer is held: something between the sensor and the stem can only shorten the
+  // reading, and a shorter reading is the one that makes the PID tip the body off the stem. A
+  // reading further away is the stem seen again (or the beam past it, which pitches the body in,
+  // against the stem) and is followed.
+  // And only below the setpoint: a jump that ends at or above setpoint - gate asks at most a mild
+  // pitch out, and it is how the stem comes back after the reference was taken further away.
+  bool seeded = tof_ref_valid_;
+  bool accept = !seeded || d + kTofJump01mm >= tof_ref_ ||
+                (float)(d + kTofJump01mm) / 10.0f >= setpoint_mm_;
+  if (accept) {
+    tof_ref_ = d;
+    tof_ref_valid_ = true;
+    tof_held_ticks_ = 0;
+    float out = pid_.update(setpoint_mm_, d / 10.0f);
+    pitch_cmd_ = (int16_t)(out * 1000.0f / 255.0f);
+    pitch_avg_ = seeded ? pitch_avg_ + ((float)pitch_cmd_ - pitch_avg_) * 0.03125f : (float)pitch_cmd_;
+    return;
+  }
+  // Implausible jump: the stem cannot have come that much nearer in a tick. Keep the PID's state
+  // and the last good distance, and hold the average command; report a hold that lasts.
+  if (tof_held_ticks_ < 255) ++tof_held_ticks_;
+  if (tof_held_ticks_ == kTofHoldTicks) send_fault(FAULT_TOF_IMPLAUSIBLE, d);
+  pitch_cmd_ = (int16_t)pitch_avg_;
+}
+
+void Firmware::forget_tof_ref() {
+  tof_ref_valid_ = false;
+  tof_held_ticks_ = 0;
 }
 
 void Firmware::apply_motors() {
@@ -272,6 +309,7 @@ void Firmware::handle(const Packet& p) {
         return;
       }
       pid_.set_gains(g);
+      forget_tof_ref();  // the PID starts afresh: so does the distance it trusts
       setpoint_mm_ = sp;
       pid_enabled_ = (p.body[16] & 1) != 0;
       send_ack(p, ACK_OK, 0);
@@ -332,6 +370,7 @@ void Firmware::send_state(uint32_t now_ms) {
   if (tof_valid_) flags |= SF_TOF_VALID;
   if (pid_.saturated()) flags |= SF_PID_SATURATED;
   if (estop_) flags |= SF_ESTOP_LATCHED;
+  if (tof_held_ticks_ > 0) flags |= SF_TOF_HELD;
   b[5] = flags;
   put_u32(b + 6, running_ ? act_id_ : 0);
   for (uint8_t i = 0; i < 4; ++i) put_u16(b + 10 + 2 * i, (uint16_t)motors_.m[i]);

@@ -1,7 +1,8 @@
 // The firmware core: protocol handling, timed actions, the 90 Hz pitch PID, the watchdog and the
 // e-stop. Hardware-free (everything goes through Hal), so the same code runs on the Nano, in the
 // host build behind a pseudo-terminal, and in the unit tests. sim/firmware_emulator.py is its
-// Python port; tests/firmware/test_parity.py keeps the two in step.
+// Python port; tests/firmware/test_firmware_native.py (PID, constants) and
+// tests/firmware/test_firmware_tof_gate.py (the ToF gate, tick for tick) keep the two in step.
 #pragma once
 #include <stdint.h>
 #include "hal.h"
@@ -17,6 +18,19 @@ const uint32_t kStatePeriodMs = 100;   // motor and PID telemetry at 10 Hz
 const uint16_t kMaxActionMs = 5000;    // longest single motion accepted
 const uint8_t kTofLostTicks = 9;       // 100 ms of invalid ToF raises a fault
 const uint8_t kRing = 16;              // action ids remembered for de-duplication
+// The ToF plausibility gate. Between two 90 Hz ticks the stem surface moves at most ~0.4 mm under
+// the sensor (35 mm lever x ~1 rad/s pitch rate x 11.1 ms; the climb along a tapering stem adds
+// hundredths), and two VL6180X readings of a still surface differ by up to ~3.5 mm (3 sigma,
+// whole-mm reports). A reading nearer than the last accepted one by more than that is something
+// else in the beam (a stake, a string, a leaf stalk): the PID is frozen and the pitch command held
+// at the average of its recent outputs (the command that held the body, without the sensor noise).
+// A jump away is followed: nothing in the beam makes the stem look further, and pitching in presses
+// the upper wheels onto the stem instead of lifting them off.
+const uint16_t kTofJump01mm = 40;      // 4.0 mm
+// A hold ends with a plausible reading, or with no reading, a pitch action, an e-stop, the
+// watchdog or SetParams (these also forget the last good distance); one that lasts this many ticks (500 ms) is reported once, Fault(TOF_IMPLAUSIBLE),
+// and goes on: following a support in the beam is what tips the body off the stem.
+const uint8_t kTofHoldTicks = 45;
 // The hardware watchdog (AVR WDT, Hal::watchdog_*): the chip resets when poll() has not kicked it
 // for this long. Kicks come only from control ticks that keep the 90 Hz grid (lag <= 2 ticks), so
 // about every 11 ms; 120 ms is ~11 ticks, several times the longest legitimate pass (a full
@@ -51,6 +65,8 @@ class Firmware {
  private:
   void handle(const proto::Packet& p);
   void control_tick(uint32_t now_ms);
+  void pid_tick(uint16_t d);
+  void forget_tof_ref();
   void apply_motors();
   void finish_action(uint8_t state, uint8_t reason, uint32_t now_ms);
   void trip_watchdog(uint32_t now_ms);
@@ -89,6 +105,10 @@ class Firmware {
   int16_t pitch_cmd_;
   bool tof_valid_;
   uint8_t tof_bad_ticks_;
+  bool tof_ref_valid_;     // tof_ref_ holds the last accepted reading
+  uint16_t tof_ref_;
+  uint8_t tof_held_ticks_;  // consecutive ticks of an implausible reading (saturates at 255)
+  float pitch_avg_;         // average pitch command of the accepted ticks (1/8 per tick)
   ActionRecord ring_[kRing];
   uint8_t ring_next_;
 };

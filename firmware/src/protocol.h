@@ -28,8 +28,9 @@ enum FailReason : uint8_t { FR_NONE = 0, FR_STOPPED = 1, FR_ESTOP = 2, FR_WATCHD
                             FR_STALL = 5 };
 enum Mode : uint8_t { MODE_IDLE = 0, MODE_ACTION = 1, MODE_ESTOP = 2, MODE_WATCHDOG = 3 };
 enum FaultCode : uint8_t { FAULT_WATCHDOG = 1, FAULT_TOF_INVALID = 2, FAULT_ESTOP = 3, FAULT_STALL = 4,
-                           FAULT_BOOT = 5 };
-enum StateFlags : uint8_t { SF_PID_ACTIVE = 1, SF_TOF_VALID = 2, SF_PID_SATURATED = 4, SF_ESTOP_LATCHED = 8 };
+                           FAULT_BOOT = 5, FAULT_TOF_IMPLAUSIBLE = 6 };
+enum StateFlags : uint8_t { SF_PID_ACTIVE = 1, SF_TOF_VALID = 2, SF_PID_SATURATED = 4, SF_ESTOP_LATCHED = 8,
+                            SF_TOF_HELD = 16 };
 
 uint16_t crc16(const uint8_t* data, size_t n, uint16_t crc = 0xFFFF);
 

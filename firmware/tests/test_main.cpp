@@ -454,6 +454,103 @@ static void test_pid_closes_loop() {
   CHECK(sum_err / n < 0.2);
 }
 
+// The first-order pitch plant of test_pid_closes_loop, with what the sensor sees on top: the true
+// distance d plus `obstacle` mm (negative: something nearer than the stem in the beam) plus `shift`.
+struct PitchPlant {
+  float d = 25.0f;
+  float pitch = 0.0f;
+  std::vector<Packet> out;
+  void step(fw::Firmware& f, FakeHal& h, int ms, float obstacle, float shift) {
+    if (ms % 50 == 0) heartbeat(h);
+    h.tof = (uint16_t)((d + obstacle + shift) * 10.0f + 0.5f);
+    run(f, h, 1);
+    pitch = (h.last.m[0] + h.last.m[1] - h.last.m[2] - h.last.m[3]) / 4000.0f;
+    d += 0.001f * (40.0f * pitch + 0.8f);
+    std::vector<Packet> o = h.drain();
+    out.insert(out.end(), o.begin(), o.end());
+  }
+};
+
+static int count_fault(const std::vector<Packet>& v, uint8_t code) {
+  int n = 0;
+  for (const Packet& p : v)
+    if (p.type == kFault && p.body[4] == code) ++n;
+  return n;
+}
+
+static void test_tof_jump_is_held() {
+  // A 10 mm step nearer for 200 ms (a stake or a leaf stalk in the beam) must not move the pitch:
+  // without the gate the PID answers it with its full output (Kp x 10 mm = 200 of 255 counts).
+  FakeHal h;
+  fw::Firmware f(h);
+  f.begin();
+  h.send(kHello, 0, {1, 1, 0, 0, 0});
+  PitchPlant pl;
+  for (int ms = 0; ms < 4000; ++ms) pl.step(f, h, ms, 0.0f, 0.0f);
+  CHECK(fabsf(pl.d - 20.0f) < 0.5f);
+  float before = pl.pitch;
+  float worst = 0.0f;
+  bool held_flag = false;
+  pl.out.clear();
+  for (int ms = 4000; ms < 4200; ++ms) {
+    pl.step(f, h, ms, -10.0f, 0.0f);
+    worst = fmaxf(worst, fabsf(pl.pitch - before));
+  }
+  for (const Packet& p : pl.out)
+    if (p.type == kState && (p.body[5] & SF_TOF_HELD)) held_flag = true;
+  CHECK(worst < 0.05f);       // the command is held (the full answer would be ~0.78)
+  CHECK(fabsf(pl.d - 20.0f) < 0.5f);
+  CHECK(held_flag);           // the State flags say the reading is being held
+  CHECK(count_fault(pl.out, FAULT_TOF_IMPLAUSIBLE) == 0);  // 200 ms is within the bound
+  pl.out.clear();
+  for (int ms = 4200; ms < 5000; ++ms) pl.step(f, h, ms, 0.0f, 0.0f);
+  CHECK(fabsf(pl.d - 20.0f) < 0.5f);
+  for (const Packet& p : pl.out)
+    if (p.type == kState) CHECK(!(p.body[5] & SF_TOF_HELD));
+
+  // Longer than 45 ticks: one Fault(TOF_IMPLAUSIBLE) with the reading, and the hold goes on
+  // (following the support is what would tip the body); the stem seen again ends it.
+  pl.out.clear();
+  for (int ms = 5000; ms < 8000; ++ms) {
+    pl.step(f, h, ms, -10.0f, 0.0f);
+    worst = fmaxf(worst, fabsf(pl.pitch - before));
+  }
+  CHECK(count_fault(pl.out, FAULT_TOF_IMPLAUSIBLE) == 1);
+  const Packet* fault = nullptr;
+  for (const Packet& p : pl.out)
+    if (p.type == kFault && p.body[4] == FAULT_TOF_IMPLAUSIBLE) fault = &p;
+  CHECK(fault && get_u16(fault->body + 5) >= 95 && get_u16(fault->body + 5) <= 105);  // ~10 mm
+  CHECK(fault && get_u32(fault->body) >= 5490 && get_u32(fault->body) <= 5530);
+  CHECK(worst < 0.05f);
+  CHECK(fabsf(pl.d - 20.0f) < 1.0f);
+  pl.out.clear();
+  for (int ms = 8000; ms < 10000; ++ms) pl.step(f, h, ms, 0.0f, 0.0f);
+  CHECK(fabsf(pl.d - 20.0f) < 0.5f);
+  CHECK(count_fault(pl.out, FAULT_TOF_IMPLAUSIBLE) == 0);
+  for (const Packet& p : pl.out)
+    if (p.type == kState) CHECK(!(p.body[5] & SF_TOF_HELD));
+}
+
+static void test_slow_tof_change_is_followed() {
+  // The stem surface receding 10 mm over 1 s (0.11 mm a tick, e.g. a thinning stem seen at an
+  // angle) is real: the PID follows it, the distance read returns to the setpoint, nothing held.
+  FakeHal h;
+  fw::Firmware f(h);
+  f.begin();
+  h.send(kHello, 0, {1, 1, 0, 0, 0});
+  PitchPlant pl;
+  for (int ms = 0; ms < 4000; ++ms) pl.step(f, h, ms, 0.0f, 0.0f);
+  pl.out.clear();
+  for (int ms = 4000; ms < 8000; ++ms) {
+    float shift = ms < 5000 ? 10.0f * (ms - 4000) / 1000.0f : 10.0f;
+    pl.step(f, h, ms, 0.0f, shift);
+  }
+  CHECK(fabsf(pl.d + 10.0f - 20.0f) < 0.5f);  // the reading is back at the setpoint
+  CHECK(count_fault(pl.out, FAULT_TOF_IMPLAUSIBLE) == 0);
+  for (const Packet& p : pl.out)
+    if (p.type == kState) CHECK(!(p.body[5] & SF_TOF_HELD));
+}
+
 int main() {
   test_crc_and_golden();
   test_cobs_roundtrip();
@@ -465,6 +562,8 @@ int main() {
   test_hardware_watchdog();
   test_boot_after_watchdog_reset();
   test_pid_closes_loop();
+  test_tof_jump_is_held();
+  test_slow_tof_change_is_followed();
   printf("%d checks, %d failures\n", checks, failures);
   return failures ? 1 : 0;
 }

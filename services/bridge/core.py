@@ -45,6 +45,7 @@ FAIL_REASONS = {
 FAULTS = {
     P.FaultCode.WATCHDOG: "watchdog", P.FaultCode.TOF_INVALID: "tof invalid", P.FaultCode.ESTOP: "e-stop",
     P.FaultCode.STALL: "stall", P.FaultCode.BOOT: "boot",
+    P.FaultCode.TOF_IMPLAUSIBLE: "tof implausible (something nearer than the stem in the beam; pitch held)",
 }
 
 

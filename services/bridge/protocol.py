@@ -102,6 +102,7 @@ class FaultCode(enum.IntEnum):
     ESTOP = 3
     STALL = 4
     BOOT = 5
+    TOF_IMPLAUSIBLE = 6  # a reading nearer than the stem can move held for 500 ms (detail: 0.1 mm)
 
 
 class StateFlags(enum.IntFlag):
@@ -109,6 +110,7 @@ class StateFlags(enum.IntFlag):
     TOF_VALID = 2
     PID_SATURATED = 4
     ESTOP_LATCHED = 8
+    TOF_HELD = 16  # the last reading was implausible: the pitch command is held, not chased
 
 
 TOF_INVALID = 0xFFFF  # distance field value for "no reading" (out of range, occluded)
