@@ -45,11 +45,6 @@ from services.bridge import protocol as P
 
 log = logging.getLogger("sim.firmware_emulator")
 
-# The plausibility gate's Fault code and State flag (firmware/src/protocol.h; an older host shows
-# "fault 6" and ignores the bit).
-FAULT_TOF_IMPLAUSIBLE = P.FaultCode.TOF_IMPLAUSIBLE  # detail: the implausible reading, 0.1 mm
-SF_TOF_HELD = P.StateFlags.TOF_HELD  # the last reading was implausible and the pitch is held
-
 REPO = Path(__file__).resolve().parent.parent
 NATIVE_BINARY = REPO / "firmware" / "build" / "host" / "stembot_fw_host"
 
@@ -174,7 +169,7 @@ class FirmwareCore:
         self.tof_bad_ticks = 0
         self.tof_ref: Optional[int] = None  # the last accepted reading (0.1 mm)
         self.tof_held_ticks = 0
-        self.pitch_avg = 0.0  # average pitch command of the accepted ticks (1/8 per tick)
+        self.pitch_avg = 0.0  # average pitch command of the accepted ticks (1/32 per tick)
         self.ring: list[list[int]] = [[0, 0, 0] for _ in range(params.ring)]  # id, state, reason
         self.ring_next = 0
         self.started: list[int] = []  # every action id this core began to execute (for tests)
@@ -259,7 +254,7 @@ class FirmwareCore:
             return
         self.tof_held_ticks = min(self.tof_held_ticks + 1, 255)
         if self.tof_held_ticks == self.p.tof_hold_ticks:  # a hold that lasts is reported, once
-            self._send_fault(FAULT_TOF_IMPLAUSIBLE, d)
+            self._send_fault(P.FaultCode.TOF_IMPLAUSIBLE, d)
         self.pitch_cmd = int(self.pitch_avg)  # the command that held the body, without the noise
 
     def _forget_tof_ref(self) -> None:
@@ -408,7 +403,7 @@ class FirmwareCore:
         if self.estop:
             flags |= P.StateFlags.ESTOP_LATCHED
         if self.tof_held_ticks > 0:
-            flags |= SF_TOF_HELD
+            flags |= P.StateFlags.TOF_HELD
         m = self.motors
         self._send(P.State(now_ms & 0xFFFFFFFF, self.mode, flags, self.act_id if self.running else 0,
                            m[0], m[1], m[2], m[3], int(self.pid.last_out), self.pid.last_error,

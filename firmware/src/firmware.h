@@ -108,7 +108,7 @@ class Firmware {
   bool tof_ref_valid_;     // tof_ref_ holds the last accepted reading
   uint16_t tof_ref_;
   uint8_t tof_held_ticks_;  // consecutive ticks of an implausible reading (saturates at 255)
-  float pitch_avg_;         // average pitch command of the accepted ticks (1/8 per tick)
+  float pitch_avg_;         // average pitch command of the accepted ticks (1/32 per tick)
   ActionRecord ring_[kRing];
   uint8_t ring_next_;
 };

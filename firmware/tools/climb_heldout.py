@@ -7,7 +7,8 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 from tests.firmware.test_firmware_tof_gate import Run
-from sim.firmware_emulator import FirmwareParams, FAULT_TOF_IMPLAUSIBLE
+from services.bridge import protocol as P
+from sim.firmware_emulator import FirmwareParams
 from sim.robot import SimRobot
 from sim.scene import make_scene
 from sim.splits import scenes
@@ -33,7 +34,7 @@ def climb(plant, seed, gate):
             for prim in (3, 4):
                 run.core.feed(P.encode(P.ActionCmd(aid, prim, 1000, 1260), 0)); aid += 1; tick(1400)
         run.core.feed(P.encode(P.ActionCmd(aid, 1, 600, 833), 0)); aid += 1; tick(900)
-    nf = sum(1 for f in run.faults if f[1] == FAULT_TOF_IMPLAUSIBLE)
+    nf = sum(1 for f in run.faults if f[1] == P.FaultCode.TOF_IMPLAUSIBLE)
     return robot.s - 0.04, lost_ms, maxp, nf, robot.stall_reason
 
 print("| scene | gate | climbed mm | contact lost at s | max pitch rad | TOF_IMPLAUSIBLE faults |")

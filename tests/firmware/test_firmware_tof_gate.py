@@ -18,7 +18,7 @@ import pytest
 
 from common.motor_mix import unmix
 from services.bridge import protocol as P
-from sim.firmware_emulator import (FAULT_TOF_IMPLAUSIBLE, SF_TOF_HELD, FirmwareCore, FirmwareParams,
+from sim.firmware_emulator import (FirmwareCore, FirmwareParams,
                                    NativeFirmwareMissing, ensure_native_built, make_default_robot)
 
 FIRMWARE = Path(__file__).resolve().parents[2] / "firmware"
@@ -77,7 +77,7 @@ class Run:
         for pkt in self.parser.feed(bytes(self.hal.out)):
             if isinstance(pkt.msg, P.Fault):
                 self.faults.append((self.ms, pkt.msg.code, pkt.msg.detail))
-            elif isinstance(pkt.msg, P.State) and pkt.msg.flags & SF_TOF_HELD:
+            elif isinstance(pkt.msg, P.State) and pkt.msg.flags & P.StateFlags.TOF_HELD:
                 self.held_states += 1
         self.hal.out.clear()
         self.ms += 1
@@ -108,7 +108,7 @@ def test_a_10mm_step_for_200ms_keeps_the_pitch_command():
     assert abs(dist[3999] - 20.0) < 0.5
     assert max(abs(p - before) for p in pitch[4000:4200]) < 0.05
     assert max(abs(x - 20.0) for x in dist[4000:5000]) < 0.5
-    assert run.held_states >= 1 and not [f for f in run.faults if f[1] == FAULT_TOF_IMPLAUSIBLE]
+    assert run.held_states >= 1 and not [f for f in run.faults if f[1] == P.FaultCode.TOF_IMPLAUSIBLE]
     # The same trace without the gate: the PID answers the step with most of its output.
     _, dist_open, pitch_open = _plant_run(step, 5000, FirmwareParams(tof_jump_01mm=60000))
     assert max(abs(p - before) for p in pitch_open[4000:4200]) > 0.5
@@ -125,7 +125,7 @@ def test_a_slow_real_change_is_followed():
 def test_a_long_hold_is_reported_once_and_goes_on():
     stake = lambda ms: -10.0 if 4000 <= ms < 7000 else 0.0  # noqa: E731
     run, dist, pitch = _plant_run(stake, 9000)
-    faults = [f for f in run.faults if f[1] == FAULT_TOF_IMPLAUSIBLE]
+    faults = [f for f in run.faults if f[1] == P.FaultCode.TOF_IMPLAUSIBLE]
     assert len(faults) == 1
     ms, _, detail = faults[0]
     assert 4000 + 490 <= ms <= 4000 + 530  # 45 ticks of 11.1 ms
@@ -189,7 +189,7 @@ def test_the_python_gate_matches_the_cpp_core():
     for i, ((c0, c2, cf), (p0, p2, pf)) in enumerate(zip(cpp, py)):
         assert abs(c0 - p0) <= 1 and abs(c2 - p2) <= 1, (i, cpp[i], py[i])
         assert cf == pf, (i, cpp[i], py[i])
-    assert sum(1 for *_, f in cpp if f == FAULT_TOF_IMPLAUSIBLE) >= 1
+    assert sum(1 for *_, f in cpp if f == P.FaultCode.TOF_IMPLAUSIBLE) >= 1
     assert sum(1 for *_, f in cpp if f == P.FaultCode.TOF_INVALID) == 1
 
 
@@ -200,8 +200,8 @@ def test_gate_constants_match_the_firmware():
     for name, value in (("kTofJump01mm", p.tof_jump_01mm), ("kTofHoldTicks", p.tof_hold_ticks)):
         m = re.search(rf"{name} = (\d+);", header)
         assert m and int(m.group(1)) == value, name
-    assert re.search(rf"FAULT_TOF_IMPLAUSIBLE = {FAULT_TOF_IMPLAUSIBLE}\b", proto)
-    assert re.search(rf"SF_TOF_HELD = {SF_TOF_HELD}\b", proto)
+    assert re.search(rf"FAULT_TOF_IMPLAUSIBLE = {int(P.FaultCode.TOF_IMPLAUSIBLE)}\b", proto)
+    assert re.search(rf"SF_TOF_HELD = {int(P.StateFlags.TOF_HELD)}\b", proto)
 
 
 def test_the_simulated_robot_keeps_the_stem_through_a_stake_in_the_beam():
