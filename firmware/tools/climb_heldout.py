@@ -6,8 +6,8 @@ import sys
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
-from tests.firmware.test_firmware_tof_gate import Run
 from services.bridge import protocol as P
+from sim.firmware_clock import Run
 from sim.firmware_emulator import FirmwareParams
 from sim.robot import SimRobot
 from sim.scene import make_scene
