@@ -8,6 +8,9 @@ Frame scores: a detection is right when it overlaps a visible pest of its class 
 ``--min-pixels`` pixels of it visible); fused scores: the detections of all frames of a scene
 fused with the true poses, an estimate right when within its pest's extent + 1 cm, a second
 estimate on one pest a false positive (``services.semantics.detector.evaluate``).
+Beside them, recall over the pests a view could resolve: those whose body spans at least
+``--resolve-px`` pixels at its depth in some frame (body length x focal length / depth), the
+figure an inspection planner controls by going closer.
 
 Figures to report come from the held-out scenes (the default ``--split held_out``, docs/held-out.md);
 the blob detector's parameters may be looked at only on ``--split tuning`` (and the presets,
@@ -38,10 +41,12 @@ PLANTS = ("dracaena", "olea", "monstera", "ficus", "tomato")
 
 
 def run_scene(spec, density: float, views: int, climb: int, min_pixels: int, width: int = d405.DEFAULT_MODE[0],
-              height: int = d405.DEFAULT_MODE[1], gallery: str | None = None):
-    """(frame Score, fused Score, frames, pest groups) of one scene (``sim.splits.SceneSpec``):
-    its plant, background, lighting and noise profile, with pests seeded by the scene's seed.
-    With ``gallery`` (a folder), also writes the scene's gallery and map picture there."""
+              height: int = d405.DEFAULT_MODE[1], gallery: str | None = None, resolve_px: float = 4.0):
+    """(frame Score, fused Score, frames, pest groups, resolvable frame Score, resolvable fused
+    Score) of one scene (``sim.splits.SceneSpec``): its plant, background, lighting and noise
+    profile, with pests seeded by the scene's seed; the resolvable scores count as truth only
+    pests whose body spans ``resolve_px`` pixels (their recall is the one to read). With
+    ``gallery`` (a folder), also writes the scene's gallery and map picture there."""
     from services.semantics.detector.blob import BlobDetector
     from services.semantics.detector.evaluate import Score, score_map
     from services.semantics.detector.fusion import PestFusion
@@ -53,27 +58,30 @@ def run_scene(spec, density: float, views: int, climb: int, min_pixels: int, wid
     cam = spec.camera(width, height)
     det = BlobDetector()
     fusion = PestFusion()
-    frame_score = Score()
+    frame_score, frame_res = Score(), Score()
     seen: set[int] = set()
+    resolvable: set[int] = set()
     kept: dict[int, object] = {}
     n = 0
     for i, T in enumerate(views_of_pests(plant.pests, views, spec.seed)):
         r = cam.render(scene, T)
         if gallery:
             kept[i] = r.rgb
-        _score(det, fusion, frame_score, seen, r.rgb, r.depth_m, cam.intrinsics, T, scene, plant, i, min_pixels)
+        _score(det, fusion, (frame_score, frame_res), (seen, resolvable), r.rgb, r.depth_m, cam.intrinsics, T, scene,
+               plant, i, min_pixels, resolve_px)
         n += 1
     if climb:
         for fr in sequence(spec, climb, width, height, plant=plant):
             if gallery:
                 kept[10_000 + fr.seq] = fr.rgb
-            _score(det, fusion, frame_score, seen, fr.rgb, fr.depth_m, fr.intrinsics, fr.T_world_camera, scene,
-                   plant, 10_000 + fr.seq, min_pixels)
+            _score(det, fusion, (frame_score, frame_res), (seen, resolvable), fr.rgb, fr.depth_m, fr.intrinsics,
+                   fr.T_world_camera, scene, plant, 10_000 + fr.seq, min_pixels, resolve_px)
             n += 1
     fused = score_map(fusion.estimates(), plant.pests.pests, seen)
+    fused_res = score_map(fusion.estimates(), plant.pests.pests, resolvable)
     if gallery:
         _write_gallery(gallery, spec.name, fusion, kept, plant)
-    return frame_score, fused, n, len(plant.pests)
+    return frame_score, fused, n, len(plant.pests), frame_res, fused_res
 
 
 def _write_gallery(folder: str, name: str, fusion, frames_rgb, plant) -> None:
@@ -103,14 +111,24 @@ def scene_specs(split: str, plants: list[str] | None, seeds: list[int]):
             for name in (plants or PLANTS) for seed in seeds]
 
 
-def _score(det, fusion, frame_score, seen, rgb, depth_m, k, T, scene, plant, seq, min_pixels):
+def resolved(views, pests, fx: float, min_pixels: int, resolve_px: float) -> list:
+    """The views (``sim.pests.PestView``) whose pest is visible and whose body spans at least
+    ``resolve_px`` pixels at its depth: body length x focal length / depth."""
+    return [v for v in views if v.pixels >= min_pixels and v.depth_m > 0 and
+            pests[v.pest_id].size_m * fx / v.depth_m >= resolve_px]
+
+
+def _score(det, fusion, frame_scores, seen_sets, rgb, depth_m, k, T, scene, plant, seq, min_pixels, resolve_px):
     from services.semantics.detector.evaluate import score_frame
     from sim.pests import pest_views
 
     found = det.detect(rgb, depth_m, k)
     views = pest_views(scene, plant.pests, k, T)
-    frame_score.add(score_frame(found, views, min_pixels))
-    seen.update(v.pest_id for v in views if v.pixels >= min_pixels)
+    sharp = resolved(views, plant.pests.pests, k.fx, min_pixels, resolve_px)
+    frame_scores[0].add(score_frame(found, views, min_pixels))
+    frame_scores[1].add(score_frame(found, sharp, min_pixels))
+    seen_sets[0].update(v.pest_id for v in views if v.pixels >= min_pixels)
+    seen_sets[1].update(v.pest_id for v in sharp)
     fusion.add([d.message() for d in found], k, T, seq)
 
 
@@ -137,6 +155,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--views", type=int, default=8, help="pest-aimed views per scene (default 8)")
     ap.add_argument("--climb", type=int, default=0, help="frames of the robot's climb per scene")
     ap.add_argument("--min-pixels", type=int, default=4, help="visible pixels a pest needs to count (default 4)")
+    ap.add_argument("--resolve-px", type=float, default=4.0,
+                    help="body pixels a pest needs to count as resolvable, for the R>=px column (default 4)")
     ap.add_argument("--gallery", metavar="DIR", help="write each scene's gallery and map picture to DIR")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
@@ -151,29 +171,31 @@ def main(argv: list[str] | None = None) -> int:
         if not args.scenes or len(by_plant.get(spec.plant, [])) < args.scenes:
             by_plant.setdefault(spec.plant, []).append(spec)
     rows = []
-    total_f, total_m = Score(), Score()
+    totals = [Score() for _ in range(4)]  # frame, fused, and the same over resolvable pests
     for name, group in by_plant.items():
-        sf, sm, frames, groups = Score(), Score(), 0, 0
+        sc4, frames, groups = [Score() for _ in range(4)], 0, 0
         for spec in group:
-            f, m, n, g = run_scene(spec, args.density, args.views, args.climb, args.min_pixels,
-                                   gallery=args.gallery)
-            sf.add(f)
-            sm.add(m)
+            f, m, n, g, fr, mr = run_scene(spec, args.density, args.views, args.climb, args.min_pixels,
+                                           gallery=args.gallery, resolve_px=args.resolve_px)
+            for acc, one in zip(sc4, (f, m, fr, mr)):
+                acc.add(one)
             frames += n
             groups += g
-        total_f.add(sf)
-        total_m.add(sm)
-        rows.append((name, frames, groups, sf, sm))
-    rows.append(("all", sum(r[1] for r in rows), sum(r[2] for r in rows), total_f, total_m))
+        for acc, one in zip(totals, sc4):
+            acc.add(one)
+        rows.append((name, frames, groups, *sc4))
+    rows.append(("all", sum(r[1] for r in rows), sum(r[2] for r in rows), *totals))
     if args.json:
         out = []
-        for name, frames, groups, sf, sm in rows:
-            for stage, sc in (("frame", sf), ("fused", sm)):
+        for name, frames, groups, sf, sm, rf, rm in rows:
+            for stage, sc, rs in (("frame", sf, rf), ("fused", sm, rm)):
                 for kind in list(PEST_CLASSES) + ["all"]:
                     s = sc.pooled() if kind == "all" else sc.kinds[kind]
+                    r = rs.pooled() if kind == "all" else rs.kinds[kind]
                     out.append({"plant": name, "stage": stage, "kind": kind, "frames": frames, "groups": groups,
                                 "tp": s.tp, "fp": s.fp, "truth": s.truth, "found": s.found,
-                                "precision": _num(s.precision), "recall": _num(s.recall)})
+                                "precision": _num(s.precision), "recall": _num(s.recall),
+                                "resolvable": r.truth, "recall_resolvable": _num(r.recall)})
         print(json.dumps(out, indent=1))
         return 0
     print(f"split {args.split}: {', '.join(sp.name for g in by_plant.values() for sp in g)}")
@@ -181,13 +203,16 @@ def main(argv: list[str] | None = None) -> int:
           f"a pest counts from {args.min_pixels} visible px")
     kinds = list(PEST_CLASSES) + ["all"]
     table_rows = []
-    for name, frames, groups, sf, sm in rows:
-        for stage, sc in (("frame", sf), ("fused", sm)):
+    res = f"R>={args.resolve_px:g}px"
+    for name, frames, groups, sf, sm, rf, rm in rows:
+        for stage, sc, rs in (("frame", sf, rf), ("fused", sm, rm)):
             row: dict[str, object] = {"plant": name, "stage": stage, "frames": frames, "pests": groups}
             for kind in kinds:
                 s = sc.pooled() if kind == "all" else sc.kinds[kind]
                 row[kind] = f"{_fmt(s.precision)}/{_fmt(s.recall)}"
+            row[res] = _fmt(rs.pooled().recall)
             table_rows.append(row)
+    print(f"{res}: recall over the pests whose body spans at least {args.resolve_px:g} px at its depth in some frame")
     print(table(table_rows, titles={k: f"{k[:5]} P/R" for k in kinds}, align="right"))
     return 0
 

@@ -132,3 +132,53 @@ def test_recall_and_precision_on_a_held_out_scene():
     assert pooled.truth >= 8
     assert pooled.precision >= PRECISION_MIN, score.kinds
     assert pooled.recall >= RECALL_MIN, score.kinds
+
+
+def test_a_colony_cut_by_the_image_border_is_left_to_the_next_view():
+    """A blob that touches the border has no measurable size: the colony whole in view is found,
+    the same colony half out of the image is not."""
+    rgb, depth = _leaf()
+    for dx, dy in ((0, 0), (6, 2), (2, 7), (-5, 4)):
+        _disc(rgb, depth, 200 + dx, 120 + dy, 2.0, (85.0, 0.0, 2.0))
+    assert [d.label for d in BlobDetector().detect(rgb, depth, K)] == ["whitefly"]
+    rgb, depth = _leaf()
+    for dx, dy in ((0, 0), (0, 6), (1, 12)):  # every body cut by the left border
+        _disc(rgb, depth, 0 + dx, 120 + dy, 2.0, (85.0, 0.0, 2.0))
+    assert BlobDetector().detect(rgb, depth, K) == []
+
+
+def test_a_caterpillar_is_one_detection_and_its_pale_patches_are_no_aphids():
+    """A 30 mm tube of nearly the leaf's green (found by its relief) standing its own thickness
+    out of the leaf, with pale-green patches of aphid size on its back: one caterpillar, no aphid."""
+    rgb, depth = _leaf()
+    yy, xx = np.mgrid[0:240, 0:424]
+    body = (np.abs(yy - 120) <= 4) & (np.abs(xx - 212) <= 32)  # 65 x 9 px: 30 x 4.2 mm at 10 cm
+    rgb[body] = _rgb((36.0, -26.0, 24.0))  # Delta E 8 from the leaf: no colour blob
+    depth[body] = Z - 0.004
+    for cx in (196, 214, 230):
+        patch = ((xx - cx) ** 2 + (yy - 120) ** 2 <= 4) & body
+        rgb[patch] = _rgb((62.0, -23.0, 38.0))
+    found = BlobDetector().detect(rgb, depth, K)
+    assert [d.label for d in found] == ["caterpillar"], found
+    assert 0.025 < found[0].size_m < 0.036
+
+
+def test_the_edge_between_a_dark_and_a_light_surface_is_no_pest():
+    """Two surfaces of one depth, tan and near-black, meeting along a slightly ragged line: the
+    light flecks along it are brighter than their mixed surroundings, but their ring is two
+    colours, so no whitefly."""
+    rgb, depth = _leaf()
+    edge = 212 + (np.arange(240) % 7 == 0).astype(int)  # a fleck every 7 rows
+    for y in range(240):
+        rgb[y, :edge[y]] = _rgb((55.0, 6.0, 18.0))
+        rgb[y, edge[y]:] = _rgb((12.0, 0.0, 0.0))
+    assert BlobDetector().detect(rgb, depth, K) == []
+
+
+def test_a_slender_blob_is_measured_by_its_extent_not_its_moments():
+    from services.semantics.detector.blob import extent_px
+
+    ys, xs = np.nonzero(np.ones((5, 40), bool))  # a 40 x 5 px rectangle
+    length, width = extent_px(xs, ys)
+    assert length == pytest.approx(40.0) and width == pytest.approx(5.0)
+    assert extent_px(np.array([3]), np.array([4])) == (1.0, 1.0)

@@ -53,7 +53,8 @@ def test_two_views_of_one_pest_count_once_and_gain_confidence():
 
 def test_a_model_backends_own_class_names_reach_the_pests_message():
     f = PestFusion()
-    f.add([_detection_of(PEST, VIEWS[0], "spider_mite")], K, VIEWS[0], seq=1)
+    for seq in (1, 2):
+        f.add([_detection_of(PEST, VIEWS[seq - 1], "spider_mite")], K, VIEWS[seq - 1], seq=seq)
     msg = f.message(stamp_ns=1)
     assert "spider_mite" in msg.classes and msg.pests[0].label == "spider_mite"
     msg.encode()
@@ -116,3 +117,18 @@ def test_views_of_one_simulated_colony_fuse_to_one_pest(pest_plant, pest_scene):
         near = [e for e in est if e.label == p.kind and np.linalg.norm(e.position - p.position) <= p.extent_m + 0.01]
         assert len(near) == 1, (p.kind, p.extent_m, [np.linalg.norm(e.position - p.position) for e in est
                                                      if e.label == p.kind])
+
+
+def test_a_weak_single_view_waits_for_a_second_view_and_a_strong_one_does_not():
+    f = PestFusion(FusionConfig(min_confidence=0.5, single_view_confidence=0.9))
+    f.add([_detection_of(PEST, VIEWS[0], conf=0.8)], K, VIEWS[0], seq=1)
+    assert f.estimates() == [] and f.best_views() == {}  # one frame of 0.8: not yet a report
+    assert len(f.estimates(0.5)) == 1  # an explicit floor lists it
+    f.add([_detection_of(PEST, VIEWS[1], conf=0.8)], K, VIEWS[1], seq=2)
+    assert [e.views for e in f.estimates()] == [2]  # seen again from another pose: reported
+    g = PestFusion(FusionConfig(min_confidence=0.5, single_view_confidence=0.9))
+    g.add([_detection_of(PEST, VIEWS[0], conf=0.95)], K, VIEWS[0], seq=1)
+    assert [e.views for e in g.estimates()] == [1]
+    h = PestFusion(FusionConfig(single_view_confidence=0.9))  # two boxes of one frame are one view
+    h.add([_detection_of(PEST, VIEWS[0], conf=0.8), _detection_of(PEST, VIEWS[0], conf=0.8)], K, VIEWS[0], seq=1)
+    assert h.estimates() == []

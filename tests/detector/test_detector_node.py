@@ -85,8 +85,9 @@ def test_a_loop_closure_re_fuses_with_the_corrected_poses():
 
 def test_rendered_views_through_the_node_give_pests_where_the_truth_has_them(pest_plant, pest_scene):
     """Simulated D405 frames aimed at pests, with their true poses, through the node: the fused
-    pests it publishes include true pests of their kind, each once (the detector's precision is
-    judged on a held-out scene in test_detector_blob.py)."""
+    pests it publishes include true pests of their kind, each once, and most of what it
+    publishes is right (7 right, 2 wrong when written, on a preset with long striped leaves
+    where blobs cut by the border and parts of caterpillars once made half of them wrong)."""
     from services.semantics.detector.evaluate import score_map
     from sim.camera import D405Camera
     from sim.pests import pest_views, views_of_pests
@@ -106,4 +107,5 @@ def test_rendered_views_through_the_node_give_pests_where_the_truth_has_them(pes
     out = _sent(bus, keys, "semantics/pests", Pests)[-1]
     assert out.frame_seq == 7 and node.stats.fused_frames == 8
     score = score_map(out.pests, pest_plant.pests.pests, seen).pooled()
-    assert score.tp >= 3 and score.found == score.tp, score  # no pest counted twice
+    assert score.tp >= 5 and score.found == score.tp, score  # no pest counted twice
+    assert score.precision >= 0.7, score

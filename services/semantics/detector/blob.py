@@ -14,15 +14,20 @@ changes. So:
    it by ``min_delta_e``; the surface's depth is a grey closing of the depth over the same
    window, and a pixel is a relief candidate where it stands out of it by more than the stereo
    noise;
-2. each connected blob is sized from its second moments at the surface depth round it, and must
-   lie inside one surface: its ring is valid depth of small spread (leaf edges fail);
+2. each connected blob is sized by its extent along and across its principal axis at the
+   surface depth round it, and must lie inside one surface: its ring (round a slender blob, a
+   band of about two widths) is valid depth of small spread and one colour (leaf edges and the
+   boundary of a dark and a light surface fail); a blob touching the image border has no
+   measurable size and is dropped (the next view sees it whole);
 3. its colour family (white, black, yellow, green; any other colour is no pest: a bamboo stake's
    grain, a brown spot) and its size and elongation pick the class whose size range (issue 25:
    aphid 1-3 mm, whitefly 1-2 mm, beetle 5-7 mm, caterpillar 10-60 mm, about a seventh as thick)
    it fits, widened by one pixel's worth at that depth; a green blob taller than an aphid colony
    or as slender as a caterpillar is a caterpillar or nothing; a relief blob is a caterpillar
    only if it is green and as high as it is wide, as a tube on a leaf is;
-4. blobs of a colony kind (aphids, whiteflies) within ``colony_link_mm`` are one detection.
+4. a colony-kind blob longer than a body must be roundish, as a clump of bodies is; blobs on a
+   caterpillar are patches of its skin, not aphids; blobs of a colony kind (aphids, whiteflies)
+   within ``colony_link_mm`` are one detection.
 """
 
 from __future__ import annotations
@@ -36,6 +41,8 @@ from common.messages import PEST_CLASSES
 from services.semantics.detector.base import Detector, PestDetection, check_inputs
 from services.semantics.detector.config import BlobConfig
 
+COLONY_KINDS = ("aphid", "whitefly")  # kinds that come in groups of small bodies
+
 
 @dataclass(frozen=True)
 class Blob:
@@ -47,6 +54,7 @@ class Blob:
     depth_m: float
     length_m: float
     confidence: float
+    pixels: tuple[np.ndarray, np.ndarray] | None = None  # (ys, xs) of its pixels (what a caterpillar covers)
 
 
 @dataclass(frozen=True)
@@ -60,6 +68,20 @@ class Measure:
     length_mm: float
     width_mm: float
     slack_mm: float
+    ring: tuple[np.ndarray, np.ndarray] | None = None  # (ys, xs) of the valid surface round it
+
+
+def extent_px(xs: np.ndarray, ys: np.ndarray) -> tuple[float, float]:
+    """(length, width) of a pixel set in pixels: its extent along and across its principal axis,
+    plus one pixel. Unlike second moments this is exact for any outline (a caterpillar is a
+    tube, closer to a rectangle than to an ellipse, whose 4-sigma length is 15 % too long)."""
+    if len(xs) < 2:
+        return 1.0, 1.0
+    pts = np.stack([xs, ys], 1).astype(float)
+    pts -= pts.mean(0)
+    _, vec = np.linalg.eigh(pts.T @ pts)
+    along, across = pts @ vec[:, 1], pts @ vec[:, 0]
+    return float(np.ptp(along)) + 1.0, float(np.ptp(across)) + 1.0
 
 
 def _lab(rgb: np.ndarray) -> np.ndarray:
@@ -166,14 +188,27 @@ class BlobDetector(Detector):
     # -- measuring ---------------------------------------------------------------------------
     def measure(self, comp: np.ndarray, i: int, stats_i, z: np.ndarray, valid: np.ndarray, fx: float,
                 extra_mm: float = 0.0) -> Measure | None:
-        """Size a component at the depth of the surface round it; None if it is not inside one."""
+        """Size a component at the depth of the surface round it; None if it is not inside one
+        surface, or if it touches the image border (a cut blob has no measurable size: the next
+        view sees it whole)."""
+        import cv2
+
         c = self.config
         H, W = comp.shape
         x, y, w, h, _ = (int(v) for v in stats_i)
-        m = max(2, max(w, h) // 2)
+        if x == 0 or y == 0 or x + w == W or y + h == H:
+            return None
+        ys, xs = np.nonzero(comp[y:y + h, x:x + w] == i)
+        length_px, width_px = extent_px(xs, ys)
+        # the surface round it: a band about half its size wide, but for a slender body about its
+        # width (a caterpillar on a stem: the stem is beside it, the room half a length away)
+        slender = length_px > c.ring_widths * width_px
+        m = max(2, int(math.ceil(c.ring_widths * width_px / 2)) if slender else max(w, h) // 2)
         y0, y1, x0, x1 = max(0, y - m), min(H, y + h + m), max(0, x - m), min(W, x + w + m)
         sub_big = comp[y0:y1, x0:x1] == i
         ring = ~sub_big
+        if slender:
+            ring &= cv2.dilate(sub_big.astype(np.uint8), np.ones((2 * m + 1, 2 * m + 1), np.uint8)).astype(bool)
         ring_valid = valid[y0:y1, x0:x1] & ring
         if ring.sum() == 0 or ring_valid.sum() < c.ring_min_valid * ring.sum():
             return None  # not surrounded by one surface in range: an edge, a gap, the room
@@ -184,15 +219,9 @@ class BlobDetector(Detector):
         lo, hi = np.percentile(zr, [10, 90])
         if (hi - lo) * 1000 > c.ring_max_spread_mm + size_mm + extra_mm:
             return None  # the ring spans a depth step: two surfaces
-        ys, xs = np.nonzero(comp[y:y + h, x:x + w] == i)
-        if len(xs) > 1:
-            ev = np.linalg.eigvalsh(np.cov(np.stack([xs, ys]).astype(float)))
-        else:
-            ev = np.zeros(2)
-        length_px = math.sqrt(16 * max(float(ev[1]), 0.0) + 1)
-        width_px = math.sqrt(16 * max(float(ev[0]), 0.0) + 1)
+        ry, rx = np.nonzero(ring_valid)
         return Measure((x, y, x + w, y + h), ys + y, xs + x, zs, length_px * m_per_px * 1000,
-                       width_px * m_per_px * 1000, c.size_slack_px * m_per_px * 1000)
+                       width_px * m_per_px * 1000, c.size_slack_px * m_per_px * 1000, (ry + y0, rx + x0))
 
     def colour_blobs(self, rgb: np.ndarray, z: np.ndarray, valid: np.ndarray, k,
                      bump: np.ndarray | None = None) -> list[Blob]:
@@ -213,6 +242,9 @@ class BlobDetector(Detector):
             if ms is None:
                 continue
             pix = (ms.ys, ms.xs)
+            ring_lab = lab[ms.ring]
+            if np.mean(np.linalg.norm(ring_lab - np.median(ring_lab, 0), axis=1) <= c.min_delta_e) < c.ring_min_uniform:
+                continue  # the ring is two colours: a blob along the edge between two surfaces
             own = valid[pix]
             if own.mean() < 0.5 or abs(float(np.median(z[pix][own])) - ms.depth_m) * 1000 > \
                     ms.length_mm + c.ring_max_spread_mm:
@@ -227,10 +259,13 @@ class BlobDetector(Detector):
             if got is None:
                 continue
             kind, size_fit = got
+            if kind in COLONY_KINDS and ms.length_mm > c.size(kind).body_mm[1] + ms.slack_mm and \
+                    ms.length_mm > c.clump_max_elongation * max(ms.width_mm, ms.slack_mm):
+                continue  # longer than a body and slender: a surface's edge or a stripe, not a clump of bodies
             margin = float(de[pix].mean()) / c.min_delta_e - 1.0
             conf = size_fit * (1.0 - 0.5 * math.exp(-2.0 * margin))
             out.append(Blob(kind, ms.box, (float(ms.xs.mean()), float(ms.ys.mean())), ms.depth_m,
-                            ms.length_mm / 1000, conf))
+                            ms.length_mm / 1000, conf, (ms.ys, ms.xs)))
         return out
 
     def relief_blobs(self, z: np.ndarray, valid: np.ndarray, k, bump: np.ndarray | None = None,
@@ -264,7 +299,7 @@ class BlobDetector(Detector):
                 continue
             conf = min(1.0, 0.5 + 0.1 * elong) * fit
             out.append(Blob("caterpillar", ms.box, (float(ms.xs.mean()), float(ms.ys.mean())), ms.depth_m,
-                            ms.length_mm / 1000, conf))
+                            ms.length_mm / 1000, conf, (ms.ys, ms.xs)))
         return out
 
     def blobs(self, rgb: np.ndarray, depth_m: np.ndarray | None, k) -> list[Blob]:
@@ -273,7 +308,27 @@ class BlobDetector(Detector):
         z = np.asarray(depth_m, np.float32) if depth_m is not None else np.zeros(rgb.shape[:2], np.float32)
         valid = (z >= c.min_depth_m) & (z <= c.max_depth_m)
         bump = self.relief(z, valid, k.fx)
-        return self.colour_blobs(rgb, z, valid, k, bump) + self.relief_blobs(z, valid, k, bump, _lab(rgb))
+        found = self.colour_blobs(rgb, z, valid, k, bump) + self.relief_blobs(z, valid, k, bump, _lab(rgb))
+        return self.without_caterpillar_parts(found, z.shape)
+
+    def without_caterpillar_parts(self, blobs: list[Blob], shape: tuple[int, int]) -> list[Blob]:
+        """One caterpillar is one detection: of blobs that overlap a caterpillar (its pixels grown
+        by ``part_margin_px``), only the most confident caterpillar stays; a small blob on it
+        is a patch of its skin, not an aphid."""
+        import cv2
+
+        cats = sorted((b for b in blobs if b.kind == "caterpillar"), key=lambda b: -b.confidence)
+        if not cats:
+            return blobs
+        kept: list[Blob] = []
+        covered = np.zeros(shape, np.uint8)
+        for b in cats:
+            if covered[b.pixels].mean() < 0.5:
+                kept.append(b)
+                covered[b.pixels] = 1
+        r = 2 * self.config.part_margin_px + 1
+        covered = cv2.dilate(covered, np.ones((r, r), np.uint8)).astype(bool)
+        return kept + [b for b in blobs if b.kind != "caterpillar" and covered[b.pixels].mean() < 0.5]
 
     def colonies(self, blobs: list[Blob], k) -> list[PestDetection]:
         """Blobs of a colony kind within ``colony_link_mm`` of each other (on the surface) as one."""
@@ -287,7 +342,7 @@ class BlobDetector(Detector):
             return i
 
         for i, a in enumerate(blobs):
-            if a.kind not in ("aphid", "whitefly"):
+            if a.kind not in COLONY_KINDS:
                 continue
             for j in range(i + 1, len(blobs)):
                 b = blobs[j]

@@ -104,6 +104,12 @@ class BlobConfig(StereoNoiseConfig):
     #: against the room or against a leaf behind fail this)
     ring_min_valid: float = 0.8
     ring_max_spread_mm: float = 6.0
+    #: the ring is a band round the blob half its length wide, at most ``ring_widths`` of its
+    #: widths (the surface beside a slender body, not the room beyond its ends)
+    ring_widths: float = 2.0
+    #: ... and one colour: this share of it within ``min_delta_e`` of its median colour (a blob
+    #: along the boundary of a dark and a light surface has a two-coloured ring)
+    ring_min_uniform: float = 0.7
     #: caterpillars are found by shape in depth (they are leaf-green): a tube lying on a surface
     #: stands out of it by about its own thickness; the surface is a grey closing of the depth
     #: over ``background_mm``. Height / width must lie within this range
@@ -112,6 +118,11 @@ class BlobConfig(StereoNoiseConfig):
     bump_height_per_width: tuple[float, float] = (0.35, 2.0)
     #: blobs of one small kind closer than this on the surface [mm] are one colony
     colony_link_mm: float = 8.0
+    #: a blob of a colony kind longer than one body is a clump of touching bodies, which is
+    #: roundish: one more slender than this (length / width) is a surface's edge or a stripe
+    clump_max_elongation: float = 3.0
+    #: a blob within this many pixels of a caterpillar is a part of it (a patch of its skin)
+    part_margin_px: int = 2
     #: detections below this confidence are dropped
     min_confidence: float = 0.7
 
@@ -158,11 +169,18 @@ class FusionConfig(StereoNoiseConfig):
     gate_sigma: float = 3.0
     #: confidence a pest needs to be reported; views combine as independent evidence
     min_confidence: float = 0.5
+    #: ... and a pest seen in one frame only: a weaker single view waits for a second view
+    #: (on the tuning split, pests seen in two frames were right 97 in 98 times, single views
+    #: below 0.9 one time in two)
+    single_view_confidence: float = 0.9
 
     def check(self) -> None:
         super().check()
         if self.gate_sigma <= 0 or self.pose_sigma_m < 0:
             raise ConfigError("fusion.gate_sigma must be > 0 and fusion.pose_sigma_m >= 0")
+        for name in ("min_confidence", "single_view_confidence"):
+            if not 0 <= getattr(self, name) <= 1:
+                raise ConfigError(f"fusion.{name}: need 0-1, got {getattr(self, name)}")
 
 
 @dataclass

@@ -7,6 +7,9 @@ box centre is not the colony's centroid, and views of one colony see different p
 added in quadrature. An observation joins the nearest pest of its class whose position lies
 within ``gate_sigma`` of their combined uncertainty, and moves it by inverse-variance weighting;
 otherwise it starts a new pest. Confidences combine as independent evidence: 1 - prod(1 - c).
+A pest is reported at ``min_confidence``, but one seen in a single frame only from
+``single_view_confidence``: a chance blob (an edge, a fleck) is not seen again from another
+pose, a pest is, so a weak single view waits for a second one.
 
 Observations are kept, so a loop closure that moves the poses can re-fuse them (``refuse``).
 """
@@ -128,17 +131,25 @@ class PestFusion:
                 T = np.asarray(T, float)
                 self._fuse(ob, T[:3, :3] @ ob.p_camera + T[:3, 3])
 
+    def reported(self, min_confidence: float | None = None) -> list[FusedPest]:
+        """The pests to report: by default those whose evidence reaches the config's
+        ``min_confidence``, and ``single_view_confidence`` when one frame alone saw them; with
+        an explicit ``min_confidence``, every pest from that floor, seen once or not."""
+        c = self.config
+        if min_confidence is not None:
+            return [p for p in self.pests if p.confidence >= min_confidence]
+        return [p for p in self.pests if p.confidence >= c.min_confidence and
+                (len(set(p.seqs)) >= 2 or p.confidence >= c.single_view_confidence)]
+
     def best_views(self, min_confidence: float | None = None) -> dict[int, Observation]:
         """Per reported pest id, its most confident observation (frame seq and box): the view a
         report shows it by."""
-        lo = self.config.min_confidence if min_confidence is None else min_confidence
         return {p.id: max((o for o, _ in p.observations), key=lambda o: (o.confidence, o.box[2] - o.box[0]))
-                for p in self.pests if p.confidence >= lo and p.observations}
+                for p in self.reported(min_confidence) if p.observations}
 
     def estimates(self, min_confidence: float | None = None) -> list[PestEstimate]:
-        """The pests whose evidence reaches ``min_confidence`` (the config's by default)."""
-        lo = self.config.min_confidence if min_confidence is None else min_confidence
-        return [p.estimate() for p in self.pests if p.confidence >= lo]
+        """The reported pests (``reported``) as estimates."""
+        return [p.estimate() for p in self.reported(min_confidence)]
 
     def message(self, stamp_ns: int, epoch: int = 0) -> Pests:
         """``semantics/pests``: the default classes, and any other a model backend named."""

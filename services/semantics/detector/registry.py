@@ -8,6 +8,7 @@ from __future__ import annotations
 
 from typing import Callable
 
+from common.backends import build_backend
 from services.semantics.detector.base import Detector, DetectorError
 from services.semantics.detector.config import DetectorBackendConfig
 
@@ -38,8 +39,4 @@ DESCRIPTIONS: dict[str, str] = {
 def make_detector(config: DetectorBackendConfig | None = None) -> Detector:
     """Build the backend named by ``config.backend``; ``DetectorError`` if it cannot start."""
     config = config or DetectorBackendConfig()
-    try:
-        build = BACKENDS[config.backend]
-    except KeyError:
-        raise DetectorError(f"unknown detector backend {config.backend!r}; known: {', '.join(BACKENDS)}") from None
-    return build(config)
+    return build_backend(BACKENDS, config.backend, config, DetectorError, "detector")
