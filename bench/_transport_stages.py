@@ -41,6 +41,32 @@ from common.messages import Message
 STAGES = ("encode", "transit", "hand-off", "decode")
 
 
+#: how long one message may take before it counts as lost (best effort may drop one on a loaded
+#: machine), and the share of lost messages beyond which the figures mean nothing
+LOST_AFTER_S = 2.0
+MAX_LOST_SHARE = 0.1
+
+
+class _Losses:
+    """Counts messages that never arrived; past ``MAX_LOST_SHARE`` of ``n`` the run is refused."""
+
+    def __init__(self, what: str, n: int) -> None:
+        self.what, self.limit, self.count = what, max(1, int(n * MAX_LOST_SHARE)), 0
+
+    def arrived(self, done: threading.Event) -> bool:
+        """Wait for the message in flight; False (counted) when it is lost. A late one that comes
+        after the wait is let pass before the next message goes, so it cannot stand for that one."""
+        if done.wait(LOST_AFTER_S):
+            done.clear()
+            return True
+        self.count += 1
+        if self.count > self.limit:
+            raise RuntimeError(f"{self.count} {self.what} messages were lost on loopback")
+        time.sleep(0.05)
+        done.clear()
+        return False
+
+
 def _wait_matched(matching: Callable[[], bool], timeout: float = 10.0) -> None:
     deadline = time.monotonic() + timeout
     while not matching():
@@ -49,7 +75,8 @@ def _wait_matched(matching: Callable[[], bool], timeout: float = 10.0) -> None:
         time.sleep(0.01)
 
 
-def _staged(sa: zenoh.Session, sb: zenoh.Session, key: str, msg: Message, n: int, warmup: int) -> list[list[int]]:
+def _staged(sa: zenoh.Session, sb: zenoh.Session, key: str, msg: Message, n: int, warmup: int,
+            lost: "_Losses") -> list[list[int]]:
     """Per message, the stage durations (ns) of the layer's latest-value path, then the put call's."""
     cls = type(msg)
     slot = ZenohBus(sb).latest(key)
@@ -86,10 +113,7 @@ def _staged(sa: zenoh.Session, sb: zenoh.Session, key: str, msg: Message, n: int
             t1 = time.perf_counter_ns()
             pub.put(data)
             t2 = time.perf_counter_ns()
-            if not done.wait(2.0):
-                raise RuntimeError("a staged message was lost on loopback")
-            done.clear()
-            if i >= warmup:
+            if lost.arrived(done) and i >= warmup:
                 rows.append([t1 - t0, t_offer[0] - t1, t_rx[0] - t_offer[0], t_rx[1] - t_rx[0], t2 - t1])
             time.sleep(0.001)  # as the path table's latency phase: the consumer goes back to waiting
     finally:
@@ -102,7 +126,7 @@ def _staged(sa: zenoh.Session, sb: zenoh.Session, key: str, msg: Message, n: int
 
 
 def _bare_ring(sa: zenoh.Session, sb: zenoh.Session, key: str, payload: bytes, n: int, warmup: int,
-               shared: SharedPayloads | None = None) -> list[int]:
+               lost: "_Losses", shared: SharedPayloads | None = None) -> list[int]:
     """Latencies (ns) of bare Zenoh moving the same encoded bytes through a RingChannel(1);
     with ``shared``, a large payload is put from a shared-memory buffer filled per message."""
     sub = sb.declare_subscriber(key, zenoh.handlers.RingChannel(1))
@@ -130,10 +154,7 @@ def _bare_ring(sa: zenoh.Session, sb: zenoh.Session, key: str, payload: bytes, n
             t0 = time.perf_counter_ns()
             zb = shared.zbytes(payload) if shm else None  # type: ignore[union-attr]
             pub.put(payload if zb is None else zb)
-            if not done.wait(2.0):
-                raise RuntimeError("a bare message was lost on loopback")
-            done.clear()
-            if i >= warmup:
+            if lost.arrived(done) and i >= warmup:
                 out.append(t_rx[0] - t0)
             time.sleep(0.001)
     finally:
@@ -164,10 +185,13 @@ def stages(sa: zenoh.Session, sb: zenoh.Session, prefix: str, name: str, msg: Me
     payload = msg.encode()
     per = max(n // rounds, 10)
     shared = SharedPayloads()
+    total = rounds * (warmup + per)
+    lost = {path: _Losses(f"{name} {path}", total) for path in ("layer", "bare", "bare_shm")}
     for r in range(rounds):  # in turns, so that a slow spell of a shared machine falls on all
-        staged += _staged(sa, sb, f"{prefix}/stages/{name}/layer/{r}", msg, per, warmup)
-        bare += _bare_ring(sa, sb, f"{prefix}/stages/{name}/bare/{r}", payload, per, warmup)
-        bare_shm += _bare_ring(sa, sb, f"{prefix}/stages/{name}/bare_shm/{r}", payload, per, warmup, shared)
+        staged += _staged(sa, sb, f"{prefix}/stages/{name}/layer/{r}", msg, per, warmup, lost["layer"])
+        bare += _bare_ring(sa, sb, f"{prefix}/stages/{name}/bare/{r}", payload, per, warmup, lost["bare"])
+        bare_shm += _bare_ring(sa, sb, f"{prefix}/stages/{name}/bare_shm/{r}", payload, per, warmup, lost["bare_shm"],
+                               shared)
     arr = np.array(staged, dtype=np.float64) / 1e3
     row: dict = {"message": name, "path": "layer/latest, staged", "payload_B": len(payload), "samples": len(staged)}
     for i, s in enumerate(STAGES):
@@ -178,6 +202,7 @@ def stages(sa: zenoh.Session, sb: zenoh.Session, prefix: str, name: str, msg: Me
     row["bare_ring_shm_us"] = round(float(np.median(bare_shm)) / 1e3, 1)
     row["ratio"] = round(row["total_us"] / row["bare_ring_us"], 2) if row["bare_ring_us"] else None
     row["ratio_shm"] = round(row["total_us"] / row["bare_ring_shm_us"], 2) if row["bare_ring_shm_us"] else None
+    row["lost"] = sum(x.count for x in lost.values())  # best-effort messages that never arrived (skipped)
     reps = 2000 if len(payload) < 4096 else 200
     row["encode_cpu_us"] = round(_cpu_us(msg.encode, reps), 1)
     row["decode_cpu_us"] = round(_cpu_us(lambda: type(msg).decode(payload), reps), 1)
@@ -185,4 +210,4 @@ def stages(sa: zenoh.Session, sb: zenoh.Session, prefix: str, name: str, msg: Me
 
 
 COLUMNS = ["message", "payload_B", "samples", *[f"{s}_us" for s in STAGES], "put_us", "total_us",
-           "bare_ring_us", "ratio", "bare_ring_shm_us", "ratio_shm", "encode_cpu_us", "decode_cpu_us"]
+           "bare_ring_us", "ratio", "bare_ring_shm_us", "ratio_shm", "encode_cpu_us", "decode_cpu_us", "lost"]

@@ -13,22 +13,19 @@ mapper's tests and its consumers (the planner, the CLI viewer) use it without im
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
+
+from common.counters import Counters
 
 PACK_BITS = 21  # bits per axis of a packed key: the map's signed 16-bit indices fit with room to spare
 
 APPLIED, DUPLICATE, STALE, GAP = "applied", "duplicate", "stale", "gap"
 
 
-@dataclass
-class ReplicaStats:
-    applied: int = 0
-    duplicates: int = 0
-    stale: int = 0
-    gaps: int = 0
-    snapshots: int = 0
+class ReplicaStats(Counters):
+    """Deltas applied, dropped as duplicates or stale, sequence gaps, and snapshots taken."""
+
+    NAMES = ("applied", "duplicates", "stale", "gaps", "snapshots")
 
 
 def pack_voxels(index: np.ndarray) -> np.ndarray:

@@ -756,13 +756,11 @@ class Labels(Message):
 
 
 @dataclass
-class MapDelta(Message):
-    """Changed voxels with their full new state (``map/delta``); idempotent to apply.
-
-    ``keys`` are integer octree keys (voxel indices, centre at ``(key + 0.5) * resolution``),
-    ``logodds`` one row per key over ``classes`` (free is the reference class at 0).
-    ``full`` marks the first message of an epoch, which carries the whole map.
-    """
+class _Voxels:
+    """The voxels of a map at (epoch, seq), shared by ``MapDelta`` and ``MapSnapshot`` (not a
+    message itself): ``keys`` are integer octree keys (voxel indices, centre at
+    ``(key + 0.5) * resolution``), ``logodds`` one row per key over ``classes`` (free is the
+    reference class at 0)."""
 
     epoch: int = count()
     seq: int = count()
@@ -771,9 +769,6 @@ class MapDelta(Message):
     classes: list[str] = field()
     keys: np.ndarray = array("int32", (None, 3))
     logodds: np.ndarray = array(("float32", "float16"), (None, None), finite=True)
-    removed: Optional[np.ndarray] = array("int32", (None, 3), optional=True)
-    full: bool = False
-    frame_seq: int = integer(-1, INT64_MAX, default=-1)  # -1: not from one frame (a full map)
 
     def __post_init__(self) -> None:
         if self.resolution <= 0:
@@ -783,22 +778,20 @@ class MapDelta(Message):
 
 
 @dataclass
-class MapSnapshot(Message):
+class MapDelta(_Voxels, Message):
+    """Changed voxels with their full new state (``map/delta``); idempotent to apply.
+
+    ``full`` marks the first message of an epoch, which carries the whole map.
+    """
+
+    removed: Optional[np.ndarray] = array("int32", (None, 3), optional=True)
+    full: bool = False
+    frame_seq: int = integer(-1, INT64_MAX, default=-1)  # -1: not from one frame (a full map)
+
+
+@dataclass
+class MapSnapshot(_Voxels, Message):
     """The whole map at (epoch, seq): the reply of the ``map/snapshot`` queryable."""
-
-    epoch: int = count()
-    seq: int = count()
-    stamp_ns: int = stamp()
-    resolution: float = number(*MAP_RESOLUTION_RANGE)
-    classes: list[str] = field()
-    keys: np.ndarray = array("int32", (None, 3))
-    logodds: np.ndarray = array(("float32", "float16"), (None, None), finite=True)
-
-    def __post_init__(self) -> None:
-        if self.resolution <= 0:
-            raise ValueError("resolution must be > 0")
-        if self.logodds.shape != (len(self.keys), len(self.classes)):
-            raise ValueError(f"logodds {self.logodds.shape} for {len(self.keys)} keys and {len(self.classes)} classes")
 
 
 # ---------------------------------------------------------------------------------------------

@@ -366,8 +366,13 @@ def is_command_key(key: str) -> bool:
 
 def replay(bus: Bus, messages: Iterable[Recorded], *, rate: float = 1.0, loop: bool = False,
            stop: threading.Event | None = None, include_commands: bool = False,
-           on_message: Callable[[Recorded], None] | None = None) -> int:
-    """Publish recorded messages with their original timing; returns how many were sent."""
+           on_message: Callable[[Recorded], None] | None = None,
+           clock: Callable[[], float] = time.perf_counter,
+           sleep: Callable[[float], None] = time.sleep) -> int:
+    """Publish recorded messages with their original timing; returns how many were sent.
+
+    ``clock`` (seconds) and ``sleep`` pace the replay; a test passes a simulated pair to check the
+    schedule without depending on the machine's load."""
     if rate <= 0:
         raise ValueError("rate must be > 0")
     items = [m for m in messages if include_commands or not is_command_key(m.key)]
@@ -378,21 +383,21 @@ def replay(bus: Bus, messages: Iterable[Recorded], *, rate: float = 1.0, loop: b
         if m.key not in pubs:
             pubs[m.key] = bus.publisher(m.key, "command" if is_command_key(m.key) else "stream")
     # a put before the subscriber has matched is lost: give discovery a moment
-    deadline = time.monotonic() + 2.0
-    while time.monotonic() < deadline and not all(p.matching() for p in pubs.values()):
-        time.sleep(0.02)
+    deadline = clock() + 2.0
+    while clock() < deadline and not all(p.matching() for p in pubs.values()):
+        sleep(0.02)
     sent = 0
     stop = stop or threading.Event()
     while True:
         t0_rec = items[0].log_time_ns
-        t0 = time.perf_counter()
+        t0 = clock()
         for m in items:
             target = t0 + (m.log_time_ns - t0_rec) / 1e9 / rate
             while True:
-                delay = target - time.perf_counter()
+                delay = target - clock()
                 if delay <= 0 or stop.is_set():
                     break
-                time.sleep(min(delay, 0.05) if delay > 0.002 else 0)
+                sleep(min(delay, 0.05) if delay > 0.002 else 0)
             if stop.is_set():
                 return sent
             pubs[m.key].put(m.payload)

@@ -1,5 +1,7 @@
-"""Rigid transforms and unit quaternions: the project's one conversion between rotation matrices
-and ``(qx, qy, qz, qw)`` quaternions (TUM trajectories, the simulator's poses, Foxglove).
+"""Rigid transforms, rotations and unit quaternions: the project's one home for rotation maths
+(axis-angle, the rotation between two directions, interpolation) and for the conversion between
+rotation matrices and ``(qx, qy, qz, qw)`` quaternions (TUM trajectories, the simulator's poses,
+Foxglove).
 
 Quaternions are Hamilton, scalar last, as TUM files, scipy and ROS write them. Numpy only, so
 the simulator and the readers do not pay for importing scipy.
@@ -7,6 +9,7 @@ the simulator and the readers do not pay for importing scipy.
 
 from __future__ import annotations
 
+import math
 from typing import Sequence
 
 import numpy as np
@@ -47,3 +50,69 @@ def matrix_to_quaternion(R: np.ndarray) -> np.ndarray:
         q = [(m[0, 2] + m[2, 0]) / s, (m[1, 2] + m[2, 1]) / s, 0.25 * s, (m[1, 0] - m[0, 1]) / s]
     out = np.asarray(q) / np.linalg.norm(q)
     return -out if out[3] < 0 else out
+
+
+# ----------------------------------------------------------------------------- rotations
+# Scalar code on 3-vectors: the simulator calls these per stem sample and per robot step.
+
+
+def cross3(a, b) -> np.ndarray:
+    """Cross product of two 3-vectors (np.cross costs ~10x more on tiny arrays)."""
+    return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
+
+
+def unit3(v) -> np.ndarray:
+    """``v`` scaled to unit length (``v`` itself when it is ~0, so a degenerate input stays finite)."""
+    n = math.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
+    return v / n if n > 1e-12 else v
+
+
+def any_perpendicular(t: np.ndarray) -> np.ndarray:
+    """A unit vector perpendicular to ``t``, preferring world +x (so vertical stems start at x)."""
+    ref = np.array([1.0, 0.0, 0.0]) if abs(t[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    v = ref - np.dot(ref, t) * t
+    return v / max(float(np.linalg.norm(v)), 1e-12)
+
+
+def rotation_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Smallest rotation (3x3) taking unit vector ``a`` onto unit vector ``b``."""
+    a = unit3(np.asarray(a, float))
+    b = unit3(np.asarray(b, float))
+    v = cross3(a, b)
+    c = float(a[0] * b[0] + a[1] * b[1] + a[2] * b[2])
+    sn = math.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
+    if sn < 1e-12:
+        if c > 0:
+            return np.eye(3)
+        axis = any_perpendicular(a)
+        return axis_angle(axis, np.pi)
+    return axis_angle(v / sn, np.arctan2(sn, c))
+
+
+def axis_angle(axis: np.ndarray, angle: float) -> np.ndarray:
+    """Rodrigues rotation matrix of ``angle`` rad about ``axis`` (normalised first)."""
+    k = unit3(np.asarray(axis, float))
+    K = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
+    return np.eye(3) + np.sin(angle) * K + (1 - np.cos(angle)) * (K @ K)
+
+
+def rot_y(angle: float) -> np.ndarray:
+    """Rotation by ``angle`` about +y."""
+    c, s = np.cos(angle), np.sin(angle)
+    return np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
+
+
+def slerp_rotation(R0: np.ndarray, R1: np.ndarray, u: float) -> np.ndarray:
+    """Geodesic interpolation between two rotations, ``u`` in [0, 1]."""
+    Rd = R0.T @ R1
+    c = np.clip((np.trace(Rd) - 1.0) / 2.0, -1.0, 1.0)
+    ang = np.arccos(c)
+    if ang < 1e-9:
+        return R0.copy()
+    w = np.array([Rd[2, 1] - Rd[1, 2], Rd[0, 2] - Rd[2, 0], Rd[1, 0] - Rd[0, 1]])
+    if np.linalg.norm(w) < 1e-9:  # 180 degrees: axis from the symmetric part
+        M = (Rd + np.eye(3)) / 2.0
+        axis = M[:, int(np.argmax(np.diag(M)))]
+    else:
+        axis = w
+    return R0 @ axis_angle(axis, u * ang)

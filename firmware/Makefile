@@ -15,7 +15,7 @@ B := build/host
 
 all: $(B)/test_firmware $(B)/stembot_fw_host $(B)/pid_tool $(B)/trace_tool
 
-$(B)/test_firmware: tests/test_main.cpp $(SRC) $(HDR) | $(B)
+$(B)/test_firmware: tests/test_main.cpp host/memory_hal.h $(SRC) $(HDR) | $(B)
 	$(CXX) $(CXXFLAGS) -o $@ tests/test_main.cpp $(SRC)
 
 $(B)/stembot_fw_host: host/main.cpp $(SRC) $(HDR) | $(B)
@@ -24,7 +24,7 @@ $(B)/stembot_fw_host: host/main.cpp $(SRC) $(HDR) | $(B)
 $(B)/pid_tool: host/pid_tool.cpp src/pid.cpp src/pid.h | $(B)
 	$(CXX) $(CXXFLAGS) -o $@ host/pid_tool.cpp src/pid.cpp
 
-$(B)/trace_tool: host/trace_tool.cpp $(SRC) $(HDR) | $(B)
+$(B)/trace_tool: host/trace_tool.cpp host/memory_hal.h $(SRC) $(HDR) | $(B)
 	$(CXX) $(CXXFLAGS) -o $@ host/trace_tool.cpp $(SRC)
 
 $(B):

@@ -66,9 +66,13 @@ def _command(sub, name: str, help: str, description: str, *examples: str) -> arg
 
 
 def _scene_args(p: argparse.ArgumentParser, noise: str | None, background_help: str) -> None:
+    """What a command that renders a plant's scene takes: the plant, the camera, the background
+    and the depth noise."""
     from .depth_model import NOISE_PROFILES
     from .scene import BACKGROUNDS
 
+    _plant_args(p)
+    _cam_args(p)
     p.add_argument("--background", choices=list(BACKGROUNDS), default=None, help=background_help)
     p.add_argument("--noise", choices=list(NOISE_PROFILES), default=noise, help="D405 depth-noise profile")
 
@@ -90,8 +94,6 @@ def add_arguments(subparsers) -> None:
                  "and top/side plots of the ground truth.",
                  "stembot sim render --plant olea --out out/olea",
                  "stembot sim render --plant monstera --out out/m --width 848 --height 480")
-    _plant_args(p)
-    _cam_args(p)
     _scene_args(p, noise="d405", background_help="scene background (default lab)")
     p.add_argument("--out", required=True, help="output folder")
     p.add_argument("--images", type=int, default=4, help="frames to write (default 4)")
@@ -103,8 +105,6 @@ def add_arguments(subparsers) -> None:
                  "ground-truth cloud.ply / skeleton.ply.",
                  "stembot sim export --plant olea --frames 100 --out out/olea_tum",
                  "stembot sim export --plant bench_junction90 --frames 300 --out out/j90 --depth-scale 10000")
-    _plant_args(p)
-    _cam_args(p)
     _scene_args(p, noise=None, background_help="scene background (then the climb turns round the stem and "
                 "gt_points.ply is written)")
     p.add_argument("--scene", default=None, help="a sim.splits scene name (docs/held-out.md): plant, seed, "

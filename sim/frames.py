@@ -7,30 +7,18 @@ so a positive angle is counter-clockwise seen from the distal end.
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
+
+# The rotations live in common.se3; they are named here too for the simulator's modules.
+from common.se3 import any_perpendicular, axis_angle, cross3, rot_y, rotation_between, slerp_rotation, unit3
+
+__all__ = ["any_perpendicular", "axis_angle", "cross3", "normalize", "polyline_frames", "rot_y",
+           "rotation_between", "slerp_rotation", "unit3"]
 
 
 def normalize(v: np.ndarray, axis: int = -1) -> np.ndarray:
     n = np.linalg.norm(v, axis=axis, keepdims=True)
     return v / np.maximum(n, 1e-12)
-
-
-def cross3(a, b) -> np.ndarray:
-    """Cross product of two 3-vectors (np.cross costs ~10x more on tiny arrays)."""
-    return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
-
-
-def unit3(v) -> np.ndarray:
-    n = math.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
-    return v / n if n > 1e-12 else v
-
-
-def any_perpendicular(t: np.ndarray) -> np.ndarray:
-    """A unit vector perpendicular to ``t``, preferring world +x (so vertical stems start at x)."""
-    ref = np.array([1.0, 0.0, 0.0]) if abs(t[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
-    return normalize(ref - np.dot(ref, t) * t)
 
 
 def polyline_frames(points: np.ndarray, n0: np.ndarray | None = None):
@@ -64,44 +52,3 @@ def polyline_frames(points: np.ndarray, n0: np.ndarray | None = None):
     return s, T, N, B
 
 
-def rotation_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Smallest rotation (3x3) taking unit vector ``a`` onto unit vector ``b``."""
-    a = unit3(np.asarray(a, float))
-    b = unit3(np.asarray(b, float))
-    v = cross3(a, b)
-    c = float(a[0] * b[0] + a[1] * b[1] + a[2] * b[2])
-    sn = math.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
-    if sn < 1e-12:
-        if c > 0:
-            return np.eye(3)
-        axis = any_perpendicular(a)
-        return axis_angle(axis, np.pi)
-    return axis_angle(v / sn, np.arctan2(sn, c))
-
-
-def axis_angle(axis: np.ndarray, angle: float) -> np.ndarray:
-    """Rodrigues rotation matrix."""
-    k = unit3(np.asarray(axis, float))
-    K = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
-    return np.eye(3) + np.sin(angle) * K + (1 - np.cos(angle)) * (K @ K)
-
-
-def rot_y(angle: float) -> np.ndarray:
-    c, s = np.cos(angle), np.sin(angle)
-    return np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
-
-
-def slerp_rotation(R0: np.ndarray, R1: np.ndarray, u: float) -> np.ndarray:
-    """Geodesic interpolation between two rotations, ``u`` in [0, 1]."""
-    Rd = R0.T @ R1
-    c = np.clip((np.trace(Rd) - 1.0) / 2.0, -1.0, 1.0)
-    ang = np.arccos(c)
-    if ang < 1e-9:
-        return R0.copy()
-    w = np.array([Rd[2, 1] - Rd[1, 2], Rd[0, 2] - Rd[2, 0], Rd[1, 0] - Rd[0, 1]])
-    if np.linalg.norm(w) < 1e-9:  # 180 degrees: axis from the symmetric part
-        M = (Rd + np.eye(3)) / 2.0
-        axis = M[:, int(np.argmax(np.diag(M)))]
-    else:
-        axis = w
-    return R0 @ axis_angle(axis, u * ang)

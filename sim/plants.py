@@ -23,6 +23,7 @@ from .plant import LABEL_LEAF, LABEL_OTHER, LABEL_STEM, Plant
 from .skeleton import Protrusion, Segment, Skeleton
 
 Z = np.array([0.0, 0.0, 1.0])
+GOLDEN_ANGLE = np.pi * (3 - np.sqrt(5))  # phyllotaxis: successive leaves this far apart about the stem
 
 
 class _Builder:
@@ -60,6 +61,13 @@ class _Builder:
                       min_ring=6, max_ring=8))
         return pts[-1], normalize(pts[-1] - pts[-2])
 
+    def trunk(self, lean: float, length: float, n: int, r0: float, r1: float, **growth) -> int:
+        """The main stem from the soil, ``lean`` rad off vertical at a random azimuth, tapering
+        linearly from radius ``r0`` to ``r1``; ``growth`` goes to ``grow``."""
+        d0 = _dir(Z, lean, self.rng.uniform(0, 6.28))
+        pts = grow([0, 0, -0.02], d0, length, n, self.rng, **growth)
+        return self.stem(pts, _tapered(len(pts), r0, r1))
+
     def pot(self, height, r_top, r_bottom, material, soil_depth=0.015):
         self.base_z = -height
         self.add(frustum(-height, 0.0, r_bottom, r_top, material, LABEL_OTHER, closed_bottom=True))
@@ -67,7 +75,10 @@ class _Builder:
         self.add(frustum(-0.012, 0.0, r_top + 0.006, r_top + 0.006, material, LABEL_OTHER, closed_bottom=False))
         self.add(disk(-soil_depth, r_top - 0.002, "soil", LABEL_OTHER, n=48))
 
-    def build(self, bump_segments: bool = True, meta: dict | None = None) -> Plant:
+    def build(self, bump_segments: bool = True, meta: dict | None = None,
+              protrusions: list[Protrusion] | None = None) -> Plant:
+        """The plant; ``protrusions`` (a caller's, e.g. a test's bumps) join the preset's own."""
+        self.protrusions += list(protrusions or [])
         skel = Skeleton(self.segments)
         by_seg: dict[int, list[Protrusion]] = {}
         for b in self.protrusions:
@@ -125,6 +136,11 @@ def _surface(seg: Segment, s: float, azimuth_dir: np.ndarray):
     return p + r * e, t, e
 
 
+def _surface_at(seg: Segment, s: float, az: float):
+    """``_surface`` towards world azimuth ``az`` (rad about +z): where a leaf or bud sits."""
+    return _surface(seg, s, np.array([np.cos(az), np.sin(az), 0.0]))
+
+
 def _leaf_up(direction: np.ndarray, fallback: np.ndarray) -> np.ndarray:
     up = Z - np.dot(Z, direction) * direction
     return normalize(up) if np.linalg.norm(up) > 0.05 else normalize(fallback)
@@ -141,20 +157,17 @@ def dracaena(seed: int = 0, stake: bool = False, leaf_scale: float = 1.0,
     b = _Builder("dracaena", seed, "bark_dracaena")
     rng = b.rng
     b.pot(0.20, 0.115, 0.085, "pot_black")
-    trunk = grow([0, 0, -0.02], _dir(Z, 0.04, rng.uniform(0, 6.28)), 0.50, 60, rng, wobble=0.25,
-                 gravitropism=0.5)
-    t0 = b.stem(trunk, _tapered(len(trunk), 0.0135, 0.011))
+    t0 = b.trunk(0.04, 0.50, 60, 0.0135, 0.011, wobble=0.25, gravitropism=0.5)
     seg = b.segments[t0]
     # Leaf scars: low rings of bumps, well under the torque limit.
     for s in np.arange(0.06, 0.42, 0.05):
         b.protrusions.append(Protrusion(t0, float(s), float(rng.uniform(0, 6.28)), 0.0008, 0.003))
-    golden = np.pi * (3 - np.sqrt(5))
     n_leaves = int(48 * leaf_scale)
     for k in range(n_leaves):
         frac = k / max(1, n_leaves - 1)
         s = seg.length * (0.80 + 0.2 * frac)
-        az = k * golden
-        p, t, e = _surface(seg, s, np.array([np.cos(az), np.sin(az), 0.0]))
+        az = k * GOLDEN_ANGLE
+        p, t, e = _surface_at(seg, s, az)
         elev = np.radians(rng.uniform(10, 35) + 55 * frac)  # lower leaves spread, upper rise
         d = normalize(np.cos(elev) * e + np.sin(elev) * t)
         L = rng.uniform(0.22, 0.33) * (1.05 - 0.3 * frac)
@@ -162,8 +175,8 @@ def dracaena(seed: int = 0, stake: bool = False, leaf_scale: float = 1.0,
                droop=float(rng.uniform(0.9, 1.6) * (1.1 - 0.6 * frac)), fold=0.25, n_len=12, n_wid=2)
     if stake:
         _stake(b, 0.02, 0.5)
-    b.protrusions += list(protrusions or [])
-    return b.build(meta={"d_tof_m": 0.021, "paper_height_m": 0.889, "goal": (-0.1, 0.3, 1.5)})
+    return b.build(meta={"d_tof_m": 0.021, "paper_height_m": 0.889, "goal": (-0.1, 0.3, 1.5)},
+                   protrusions=protrusions)
 
 
 def olea(seed: int = 0, stake: bool = False, leaf_scale: float = 1.0,
@@ -171,9 +184,7 @@ def olea(seed: int = 0, stake: bool = False, leaf_scale: float = 1.0,
     b = _Builder("olea", seed, "bark_olea")
     rng = b.rng
     b.pot(0.18, 0.10, 0.075, "pot_black")
-    trunk = grow([0, 0, -0.02], _dir(Z, 0.03, rng.uniform(0, 6.28)), 0.32, 40, rng, wobble=0.3,
-                 gravitropism=0.3)
-    t0 = b.stem(trunk, _tapered(len(trunk), 0.0115, 0.0105))
+    t0 = b.trunk(0.03, 0.32, 40, 0.0115, 0.0105, wobble=0.3, gravitropism=0.3)
     ts = b.segments[t0]
     tip_t = ts.T[-1]
     az = rng.uniform(0, 2 * np.pi)
@@ -218,8 +229,8 @@ def olea(seed: int = 0, stake: bool = False, leaf_scale: float = 1.0,
                        n_len=5, n_wid=1)
     if stake:
         _stake(b, 0.025, 0.6)
-    b.protrusions += list(protrusions or [])
-    return b.build(meta={"d_tof_m": 0.020, "paper_height_m": 1.219, "goal": (0.0, 1.0, 3.0)})
+    return b.build(meta={"d_tof_m": 0.020, "paper_height_m": 1.219, "goal": (0.0, 1.0, 3.0)},
+                   protrusions=protrusions)
 
 
 def monstera(seed: int = 0, stake: bool = True, leaf_scale: float = 1.0,
@@ -246,7 +257,7 @@ def monstera(seed: int = 0, stake: bool = True, leaf_scale: float = 1.0,
         sg = b.segments[sid]
         s = sg.length * rng.uniform(0.45, 0.98)
         az = rng.uniform(0, 2 * np.pi)
-        p, t, e = _surface(sg, s, np.array([np.cos(az), np.sin(az), 0.0]))
+        p, t, e = _surface_at(sg, s, az)
         d0 = normalize(0.55 * e + 0.8 * t + 0.3 * Z)
         tip, td = b.petiole(p, d0, rng.uniform(0.16, 0.30), 0.0045, "petiole_monstera", droop=1.5)
         d = normalize(td + np.array([0, 0, -0.25]))
@@ -256,8 +267,8 @@ def monstera(seed: int = 0, stake: bool = True, leaf_scale: float = 1.0,
     if stake:  # the moss pole stands opposite the stems' lean
         paz = az0 + 1.15 + np.pi
         _stake(b, 0.018, 0.62, material="moss", offset=(0.05 * np.cos(paz), 0.05 * np.sin(paz)))
-    b.protrusions += list(protrusions or [])
-    return b.build(meta={"d_tof_m": 0.016, "paper_height_m": 1.041, "goal": (0.0, 0.0, 2.5)})
+    return b.build(meta={"d_tof_m": 0.016, "paper_height_m": 1.041, "goal": (0.0, 0.0, 2.5)},
+                   protrusions=protrusions)
 
 
 def ficus(seed: int = 0, stake: bool = False, leaf_scale: float = 1.0,
@@ -265,9 +276,7 @@ def ficus(seed: int = 0, stake: bool = False, leaf_scale: float = 1.0,
     b = _Builder("ficus", seed, "bark_ficus")
     rng = b.rng
     b.pot(0.28, 0.14, 0.105, "pot_grey")
-    trunk = grow([0, 0, -0.02], _dir(Z, 0.05, rng.uniform(0, 6.28)), 1.17, 110, rng, wobble=0.25,
-                 gravitropism=0.4)
-    t0 = b.stem(trunk, _tapered(len(trunk), 0.0105, 0.0065))
+    t0 = b.trunk(0.05, 1.17, 110, 0.0105, 0.0065, wobble=0.25, gravitropism=0.4)
     ts = b.segments[t0]
     sides = []
     for k in range(2):
@@ -280,7 +289,6 @@ def ficus(seed: int = 0, stake: bool = False, leaf_scale: float = 1.0,
         b.protrusions.append(Protrusion(t0, float(rng.uniform(0.15, 0.6)), float(rng.uniform(0, 6.28)),
                                         float(rng.uniform(0.001, 0.002)), 0.004))
     b.protrusions.append(Protrusion(t0, float(rng.uniform(0.35, 0.5)), float(rng.uniform(0, 6.28)), 0.004, 0.005))
-    golden = np.pi * (3 - np.sqrt(5))
     n_leaves = int(round(22 * leaf_scale))
     k = 0
     for sid, lo, hi, count in [(t0, 0.5, 0.99, n_leaves - 6 * len(sides))] + [(s_, 0.3, 0.95, 6) for s_ in sides]:
@@ -288,8 +296,8 @@ def ficus(seed: int = 0, stake: bool = False, leaf_scale: float = 1.0,
         for i in range(max(0, count)):
             s = sg.length * (lo + (hi - lo) * i / max(1, count - 1))
             k += 1
-            az = k * golden
-            p, t, e = _surface(sg, s, np.array([np.cos(az), np.sin(az), 0.0]))
+            az = k * GOLDEN_ANGLE
+            p, t, e = _surface_at(sg, s, az)
             d0 = normalize(e + 0.6 * t)
             tip, td = b.petiole(p, d0, rng.uniform(0.025, 0.045), 0.0022, "petiole_ficus", droop=0.3, n=5)
             elev = np.radians(rng.uniform(15, 50))
@@ -298,8 +306,8 @@ def ficus(seed: int = 0, stake: bool = False, leaf_scale: float = 1.0,
                    "leaf_ficus", droop=float(rng.uniform(0.3, 0.7)), fold=0.12, n_len=9, n_wid=3)
     if stake:
         _stake(b, 0.025, 0.8)
-    b.protrusions += list(protrusions or [])
-    return b.build(meta={"d_tof_m": 0.021, "paper_height_m": 1.524, "goal": (1.0, 1.0, 2.3)})
+    return b.build(meta={"d_tof_m": 0.021, "paper_height_m": 1.524, "goal": (1.0, 1.0, 2.3)},
+                   protrusions=protrusions)
 
 
 def _stake(b: _Builder, dist: float, height: float, material: str = "stake", offset=None):
@@ -325,8 +333,7 @@ def bench_straight(diameter_mm: float, seed: int = 0, length: float = 0.5,
     n = int(length / 0.01) + 1
     pts = np.stack([np.zeros(n), np.zeros(n), np.linspace(0, length, n)], 1)
     b.stem(pts, np.full(n, diameter_mm / 2000.0))
-    b.protrusions += list(protrusions or [])
-    return b.build(meta={"diameter_m": diameter_mm / 1000.0})
+    return b.build(meta={"diameter_m": diameter_mm / 1000.0}, protrusions=protrusions)
 
 
 def bench_junction90(seed: int = 0, diameter_mm: float = 16.0, junction_z: float = 0.30,
@@ -344,8 +351,8 @@ def bench_junction90(seed: int = 0, diameter_mm: float = 16.0, junction_z: float
     m = int(branch_length / 0.01) + 1
     bp = np.array([0, 0, junction_z]) + np.linspace(0, branch_length, m)[:, None] * d
     b.stem(bp, np.full(m, r), t0, junction_z)
-    b.protrusions += list(protrusions or [])
-    return b.build(meta={"diameter_m": 2 * r, "junction_angle_deg": angle_deg, "junction_z": junction_z})
+    return b.build(meta={"diameter_m": 2 * r, "junction_angle_deg": angle_deg, "junction_z": junction_z},
+                   protrusions=protrusions)
 
 
 def bench_curve50(seed: int = 0, diameter_mm: float = 20.0, radius: float = 0.05,
@@ -360,8 +367,7 @@ def bench_curve50(seed: int = 0, diameter_mm: float = 20.0, radius: float = 0.05
     down = np.stack([np.full(9, 2 * radius), np.zeros(9), np.linspace(0.2, 0.12, 9)], 1)[1:]
     pts = np.concatenate([up, arc, down])
     b.stem(pts, np.full(len(pts), r))
-    b.protrusions += list(protrusions or [])
-    return b.build(meta={"diameter_m": 2 * r, "curvature_radius_m": radius})
+    return b.build(meta={"diameter_m": 2 * r, "curvature_radius_m": radius}, protrusions=protrusions)
 
 
 PRESETS: dict[str, Callable[..., Plant]] = {

@@ -5,36 +5,8 @@ using namespace proto;
 
 namespace fw {
 
-Firmware::Firmware(Hal& hal) : hal_(hal), pid_(255.0f) {
-  memset(&motors_, 0, sizeof(motors_));
-  tx_seq_ = 0;
-  boot_id_ = 0;
-  reset_cause_ = 0;
-  session_ = 0;
-  host_seen_ = false;
-  last_host_ms_ = 0;
-  watchdog_ = true;  // motors stay off until a host talks to us
-  estop_ = false;
-  pid_enabled_ = true;
-  setpoint_mm_ = 20.0f;
-  running_ = false;
-  act_id_ = 0;
-  act_prim_ = STOP;
-  act_effort_ = 0;
-  act_duration_ = 0;
-  act_start_ms_ = 0;
-  last_tick_us_ = 0;
-  last_state_ms_ = 0;
-  pitch_cmd_ = 0;
-  tof_valid_ = false;
-  tof_bad_ticks_ = 0;
-  tof_ref_valid_ = false;
-  tof_ref_ = 0;
-  tof_held_ticks_ = 0;
-  pitch_avg_ = 0.0f;
-  memset(ring_, 0, sizeof(ring_));
-  ring_next_ = 0;
-}
+// Every member starts at the value its declaration gives it (firmware.h).
+Firmware::Firmware(Hal& hal) : hal_(hal), pid_(255.0f) {}
 
 void Firmware::begin() {
   boot_id_ = hal_.boot_id();

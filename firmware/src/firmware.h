@@ -81,36 +81,36 @@ class Firmware {
   Hal& hal_;
   proto::Parser parser_;
   Pid pid_;
-  MotorCmd motors_;
-  uint8_t tx_seq_;
-  uint32_t boot_id_;
-  uint8_t reset_cause_;  // Hal::reset_cause() at begin(): RESET_* bits
-  uint32_t session_;
-  bool host_seen_;
-  uint32_t last_host_ms_;
-  bool watchdog_;
-  bool estop_;
-  bool pid_enabled_;
-  float setpoint_mm_;
+  MotorCmd motors_ = {{0, 0, 0, 0}};
+  uint8_t tx_seq_ = 0;
+  uint32_t boot_id_ = 0;
+  uint8_t reset_cause_ = 0;  // Hal::reset_cause() at begin(): RESET_* bits
+  uint32_t session_ = 0;
+  bool host_seen_ = false;
+  uint32_t last_host_ms_ = 0;
+  bool watchdog_ = true;  // motors stay off until a host talks to us
+  bool estop_ = false;
+  bool pid_enabled_ = true;
+  float setpoint_mm_ = 20.0f;
   // running action
-  bool running_;
-  uint32_t act_id_;
-  uint8_t act_prim_;
-  int16_t act_effort_;
-  uint16_t act_duration_;
-  uint32_t act_start_ms_;
+  bool running_ = false;
+  uint32_t act_id_ = 0;
+  uint8_t act_prim_ = proto::STOP;
+  int16_t act_effort_ = 0;
+  uint16_t act_duration_ = 0;
+  uint32_t act_start_ms_ = 0;
   // control loop
-  uint32_t last_tick_us_;
-  uint32_t last_state_ms_;
-  int16_t pitch_cmd_;
-  bool tof_valid_;
-  uint8_t tof_bad_ticks_;
-  bool tof_ref_valid_;     // tof_ref_ holds the last accepted reading
-  uint16_t tof_ref_;
-  uint8_t tof_held_ticks_;  // consecutive ticks of an implausible reading (saturates at 255)
-  float pitch_avg_;         // average pitch command of the accepted ticks (1/32 per tick)
-  ActionRecord ring_[kRing];
-  uint8_t ring_next_;
+  uint32_t last_tick_us_ = 0;
+  uint32_t last_state_ms_ = 0;
+  int16_t pitch_cmd_ = 0;
+  bool tof_valid_ = false;
+  uint8_t tof_bad_ticks_ = 0;
+  bool tof_ref_valid_ = false;  // tof_ref_ holds the last accepted reading
+  uint16_t tof_ref_ = 0;
+  uint8_t tof_held_ticks_ = 0;  // consecutive ticks of an implausible reading (saturates at 255)
+  float pitch_avg_ = 0.0f;      // average pitch command of the accepted ticks (1/32 per tick)
+  ActionRecord ring_[kRing] = {};
+  uint8_t ring_next_ = 0;
 };
 
 }  // namespace fw

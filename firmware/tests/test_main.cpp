@@ -8,6 +8,7 @@
 #include "../src/firmware.h"
 #include "../src/pid.h"
 #include "../src/protocol.h"
+#include "../host/memory_hal.h"
 
 static int failures = 0, checks = 0;
 #define CHECK(cond)                                                           \
@@ -131,22 +132,15 @@ static void test_pid() {
 
 // ------------------------------------------------------------------ firmware core
 
-class FakeHal : public Hal {
+// The unit tests' board: MemoryHal plus a stall input and an observed hardware watchdog.
+class FakeHal : public MemoryHal {
  public:
-  uint32_t t_us = 0;
-  std::vector<uint8_t> rx, tx;
-  size_t rx_pos = 0;
-  uint16_t tof = 200;  // 20.0 mm
-  MotorCmd last = {{0, 0, 0, 0}};
+  FakeHal() {
+    tof = 200;  // 20.0 mm
+    boot = 1234;
+  }
   bool stall = false;
-  uint32_t millis() override { return t_us / 1000; }
-  uint32_t micros() override { return t_us; }
-  int serial_read() override { return rx_pos < rx.size() ? rx[rx_pos++] : -1; }
-  void serial_write(const uint8_t* d, size_t n) override { tx.insert(tx.end(), d, d + n); }
-  uint16_t tof_read_01mm() override { return tof; }
-  void motors(const MotorCmd& c) override { last = c; }
   bool stalled() override { return stall; }
-  uint32_t boot_id() override { return 1234; }
   // The hardware watchdog, observed: time-out, kicks, and the longest gap between kicks.
   uint16_t wdt_timeout_ms = 0;
   uint32_t wdt_kicks = 0, wdt_last_kick_us = 0, wdt_max_gap_us = 0;
@@ -163,18 +157,9 @@ class FakeHal : public Hal {
   uint8_t reset_cause() override { return cause; }
   // Would the AVR's WDT have reset the chip by now?
   bool wdt_expired() const { return wdt_timeout_ms && t_us - wdt_last_kick_us > wdt_timeout_ms * 1000u; }
+  using MemoryHal::send;
   void send(uint8_t type, uint8_t seq, const std::vector<uint8_t>& body) {
-    std::vector<uint8_t> f = frame(type, seq, body);
-    rx.insert(rx.end(), f.begin(), f.end());
-  }
-  std::vector<Packet> drain() {
-    std::vector<Packet> out;
-    Parser p;
-    Packet pk;
-    for (uint8_t b : tx)
-      if (p.feed(b, pk)) out.push_back(pk);
-    tx.clear();
-    return out;
+    MemoryHal::send(type, seq, body.data(), (uint8_t)body.size());
   }
 };
 

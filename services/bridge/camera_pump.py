@@ -12,9 +12,9 @@ from __future__ import annotations
 import logging
 import threading
 import time
-from dataclasses import dataclass
 from typing import Callable, Optional
 
+from common.counters import Counters
 from common.messages import Frame, Pose
 from services.bridge.camera.base import CameraError, CameraFrame, CameraSource, CameraUnavailable
 
@@ -27,13 +27,10 @@ def frame_message(cf: CameraFrame, seq: int, source: str, rgb_codec: str = "raw"
                  rgb_codec=rgb_codec if cf.rgb is not None else "raw", depth_codec=depth_codec, source=source)
 
 
-@dataclass
-class PumpStats:
-    read: int = 0
-    sent: int = 0
-    dropped: int = 0
-    errors: int = 0
-    last_error: str = ""
+class PumpStats(Counters):
+    """Frames read from the camera, sent, decimated away, and read errors."""
+
+    NAMES = ("read", "sent", "dropped", "errors")
 
 
 class FramePump:
@@ -53,13 +50,11 @@ class FramePump:
                 self.source.open()
                 cf = self.source.read(timeout=1.0)
             except CameraUnavailable as exc:  # a missing package does not come back by retrying
-                self.stats.errors += 1
-                self.stats.last_error = str(exc)
+                self.stats.error("errors", exc)
                 log.error("camera %s unavailable: %s; no camera/rgbd from this bridge", self.source.name, exc)
                 return
             except CameraError as exc:
-                self.stats.errors += 1
-                self.stats.last_error = str(exc)
+                self.stats.error("errors", exc)
                 log.warning("camera %s: %s (retrying in %.1f s)", self.source.name, exc, self.retry_s)
                 self.source.close()
                 stop.wait(self.retry_s)

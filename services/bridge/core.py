@@ -24,9 +24,10 @@ import logging
 import random
 import threading
 import time
-from dataclasses import dataclass, field
-from typing import Callable, Optional
+from dataclasses import dataclass
+from typing import Any, Callable, Optional
 
+from common.counters import Counters
 from common.messages import Action, ActionStatus, RobotState, TofReading
 from services.bridge import protocol as P
 from services.bridge.config import BridgeConfig
@@ -72,17 +73,20 @@ class _Item:
     running_published: bool = False
 
 
-@dataclass
-class CoreStats:
-    accepted: int = 0
-    rejected: int = 0
-    done: int = 0
-    failed: int = 0
-    resent: int = 0
-    ack_timeouts: int = 0
-    reconnects: int = 0
-    faults: dict[str, int] = field(default_factory=dict)
-    watchdog_resets: int = 0   # boots the Nano's hardware watchdog caused (HelloReply flags bit 1)
+class CoreStats(Counters):
+    """Actions by outcome, resends, link recoveries, and the Nano's faults by name.
+
+    ``watchdog_resets`` counts boots the Nano's hardware watchdog caused (HelloReply flags bit 1)."""
+
+    NAMES = ("accepted", "rejected", "done", "failed", "resent", "ack_timeouts", "reconnects",
+             "watchdog_resets")
+
+    def __init__(self, **start: int) -> None:
+        super().__init__(**start)
+        self.faults: dict[str, int] = {}
+
+    def as_dict(self) -> dict[str, Any]:
+        return {**super().as_dict(), "faults": dict(self.faults)}
 
 
 class BridgeCore:

@@ -10,11 +10,11 @@ from __future__ import annotations
 
 import logging
 import threading
-from dataclasses import dataclass
 from typing import Callable, Optional
 
 import serial
 
+from common.counters import Counters
 from common.errors import StembotError
 from services.bridge import protocol as P
 
@@ -25,14 +25,10 @@ class LinkDown(StembotError):
     """The port is not open (unplugged, not found, or it just failed)."""
 
 
-@dataclass
-class LinkStats:
-    connects: int = 0
-    disconnects: int = 0
-    bytes_in: int = 0
-    bytes_out: int = 0
-    frames_out: int = 0
-    last_error: str = ""
+class LinkStats(Counters):
+    """Port opens and losses, and the bytes and frames that crossed it."""
+
+    NAMES = ("connects", "disconnects", "bytes_in", "bytes_out", "frames_out")
 
 
 class SerialLink:

@@ -163,14 +163,14 @@ class BridgeNode:
     def stats(self) -> dict:
         out: dict = {"mode": self.cfg.mode}
         if self.core is not None:
-            out["core"] = dataclasses.asdict(self.core.stats)
-            out["link"] = dataclasses.asdict(self.core.link.stats)
-            out["parser"] = dataclasses.asdict(self.core.link.parser.stats)
+            out["core"] = self.core.stats.as_dict()
+            out["link"] = self.core.link.stats.as_dict()
+            out["parser"] = self.core.link.parser.stats.as_dict()
             out["ready"] = self.core.ready
             out["estop"] = self.core.estopped
             out["halts"] = self.halts
         if self.pump is not None:
-            out["camera"] = {"source": self.camera.name if self.camera else "", **dataclasses.asdict(self.pump.stats)}
+            out["camera"] = {"source": self.camera.name if self.camera else "", **self.pump.stats.as_dict()}
         return out
 
 

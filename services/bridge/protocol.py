@@ -14,7 +14,8 @@ or CRC mismatch) and is back in sync at the next 0x00. Each frame also starts wi
 buffered, so a stream without zeros cannot grow memory (the Nano has 2 KiB of RAM).
 
 Body fields are little endian; floats are IEEE-754 binary32 (AVR ``float``). Every message type
-is a frozen dataclass below; ``MESSAGES`` maps type ids to classes (an explicit registry).
+is a frozen dataclass below whose fields carry their wire types (``U8`` ... ``F32``), so the
+struct layout is read from the fields; ``MESSAGES`` maps type ids to classes (an explicit registry).
 """
 
 from __future__ import annotations
@@ -23,7 +24,9 @@ import enum
 import math
 import struct
 from dataclasses import dataclass, field, fields
-from typing import ClassVar
+from typing import Annotated, ClassVar, get_type_hints
+
+from common.counters import Counters
 
 PROTOCOL_VERSION = 1
 MAX_BODY = 40
@@ -183,96 +186,109 @@ def cobs_decode(data: bytes | bytearray) -> bytes:
 # ----------------------------------------------------------------------------- messages
 
 
+#: Wire types of body fields: the annotation of a field names its struct code, so a message's
+#: layout is its fields in order and cannot drift from them.
+U8 = Annotated[int, "B"]
+U16 = Annotated[int, "H"]
+U32 = Annotated[int, "I"]
+I16 = Annotated[int, "h"]
+F32 = Annotated[float, "f"]
+
+
 @dataclass(frozen=True)
 class Message:
-    """Base of all messages. ``TYPE`` is the wire id, ``FORMAT`` the struct layout of the body."""
+    """Base of all messages. ``TYPE`` is the wire id, ``FORMAT`` the struct layout of the body
+    (derived from the fields' wire types by ``message``)."""
 
     TYPE: ClassVar[int] = -1
     FORMAT: ClassVar[str] = "<"
+    _STRUCT: ClassVar[struct.Struct] = struct.Struct("<")
+    _FLOATS: ClassVar[tuple[str, ...]] = ()
 
     def pack_body(self) -> bytes:
-        return struct.pack(self.FORMAT, *(getattr(self, f.name) for f in fields(self)))
+        return self._STRUCT.pack(*(getattr(self, f.name) for f in fields(self)))
 
     @classmethod
     def unpack_body(cls, body: bytes) -> "Message":
-        size = struct.calcsize(cls.FORMAT)
-        if len(body) != size:
-            raise BadBody(f"{cls.__name__}: body of {len(body)} bytes, expected {size}")
-        return cls(*struct.unpack(cls.FORMAT, body))
+        if len(body) != cls._STRUCT.size:
+            raise BadBody(f"{cls.__name__}: body of {len(body)} bytes, expected {cls._STRUCT.size}")
+        return cls(*cls._STRUCT.unpack(body))
+
+
+def message(type_id: int):
+    """Class decorator: a frozen dataclass with wire id ``type_id`` whose body layout is read from
+    its fields' wire types (``U8``, ``U16``, ``U32``, ``I16``, ``F32``)."""
+
+    def wrap(cls: type[Message]) -> type[Message]:
+        cls = dataclass(frozen=True)(cls)
+        hints = get_type_hints(cls, include_extras=True)
+        codes = [hints[f.name].__metadata__[0] for f in fields(cls)]
+        cls.TYPE = type_id
+        cls.FORMAT = "<" + "".join(codes)
+        cls._STRUCT = struct.Struct(cls.FORMAT)
+        cls._FLOATS = tuple(f.name for f, c in zip(fields(cls), codes) if c == "f")
+        return cls
+
+    return wrap
 
 
 # Host -> Nano ---------------------------------------------------------------
 
 
-@dataclass(frozen=True)
+@message(0x01)
 class Hello(Message):
     """Opens (or re-opens) a host session. A new ``session`` clears the firmware's action-id
     memory; the same one after a reconnect keeps it, so a re-sent id is still caught."""
 
-    TYPE: ClassVar[int] = 0x01
-    FORMAT: ClassVar[str] = "<BI"
-    protocol: int = PROTOCOL_VERSION
-    session: int = 0
+    protocol: U8 = PROTOCOL_VERSION
+    session: U32 = 0
 
 
-@dataclass(frozen=True)
+@message(0x02)
 class Heartbeat(Message):
     """Keeps the firmware watchdog fed. Any valid host packet does, this one carries nothing else."""
 
-    TYPE: ClassVar[int] = 0x02
-    FORMAT: ClassVar[str] = "<I"
-    host_ms: int = 0
+    host_ms: U32 = 0
 
 
-@dataclass(frozen=True)
+@message(0x03)
 class ActionCmd(Message):
     """A timed motion: ``effort`` in permille of full motor command, ``duration_ms`` of motion."""
 
-    TYPE: ClassVar[int] = 0x03
-    FORMAT: ClassVar[str] = "<IBHH"
-    id: int = 0
-    primitive: int = Primitive.STOP
-    effort: int = 0
-    duration_ms: int = 0
+    id: U32 = 0
+    primitive: U8 = Primitive.STOP
+    effort: U16 = 0
+    duration_ms: U16 = 0
 
 
-@dataclass(frozen=True)
+@message(0x04)
 class Stop(Message):
     """Ends the running action now (it fails with reason STOPPED); the PID keeps holding."""
 
-    TYPE: ClassVar[int] = 0x04
-    FORMAT: ClassVar[str] = "<"
 
-
-@dataclass(frozen=True)
+@message(0x05)
 class EStop(Message):
     """``engage=1`` latches the e-stop (every motor off, PID off), ``engage=0`` releases it."""
 
-    TYPE: ClassVar[int] = 0x05
-    FORMAT: ClassVar[str] = "<B"
-    engage: int = 1
+    engage: U8 = 1
 
 
-@dataclass(frozen=True)
+@message(0x06)
 class SetParams(Message):
     """PID gains (PWM counts per mm, per 90 Hz tick), ToF setpoint in mm, flags bit0 = PID on."""
 
-    TYPE: ClassVar[int] = 0x06
-    FORMAT: ClassVar[str] = "<ffffB"
-    kp: float = 20.0
-    ki: float = 0.1
-    kd: float = 5.0
-    setpoint_mm: float = 20.0
-    flags: int = 1
+    kp: F32 = 20.0
+    ki: F32 = 0.1
+    kd: F32 = 5.0
+    setpoint_mm: F32 = 20.0
+    flags: U8 = 1
 
 
-@dataclass(frozen=True)
+@message(0x07)
 class QueryAction(Message):
     """Asks for the state of one action id; answered by an ``ActionEvent``."""
 
-    TYPE: ClassVar[int] = 0x07
-    FORMAT: ClassVar[str] = "<I"
-    id: int = 0
+    id: U32 = 0
 
 
 # Nano -> host ---------------------------------------------------------------
@@ -283,88 +299,80 @@ HELLO_ESTOP_LATCHED = 1
 HELLO_WATCHDOG_RESET = 2
 
 
-@dataclass(frozen=True)
+@message(0x81)
 class HelloReply(Message):
     """``boot_id`` changes at every firmware reset: if it changed, the Nano forgot everything."""
 
-    TYPE: ClassVar[int] = 0x81
-    FORMAT: ClassVar[str] = "<BBBIBI"
-    protocol: int = PROTOCOL_VERSION
-    fw_major: int = 0
-    fw_minor: int = 0
-    boot_id: int = 0
-    flags: int = 0
-    session: int = 0
+    protocol: U8 = PROTOCOL_VERSION
+    fw_major: U8 = 0
+    fw_minor: U8 = 0
+    boot_id: U32 = 0
+    flags: U8 = 0
+    session: U32 = 0
 
 
-@dataclass(frozen=True)
+@message(0x82)
 class Ack(Message):
     """Answer to every host command except heartbeats: which packet, and the verdict."""
 
-    TYPE: ClassVar[int] = 0x82
-    FORMAT: ClassVar[str] = "<BBBI"
-    ref_type: int = 0
-    ref_seq: int = 0
-    code: int = AckCode.OK
-    action_id: int = 0
+    ref_type: U8 = 0
+    ref_seq: U8 = 0
+    code: U8 = AckCode.OK
+    action_id: U32 = 0
 
 
-@dataclass(frozen=True)
+@message(0x83)
 class ActionEvent(Message):
-    TYPE: ClassVar[int] = 0x83
-    FORMAT: ClassVar[str] = "<IBBH"
-    id: int = 0
-    state: int = ActionState.UNKNOWN
-    reason: int = FailReason.NONE
-    elapsed_ms: int = 0
+    """Where an action stands: sent when it starts and ends, and in answer to ``QueryAction``."""
+
+    id: U32 = 0
+    state: U8 = ActionState.UNKNOWN
+    reason: U8 = FailReason.NONE
+    elapsed_ms: U16 = 0
 
 
-@dataclass(frozen=True)
+@message(0x84)
 class Tof(Message):
     """One VL6180X reading, ``distance`` in 0.1 mm, ``TOF_INVALID`` when there is none."""
 
-    TYPE: ClassVar[int] = 0x84
-    FORMAT: ClassVar[str] = "<IHB"
-    t_ms: int = 0
-    distance: int = TOF_INVALID
-    status: int = 0
+    t_ms: U32 = 0
+    distance: U16 = TOF_INVALID
+    status: U8 = 0
 
     @property
     def distance_mm(self) -> float | None:
         return None if self.distance == TOF_INVALID else self.distance * 1000.0 / TOF_UNITS_PER_M
 
 
-@dataclass(frozen=True)
+@message(0x85)
 class State(Message):
     """Motor and PID state: motors in permille (upper-left, upper-right, lower-left, lower-right)."""
 
-    TYPE: ClassVar[int] = 0x85
-    FORMAT: ClassVar[str] = "<IBBIhhhhhfff"
-    t_ms: int = 0
-    mode: int = Mode.WATCHDOG
-    flags: int = 0
-    action_id: int = 0
-    m0: int = 0
-    m1: int = 0
-    m2: int = 0
-    m3: int = 0
-    pid_out: int = 0
-    pid_error_mm: float = 0.0
-    pid_integral: float = 0.0
-    setpoint_mm: float = 0.0
+    t_ms: U32 = 0
+    mode: U8 = Mode.WATCHDOG
+    flags: U8 = 0
+    action_id: U32 = 0
+    m0: I16 = 0
+    m1: I16 = 0
+    m2: I16 = 0
+    m3: I16 = 0
+    pid_out: I16 = 0
+    pid_error_mm: F32 = 0.0
+    pid_integral: F32 = 0.0
+    setpoint_mm: F32 = 0.0
 
     @property
     def motors(self) -> tuple[int, int, int, int]:
         return (self.m0, self.m1, self.m2, self.m3)
 
 
-@dataclass(frozen=True)
+@message(0x86)
 class Fault(Message):
-    TYPE: ClassVar[int] = 0x86
-    FORMAT: ClassVar[str] = "<IBH"
-    t_ms: int = 0
-    code: int = 0
-    detail: int = 0
+    """A fault the firmware met (``FaultCode``), with a code-specific ``detail``."""
+
+    t_ms: U32 = 0
+    code: U8 = 0
+    detail: U16 = 0
 
 
 MESSAGES: dict[int, type[Message]] = {
@@ -412,11 +420,15 @@ def encode(msg: Message, seq: int) -> bytes:
     return encode_packet(msg.TYPE, seq & 0xFF, msg.pack_body())
 
 
+def _not_finite(msg: Message) -> str | None:
+    """The first float field of ``msg`` that is NaN or infinite (the firmware would act on it)."""
+    return next((n for n in msg._FLOATS if not math.isfinite(getattr(msg, n))), None)
+
+
 def _check_fields(msg: Message) -> None:
-    for f in fields(msg):
-        v = getattr(msg, f.name)
-        if isinstance(v, float) and not math.isfinite(v):
-            raise ValueError(f"{type(msg).__name__}.{f.name} must be finite, got {v}")
+    name = _not_finite(msg)
+    if name is not None:
+        raise ValueError(f"{type(msg).__name__}.{name} must be finite, got {getattr(msg, name)}")
 
 
 def decode_packet(block: bytes | bytearray) -> RawPacket:
@@ -441,21 +453,17 @@ def decode_message(raw: RawPacket) -> Message:
     if cls is None:
         raise UnknownType(raw.type, raw.seq)
     msg = cls.unpack_body(raw.body)
-    for f in fields(msg):
-        v = getattr(msg, f.name)
-        if isinstance(v, float) and not math.isfinite(v):
-            raise BadBody(f"{cls.__name__}.{f.name} is not finite")
+    name = _not_finite(msg)
+    if name is not None:
+        raise BadBody(f"{cls.__name__}.{name} is not finite")
     return msg
 
 
-@dataclass
-class ParserStats:
-    frames: int = 0          # packets decoded into messages
-    bad_frames: int = 0      # COBS, length or CRC failures
-    unknown_types: int = 0
-    bad_bodies: int = 0
-    overflows: int = 0       # runs of bytes longer than a frame without a delimiter
-    last_error: str = ""
+class ParserStats(Counters):
+    """Packets decoded into messages; COBS, length or CRC failures (``bad_frames``); unknown types;
+    bad bodies; and ``overflows``, runs of bytes longer than a frame without a delimiter."""
+
+    NAMES = ("frames", "bad_frames", "unknown_types", "bad_bodies", "overflows")
 
 
 @dataclass
@@ -481,13 +489,11 @@ class FrameParser:
                     try:
                         out.append(decode_packet(self._buf))
                     except ProtocolError as exc:
-                        self.stats.bad_frames += 1
-                        self.stats.last_error = str(exc)
+                        self.stats.error("bad_frames", exc)
                 self._buf.clear()
             elif not self._discarding:
                 if len(self._buf) >= MAX_FRAME:
-                    self.stats.overflows += 1
-                    self.stats.last_error = "frame longer than MAX_FRAME"
+                    self.stats.error("overflows", "frame longer than MAX_FRAME")
                     self._buf.clear()
                     self._discarding = True
                 else:
@@ -501,11 +507,9 @@ class FrameParser:
                 packets.append(Packet(raw.seq, decode_message(raw)))
                 self.stats.frames += 1
             except UnknownType as exc:
-                self.stats.unknown_types += 1
-                self.stats.last_error = str(exc)
+                self.stats.error("unknown_types", exc)
             except BadBody as exc:
-                self.stats.bad_bodies += 1
-                self.stats.last_error = str(exc)
+                self.stats.error("bad_bodies", exc)
         return packets
 
 

@@ -45,6 +45,22 @@ def test_bench_transport_stages_split_the_layer_path():
         stages = [r[f"{s}_us"] for s in ("encode", "transit", "hand-off", "decode")]
         assert all(s > 0 for s in stages), r  # every hand-over stamped in order, none skipped
         assert r["total_us"] >= max(stages) and r["put_us"] > 0
-        assert r["samples"] == (30 if r["message"] == "pose" else 10)
+        expected = 30 if r["message"] == "pose" else 10
+        assert expected - r["lost"] <= r["samples"] <= expected  # a best-effort loss skips its sample
         assert r["bare_ring_us"] > 0 and r["bare_ring_shm_us"] > 0 and r["ratio"] > 0
         assert r["encode_cpu_us"] > 0 and r["decode_cpu_us"] > 0
+
+
+def test_a_lost_best_effort_message_is_counted_and_skipped_until_too_many(monkeypatch):
+    import threading
+
+    from bench import _transport_stages as st
+
+    monkeypatch.setattr(st, "LOST_AFTER_S", 0.01)
+    losses = st._Losses("pose bare", 20)  # at most 2 of 20
+    done = threading.Event()
+    done.set()
+    assert losses.arrived(done) and not done.is_set() and losses.count == 0
+    assert not losses.arrived(done) and not losses.arrived(done) and losses.count == 2
+    with pytest.raises(RuntimeError, match="3 pose bare messages were lost"):
+        losses.arrived(done)

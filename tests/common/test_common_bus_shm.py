@@ -12,6 +12,7 @@ from pathlib import Path
 import msgpack
 import numpy as np
 import pytest
+import zenoh
 
 from common import bus as bus_mod
 from common import codec
@@ -41,7 +42,10 @@ def _matched(pub) -> None:
 def test_large_payloads_arrive_intact_from_shared_memory_and_after_the_pool_fills(sessions):
     a, b = sessions
     shared = SharedPayloads(pool_bytes=3 << 20)
-    pub = _ZenohPublisher(a.declare_publisher("stembot/t/big"), shared)
+    # A reliable, blocking publisher: the default one drops a sample when the link is congested
+    # (a loaded machine), and this test is about what arrives, not about congestion.
+    pub = _ZenohPublisher(a.declare_publisher("stembot/t/big", reliability=zenoh.Reliability.RELIABLE,
+                                              congestion_control=zenoh.CongestionControl.BLOCK), shared)
     held = []  # a receiver that keeps every sample keeps its buffers out of the pool
     got = threading.Event()
 

@@ -63,14 +63,31 @@ def test_replay_skips_commands_unless_asked(mixed):
     assert bus2.sent == items
 
 
+class _SimClock:
+    """A clock that moves only when the replay sleeps (a busy-wait ``sleep(0)`` moves it 0.1 ms)."""
+
+    def __init__(self) -> None:
+        self.now = 100.0
+
+    def __call__(self) -> float:
+        return self.now
+
+    def sleep(self, s: float) -> None:
+        self.now += max(s, 1e-4)
+
+
 def test_replay_keeps_the_timing_scaled_by_rate(mixed):
     path, _ = mixed
     bus = MemoryBus()
+    clock = _SimClock()
     times = []
-    bus.subscribe("stembot/**", lambda k, p: times.append(time.perf_counter()))
-    replay(bus, read_mcap(path), rate=0.5, include_commands=True)
+    bus.subscribe("stembot/**", lambda k, p: times.append(clock()))
+    replay(bus, read_mcap(path), rate=0.5, include_commands=True, clock=clock, sleep=clock.sleep)
     gaps = np.diff(times)
-    assert np.all(np.abs(gaps - 0.040) < 0.010), gaps  # 20 ms recorded, played at half speed
+    assert np.all(np.abs(gaps - 0.040) < 2e-4), gaps  # 20 ms recorded, played at half speed
+    times.clear()
+    replay(bus, read_mcap(path), rate=2.0, include_commands=True, clock=clock, sleep=clock.sleep)
+    assert np.all(np.abs(np.diff(times) - 0.010) < 2e-4)  # and at double speed
 
 
 def test_replay_loop_until_stopped(mixed):
