@@ -240,6 +240,7 @@ def mission_settings(cfg: MissionConfig, mission, T0: np.ndarray, state_dir: str
     value is a ``ConfigError`` here, before any process starts). Resume files (SLAM's pose, the
     map, the planner's goal) go to ``state_dir`` (default: the mission's ``out_dir``)."""
     from sim.missions import planner_step_voxels
+    from sim.robot import RobotConfig as SimRobotConfig
 
     state = os.path.abspath(state_dir if state_dir is not None else cfg.out_dir)
     bridge: dict[str, Any] = {"mode": "sim", "camera.source": "sim", "sim.plant": cfg.plant,
@@ -251,12 +252,11 @@ def mission_settings(cfg: MissionConfig, mission, T0: np.ndarray, state_dir: str
         bridge.update({"sim.stem_mesh": os.path.abspath(cfg.stem_mesh), "sim.leaf_mesh": os.path.abspath(cfg.leaf_mesh)})
     settings = {
         "slam": ServiceSettings("slam", {
-            # SLAM's world frame is the plant's at the first frame's true pose (docs/slam.md, "The
-            # world anchor"): the nominal start T0 is where the robot was put, but the pitch loop
-            # has tilted it by the time the first frame is captured, and any tilt there turns the
-            # whole live trajectory about the start (raw ATE grows with the climb).
-            "anchor": "sim_truth",
+            # SLAM's world frame is the plant's: T0 is where the robot was put, at the simulated
+            # robot's initial pitch; SLAM pitches it to the pitch its ToF measures at the first
+            # frame (docs/slam.md, "The start pose"), since any tilt there turns the whole trajectory.
             "initial_pose": tuple(float(v) for v in np.asarray(T0).ravel()),
+            "start.nominal_pitch_rad": float(SimRobotConfig().initial_pitch),
             "resume_file": os.path.join(state, "slam-resume.json")}),
         # The geometric segmenter takes ~0.3 s a frame; left at its 5 Hz cap it labels without a
         # pause and holds a whole core, and SLAM, starved, processed a third of the frames: the

@@ -37,3 +37,16 @@ def default_T_body_camera(tilt: float = MOUNT_TILT_RAD,
     T[:3, :3] = np.stack([xc, yc, zc], 1)
     T[:3, 3] = offset
     return T
+
+
+TOF_HEIGHT_M = 0.035
+"""The VL6180X's window up the body from the drive-wheel contact (body z), below the upper wheels."""
+TOF_STANDOFF_M = 0.012
+"""... and out from the stem surface at zero pitch (body x); its beam points back at the stem (-x)."""
+
+
+def pitch_from_tof(distance_m: float) -> float:
+    """The body pitch about the drive wheels (positive: the top tilts away from the stem) at
+    which the ToF beam meets a straight stem after ``distance_m``: the window sits
+    ``TOF_STANDOFF_M`` out and ``TOF_HEIGHT_M`` up, so the range is standoff + height tan(pitch)."""
+    return float(np.arctan2(distance_m - TOF_STANDOFF_M, TOF_HEIGHT_M))

@@ -137,26 +137,10 @@ class TrajectoryUpdate:
     loop_edges: list[tuple[int, int]] = field(default_factory=list)  # accepted (from_id, to_id)
 
 
-@runtime_checkable
-class SlamBackend(Protocol):
-    """The interface every SLAM backend implements (see the module docstring for the contract)."""
-
-    name: str
-
-    def process(self, frame: DepthFrameLike) -> PoseEstimate: ...
-
-    def trajectory_updates(self) -> TrajectoryUpdate | None: ...
-
-    def keyframes(self) -> list[KeyframePose]: ...
-
-    def trajectory(self) -> list[tuple[int, int, np.ndarray]]: ...  # (seq, stamp_ns, T_world_camera)
-
-    def reset(self) -> None: ...
-
-
-class BackendBase:
-    """Defaults for what the node may ask of a backend beyond ``SlamBackend``: a backend states
-    what it supports here instead of the node probing it by name or ``getattr``."""
+class SlamBackend:
+    """The interface every SLAM backend implements (the contract: the module docstring), and
+    its defaults: a backend subclasses this and overrides what it supports, so the node asks
+    the backend and never probes it by name or ``getattr``."""
 
     name: str = "base"
     uses_odometry: bool = False
@@ -166,13 +150,34 @@ class BackendBase:
     supports_mesh: bool = False
     """``mesh()`` gives the backend's map as a triangle mesh (an implicit surface: pin)."""
 
+    def process(self, frame: DepthFrameLike, odometry=None) -> PoseEstimate:
+        """The pose of ``frame``'s camera in the world frame, with its tracking state."""
+        raise NotImplementedError
+
+    def trajectory_updates(self) -> TrajectoryUpdate | None:
+        """All corrected keyframe poses after a loop closure (then cleared); None: no new loop."""
+        raise NotImplementedError
+
+    def keyframes(self) -> list[KeyframePose]:
+        """The current (corrected) keyframe poses."""
+        raise NotImplementedError
+
+    def trajectory(self) -> list[tuple[int, int, np.ndarray]]:
+        """(seq, stamp_ns, T_world_camera) of every tracked frame, through its keyframe."""
+        raise NotImplementedError
+
+    def reset(self) -> None:
+        """Forget the map and start again at the initial pose."""
+        raise NotImplementedError
+
     def mesh(self):
         """The map as a mesh (``services.slam.pin.surface.Mesh``); only where ``supports_mesh``."""
         raise NotImplementedError(f"backend {self.name!r} has no surface to mesh")
 
     def reanchor(self, T_world_camera: np.ndarray) -> None:
-        """Before the first frame: the world pose of the first tracked frame. Default: ignored
-        (the backend keeps ``initial_pose``)."""
+        """Before the first frame: the world pose of the first tracked frame (the start pose
+        the node measured, ``services.slam.start_pose``). Default: ignored (the backend keeps
+        ``initial_pose``)."""
 
     def local_map_points(self) -> np.ndarray | None:
         """World-frame points of the tracking window, for the resume file; None: nothing to save."""

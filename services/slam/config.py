@@ -23,6 +23,7 @@ from common.config import ConfigSection, load_config, require_one_of
 from common.errors import ConfigError
 from services.slam.odometry import OdometryConfig
 from services.slam.pin.config import PinConfig, d405_pin_config, room_pin_config
+from services.slam.start_pose import StartConfig
 
 ENV_PREFIX = "STEMBOT_SLAM_"
 
@@ -269,16 +270,11 @@ class SlamConfig(ConfigSection):
     section (``--set pin.voxel_m=0.005``); the preset picks its scale."""
     initial_pose: tuple[float, ...] = ()
     """World pose of the first tracked camera frame: 16 numbers, row-major 4x4 (empty: identity,
-    so the world frame is the first camera frame). The simulator's start pose goes here when
-    SLAM poses should share the simulator's world frame (plant base at the origin, z up)."""
-    anchor: str = "initial_pose"
-    """Where the world pose of the first tracked frame comes from. ``initial_pose`` (default):
-    the field above. ``sim_truth`` (simulated missions only): the simulator's ``sim/truth`` pose
-    of that very frame. The mission's ``initial_pose`` is the robot's nominal start, but by the
-    first frame the pitch controller has already tilted the body by 1.5-2.6 deg, so every SLAM
-    pose was rotated about the start by that much: 5-8 mm of the live ATE over a 30 cm climb
-    (offline, anchored at the first frame, the same climb is 0.6 mm). This fixes only the world
-    frame, as ``initial_pose`` does; tracking never sees the truth again."""
+    so the world frame is the first camera frame). A mission puts the robot's nominal start here
+    (plant base at the origin, z up), at the body pitch ``start.nominal_pitch_rad``."""
+    start: StartConfig = field(default_factory=StartConfig)
+    """The first frame's pose measured from the ToF (``services/slam/start_pose.py``): the
+    nominal ``initial_pose`` pitched to the body pitch at the first frame."""
     resume_file: str = ""
     """Crash recovery (empty: off). The service writes its latest trusted pose here (every
     trusted frame, at most 10 times a second) and the tracking window's points next to it
@@ -293,7 +289,6 @@ class SlamConfig(ConfigSection):
     def check(self) -> None:
         """The top-level fields (each section checks its own)."""
         require_one_of("preset", self.preset, PRESETS)
-        require_one_of("anchor", self.anchor, ("initial_pose", "sim_truth"))
         if self.initial_pose and (len(self.initial_pose) != 16 or abs(self.initial_pose[15] - 1.0) > 1e-9):
             raise ConfigError("initial_pose must be 16 numbers of a 4x4 rigid transform (row-major)")
 

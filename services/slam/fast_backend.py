@@ -21,7 +21,7 @@ from dataclasses import replace
 import numpy as np
 
 from services.slam.backend import (
-    BackendBase,
+    SlamBackend,
     DepthFrameLike,
     KeyframePose,
     PoseEstimate,
@@ -40,7 +40,7 @@ from services.slam.surface_follow import SurfacePath
 from services.slam.tracking import LossCause, TrackingMonitor
 
 
-class FastBackend(BackendBase):
+class FastBackend(SlamBackend):
     """CPU backend for D405-range depth (see the module docstring). Implements ``SlamBackend``."""
 
     name = "fast"
@@ -96,7 +96,7 @@ class FastBackend(BackendBase):
         self._pitch_dev = self._pitch_dev_before = 0.0  # commanded pitch beyond it since a fixed pose
 
     def reanchor(self, T_world_camera: np.ndarray) -> None:
-        """Before the first frame: the world pose of the first tracked frame (``SlamConfig.anchor``)."""
+        """Before the first frame: the world pose of the first tracked frame (the measured start)."""
         if len(self.store):
             raise RuntimeError("reanchor is only possible before the first frame")
         self.initial_pose = orthonormalise(np.asarray(T_world_camera, float))

@@ -2,7 +2,7 @@
 
 Why: a live mission's ATE was 7-49 mm where the same kind of frames offline gave 0.3-0.5 mm.
 Replaying the recording separates the data (dropped or late frames, blind stretches, turns) from
-the node's live-only paths (anchoring, odometry sync): the frames the node processed (its
+the node's live-only paths (the start pose, odometry sync): the frames the node processed (its
 ``slam/pose`` seqs), with every ``robot/state`` sample, through ``FastBackend`` with the node's
 settings, anchored as the node was (``initial_pose``) or at the first frame's truth.
 
@@ -12,7 +12,7 @@ settings, anchored as the node was (``initial_pose``) or at the first frame's tr
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -113,7 +113,7 @@ def replay_live(rec: LiveRecording, config: SlamConfig, *, frames: str = "live",
     chosen = [f for f in rec.frames if wanted is None or int(f.seq) in wanted]
     if not chosen:
         raise SlamError("none of the live node's frames are in the recording")
-    cfg = replace(config, anchor="initial_pose")
+    cfg = config
     backend = FastBackend(cfg)
     if anchor == "truth":
         # the first frame with a truth (a recorder that joined late misses the first ones)
@@ -205,11 +205,11 @@ def _row(run: str, poses: dict[int, np.ndarray], states: list[str], truth: dict[
 def compare(rec: LiveRecording, config: SlamConfig) -> list[ReplayRow]:
     """The live node's poses beside the same recording processed offline: the frames it
     processed with and without the recorded commands, and every recorded frame, each anchored
-    at the first frame's truth (as ``anchor = "sim_truth"``). Live within 2x of the first
+    at the first frame's truth (evaluation aligns the start). Live within 2x of the first
     offline row means the live-only paths (timing, odometry sync) cost nothing; a gap to the
     ``all frames`` row is what the dropped frames cost. With ``config.initial_pose`` set (the
     mission's nominal start, ``--set initial_pose=[...]``) one more row anchors there, as a node
-    with ``anchor = "initial_pose"`` does: what the anchor alone costs."""
+    without a measured start does: what an unmeasured start costs."""
     live = {int(p.seq): np.asarray(p.T_world_camera, float) for p in rec.live}
     rows = [_row("live (as published)", live, [p.state for p in rec.live], rec.truth)]
     for name, frames, odometry in (("offline, live frames, commands", "live", True),

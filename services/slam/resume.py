@@ -8,13 +8,15 @@ from __future__ import annotations
 import json
 import logging
 import os
+import time
+from typing import Callable
 
 import numpy as np
 
 from common.durable import write_atomic
 from common.messages import rigid_error
 
-__all__ = ["load_resume_map", "load_resume_pose", "save_resume_map", "save_resume_pose"]
+__all__ = ["ResumeWriter", "load_resume_map", "load_resume_pose", "save_resume_map", "save_resume_pose"]
 
 
 def save_resume_pose(path: str, T: np.ndarray, stamp_ns: int) -> None:
@@ -66,3 +68,30 @@ def load_resume_pose(path: str) -> tuple[float, ...] | None:
                                           type(exc).__name__, exc)
         return None
     return tuple(T)
+
+
+class ResumeWriter:
+    """When the resume files are written: the pose at most every ``pose_period_s`` (a trusted
+    frame), the map at every keyframe or loop closure and until one write got through. A failed
+    write raises (the caller logs and counts it); the next trusted frame tries again."""
+
+    def __init__(self, path: str, pose_period_s: float = 0.1) -> None:
+        self.path = path
+        self.pose_period_s = pose_period_s
+        self._saved_t = float("-inf")
+        self._map_saved = False
+
+    def save(self, T_world_camera: np.ndarray, stamp_ns: int, *, new_map: bool,
+             local_map: Callable[[], np.ndarray | None]) -> None:
+        """After a trusted frame: its pose; and ``local_map()``'s points when ``new_map`` (a
+        keyframe or a loop) or the last map write failed. Raises ``OSError``/``ValueError``."""
+        now = time.monotonic()
+        if now - self._saved_t > self.pose_period_s:
+            self._saved_t = now
+            save_resume_pose(self.path, T_world_camera, stamp_ns)
+        if new_map or not self._map_saved:
+            points = local_map()
+            if points is not None:
+                self._map_saved = False  # until this write is through
+                save_resume_map(self.path, points)
+                self._map_saved = True

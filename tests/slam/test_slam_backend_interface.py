@@ -90,11 +90,10 @@ def test_no_map_until_there_is_geometry():
 
 
 def test_the_base_class_says_what_a_backend_does_not_support():
-    """The node asks the backend (``BackendBase``), never probes it by name or ``getattr``."""
-    from services.slam.backend import BackendBase
+    """The node asks the backend (``SlamBackend``'s defaults), never probes it by name or ``getattr``."""
     from services.slam.fast_backend import FastBackend
 
-    base = BackendBase()
+    base = SlamBackend()
     assert base.uses_odometry is False and base.slide_axis is None
     assert base.local_map_points() is None
     assert base.resume(np.eye(4), np.zeros((500, 3))) is False

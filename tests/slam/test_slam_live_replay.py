@@ -114,7 +114,7 @@ def test_compare_shows_a_live_heading_error_the_offline_runs_do_not_have(recordi
 
 
 def test_a_live_node_anchored_at_a_tilted_start_is_reproduced_by_the_initial_pose_row(recording):
-    """The live-against-offline gap of the missions before ``anchor = "sim_truth"``: the nominal
+    """The live-against-offline gap of missions with an unmeasured start pose: the nominal
     start pose, while the pitch loop had tilted the body before the first frame, turned the
     whole live trajectory about the start. Replayed at the same anchor it is the live one."""
     from dataclasses import replace

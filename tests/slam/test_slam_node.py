@@ -9,7 +9,7 @@ from common.bus import MemoryBus
 from common.keys import Keys
 from common.messages import Frame, Intrinsics, Pose, Trajectory
 from common.runtime import Service
-from services.slam.backend import BackendBase, KeyframePose, PoseEstimate, TrackingState, TrajectoryUpdate
+from services.slam.backend import SlamBackend, KeyframePose, PoseEstimate, TrackingState, TrajectoryUpdate
 from services.slam.config import SlamConfig
 from services.slam.node import SlamNode
 
@@ -44,7 +44,7 @@ def test_publishes_a_pose_per_frame_and_drops_bad_frames():
     assert node.stats.bad_frames == 1 and node.stats.lost == 1
 
 
-class _LoopingBackend(BackendBase):
+class _LoopingBackend(SlamBackend):
     """A backend double that reports a loop closure on its third frame."""
 
     name = "double"
@@ -133,7 +133,7 @@ def test_a_backend_exception_does_not_stop_the_node():
 def test_resume_file_round_trip_and_bad_files_are_ignored(tmp_path):
     import numpy as np
 
-    from services.slam.node import load_resume_pose, save_resume_pose
+    from services.slam.resume import load_resume_pose, save_resume_pose
 
     path = str(tmp_path / "resume.json")
     assert load_resume_pose(path) is None
@@ -237,7 +237,7 @@ def test_torn_or_empty_resume_files_give_one_warning_and_a_fresh_start(tmp_path,
 
 
 def test_a_resume_pose_that_is_not_rigid_is_ignored(tmp_path):
-    from services.slam.node import load_resume_pose, save_resume_pose
+    from services.slam.resume import load_resume_pose, save_resume_pose
 
     path = str(tmp_path / "resume.json")
     save_resume_pose(path, np.diag([2.0, 2.0, 2.0, 1.0]), 1)
@@ -249,7 +249,6 @@ def test_a_resume_write_error_is_logged_and_the_poses_go_on(tmp_path, caplog, mo
     import logging
     import os
 
-    from services.slam import node as slam_node
     from services.slam import resume as slam_resume
 
     for path in (str(tmp_path / "gone" / "resume.json"), _resume_files(tmp_path)):
@@ -280,7 +279,6 @@ def test_a_resume_write_error_is_logged_and_the_poses_go_on(tmp_path, caplog, mo
 def test_resume_files_are_fsynced_and_renamed_into_place(tmp_path, monkeypatch):
     import os
 
-    from services.slam import node as slam_node
     from services.slam import resume as slam_resume
 
     synced, renamed = [], []
@@ -288,8 +286,8 @@ def test_resume_files_are_fsynced_and_renamed_into_place(tmp_path, monkeypatch):
     monkeypatch.setattr(slam_resume.os, "fsync", lambda fd: (synced.append(fd), real_fsync(fd))[1])
     monkeypatch.setattr(slam_resume.os, "replace", lambda a, b: (renamed.append((a, b)), real_replace(a, b))[1])
     path = str(tmp_path / "resume.json")
-    slam_node.save_resume_pose(path, np.eye(4), 5)
-    slam_node.save_resume_map(path, np.zeros((10, 3)))
+    slam_resume.save_resume_pose(path, np.eye(4), 5)
+    slam_resume.save_resume_map(path, np.zeros((10, 3)))
     assert len(synced) == 4  # each file, then the folder that holds the rename
     assert renamed == [(f"{path}.tmp", path), (f"{path}.map.npz.tmp", f"{path}.map.npz")]
     assert sorted(p.name for p in tmp_path.iterdir()) == ["resume.json", "resume.json.map.npz"]

@@ -26,7 +26,7 @@ import numpy as np
 import torch
 
 from services.slam.backend import (
-    BackendBase,
+    SlamBackend,
     DepthFrameLike,
     KeyframePose,
     PoseEstimate,
@@ -50,7 +50,7 @@ _RESIDUAL_HISTORY = 10
 """Tracked frames whose residuals set the bar a relocalisation must meet."""
 
 
-class PinBackend(BackendBase):
+class PinBackend(SlamBackend):
     """Neural-implicit SLAM backend (see the module docstring)."""
 
     name = "pin"
@@ -63,9 +63,19 @@ class PinBackend(BackendBase):
         self.pin = pin or self.config.pin
         self.pin.validate()
         self.device = pick_device(self.pin.device, self.pin.cpu_threads)
-        self.initial_pose = np.eye(4) if initial_pose is None else np.asarray(initial_pose, float)
+        if initial_pose is None:
+            c = self.config
+            initial_pose = np.array(c.initial_pose, float).reshape(4, 4) if c.initial_pose else np.eye(4)
+        self.initial_pose = orthonormalise(np.asarray(initial_pose, float))
         self.projector = DepthProjector(self.config.preprocess, self.config.registration.num_threads)
         self.reset()
+
+    def reanchor(self, T_world_camera: np.ndarray) -> None:
+        """Before the first frame: the world pose of the first tracked frame (the measured start)."""
+        if self.kfs:
+            raise RuntimeError("reanchor is only possible before the first frame")
+        self.initial_pose = orthonormalise(np.asarray(T_world_camera, float))
+        self._T = self.initial_pose.copy()
 
     def mesh(self):
         """The learnt SDF's zero level set as a triangle mesh (``pin.surface.extract_mesh``)."""
