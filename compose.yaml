@@ -235,6 +235,30 @@ services:
       test: ["CMD", "stembot-healthcheck", "planner"]
       start_period: 120s
 
+  # the pest detector (camera/rgbd + slam/pose in, semantics/detections + semantics/pests out;
+  # docs/detector.md): on the perception host for inspections, its own profile so that a point-goal
+  # stack (`--profile perception`, `--profile sim`) runs as before:
+  #   docker compose --profile perception --profile inspect up
+  # It runs from the shared runtime image, which holds every service's code. Its Zenoh user
+  # `detector` needs a password (deploy/zenoh/secrets/detector.password) and the router's ACL
+  # rules for its keys (deploy/zenoh/router.json5), as every other service's.
+  detector:
+    <<: *perception
+    profiles: [inspect]
+    image: stembot-runtime:${STEMBOT_VARIANT:-cpu}
+    command: ["python", "-m", "services.semantics.detector"]
+    environment:
+      <<: *bus
+      ZENOH_USER: detector
+      STEMBOT_SERVICE: detector
+    secrets:
+      - source: detector_password
+        target: zenoh
+    healthcheck:
+      <<: *health
+      test: ["CMD", "stembot-healthcheck", "detector"]
+      start_period: 120s
+
   # -- the sim profile's mission ------------------------------------------------------------------
   # one-shot: writes the services' settings of the mission (start pose, plant, planner steps)
   mission-setup:
@@ -298,3 +322,5 @@ secrets:
     file: ${ZENOH_SECRETS:-./deploy/zenoh/secrets}/planner.password
   operator_password:
     file: ${ZENOH_SECRETS:-./deploy/zenoh/secrets}/operator.password
+  detector_password:
+    file: ${ZENOH_SECRETS:-./deploy/zenoh/secrets}/detector.password

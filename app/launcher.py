@@ -38,12 +38,15 @@ class ServiceSpec:
 
 # The stack, in start order. The bridge comes last so that the frames it sends find their
 # consumers already subscribed.
-def default_services(sim: str | None) -> list[ServiceSpec]:
+def default_services(sim: str | None, *, detector: bool = False) -> list[ServiceSpec]:
+    """The stack's services; ``detector`` adds the pest detector (inspection missions): a point
+    goal does not need it, and on two cores it would take frames' CPU from SLAM."""
     bridge_args = ServiceSettings("bridge", {"mode": "sim", "camera.source": "sim", "sim.plant": sim}).launcher_args() if sim else []
     return [
         ServiceSpec("slam", "services.slam"),
         ServiceSpec("segmenter", "services.semantics.segmenter"),
         ServiceSpec("mapper", "services.semantics.mapper"),
+        *([ServiceSpec("detector", "services.semantics.detector")] if detector else []),
         ServiceSpec("planner", "services.planner"),
         ServiceSpec("bridge", "services.bridge", bridge_args),
     ]

@@ -26,6 +26,7 @@ CONFIG_CLASSES: dict[str, str] = {
     "mapper": "services.semantics.mapper.config:ServiceConfig",
     "planner": "services.planner.config:PlannerConfig",
     "bridge": "services.bridge.config:BridgeConfig",
+    "detector": "services.semantics.detector.config:DetectorConfig",
 }
 """The config class each service's entry resolves (``run_service(name, <Config>, ...)``)."""
 

@@ -223,9 +223,11 @@ def chamfer_heatmaps(path: str, pts: np.ndarray, dist_mm: np.ndarray, title: str
     plt.close(fig)
 
 
-def write_report(result: MissionResult, plant=None, path: str | None = None) -> str:
+def write_report(result: MissionResult, plant=None, path: str | None = None, inspection=None) -> str:
     """Write ``report.md`` and its PNGs into the mission's folder; returns the report's path.
-    ``plant``: the ground truth (default: the plant the mission ran on, ``result.plant``)."""
+    ``plant``: the ground truth (default: the plant the mission ran on, ``result.plant``).
+    ``inspection``: an ``app.inspect_mission.InspectionResult`` whose mission ``result`` is; the
+    report then has no goal and gains the inspection section (``app/inspect_report.py``)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -250,8 +252,9 @@ def write_report(result: MissionResult, plant=None, path: str | None = None) -> 
             ax.plot(P[:, i], P[:, j], "r--", lw=1.5, label="SLAM camera")
         if len(C):
             ax.plot(C[:, i], C[:, j], "-", c="tab:blue", lw=1.5, label="true contact point (body)")
-        label = "goal" if result.mission.goal_kind == "state" else "target to observe"
-        ax.plot([result.mission.goal[i]], [result.mission.goal[j]], "*", c="orange", ms=14, label=label)
+        if inspection is None:
+            label = "goal" if result.mission.goal_kind == "state" else "target to observe"
+            ax.plot([result.mission.goal[i]], [result.mission.goal[j]], "*", c="orange", ms=14, label=label)
     _views(a, b)
     a.legend(loc="best", fontsize=8)
     fig.suptitle(f"camera trajectory: ATE {fig_.ate_rmse_mm:.1f} mm")
@@ -283,9 +286,13 @@ def write_report(result: MissionResult, plant=None, path: str | None = None) -> 
                      f"{result.mission.plant}: point-wise one-way Chamfer error, map voxels to ground truth",
                      resolution_m=result.snapshot.resolution if result.snapshot is not None else 0.003)
 
-    lines = [f"# Mission report: {result.mission.plant}", "",
-             f"**{'Goal reached' if result.reached else 'Goal NOT reached'}**: {result.reason}", "",
-             f"- mission: {result.mission.describe()}" + (f" ({result.mission.notes})" if result.mission.notes else ""),
+    if inspection is not None:
+        lines = [f"# Inspection report: {result.mission.plant}", "", *_inspection_section(inspection, out), "## Mission", ""]
+    else:
+        lines = [f"# Mission report: {result.mission.plant}", "",
+                 f"**{'Goal reached' if result.reached else 'Goal NOT reached'}**: {result.reason}", "",
+                 f"- mission: {result.mission.describe()}" + (f" ({result.mission.notes})" if result.mission.notes else "")]
+    lines += [
              f"- actions sent: {fig_.steps}; time from goal to end: {fig_.time_to_goal_s:.1f} s",
              f"- robot moving {fig_.moving_fraction:.0%} of that time (paper: 300 ms per 1.3 s = 23 %)",
              f"- SLAM ATE (RMSE against the simulator's truth): raw {fig_.ate_rmse_mm:.2f} mm (SLAM starts at the "
@@ -328,3 +335,15 @@ def write_report(result: MissionResult, plant=None, path: str | None = None) -> 
     with open(path, "w") as fh:
         fh.write("\n".join(lines) + "\n")
     return path
+
+
+def _inspection_section(inspection, out: str) -> list[str]:
+    """The inspection's figures against the truth, its images and its Markdown lines."""
+    from app.inspect_figures import inspection_figures
+    from app.inspect_report import inspection_lines, recall_plot, write_inspection_images
+
+    figs = inspection_figures(inspection)
+    inspection.figures = figs
+    images = write_inspection_images(inspection, out)
+    recall_plot(figs, os.path.join(out, "recall.png"))
+    return inspection_lines(inspection, figs, images)

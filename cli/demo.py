@@ -7,6 +7,12 @@ and ``--leaf-mesh`` with ``--goal X Y Z`` (a point on the stem) or ``--visible X
 to observe) run it on a lab's own scanned plant instead.
 It exits 0 when the goal is reached, 1 with the reason when not.
 
+``--inspect`` runs an inspection instead (``app/inspect_mission.py``, docs/inspection.md): pests
+on the plant (``--pests D`` groups per dm^2 of leaf, drawn by ``--seed``), the detector in the
+stack, and the planner's ``inspect`` goal (``--strategy baseline``: a climb with a full turn round
+the stem every 3 cm) until its typed end; the report gains coverage, pests found against the
+truth by kind, a gallery and a map picture, the recall in time and the path.
+
 ``--bus`` is the loopback demo of the message layer: it starts a router, a talker service that publishes poses along a helix at 10 Hz, and a listener
 service that subscribes to them (latest-value input) and reports what it received, then shows
 ``stembot status`` as a laptop would see it and checks that the listener really received the
@@ -67,6 +73,8 @@ def _listener(settings: BusSettings) -> int:
 def cmd_demo(args: argparse.Namespace) -> int:
     if args.bus:
         return bus_demo(args)
+    if args.inspect:
+        return inspect_demo(args)
     from app.mission import MissionConfig, plant_options, run_mission
     from app.report import write_report
 
@@ -88,6 +96,38 @@ def cmd_demo(args: argparse.Namespace) -> int:
         print(f"[demo] FAILED: {result.reason}", file=sys.stderr)
         return 1
     print(f"[demo] goal reached in {result.duration_s:.1f} s after {result.steps} actions")
+    return 0
+
+
+def inspect_demo(args: argparse.Namespace) -> int:
+    """``--inspect``: the inspection mission (``app/inspect_mission.py``) and its report. Exits 0
+    when the mission ran to a typed end of the inspection (coverage, budget, nothing left to
+    see), 1 when the stack failed it (tracking lost, actions failed, ...)."""
+    from app.inspect_mission import InspectMissionConfig, run_inspection
+    from app.mission import MissionConfig, plant_options
+    from app.report import write_report
+    from common.messages import PlannerCause
+
+    if args.attach or args.write_env:
+        raise StembotError("--inspect runs its own stack: no --attach or --write-env")
+    out = args.out if args.out != "out/demo" else "out/inspect"
+    mcfg = MissionConfig(plant=args.plant, seed=args.seed, climb_m=args.climb, timeout_s=args.timeout,
+                         out_dir=out, port=args.port, **plant_options(args))
+    cfg = InspectMissionConfig(mission=mcfg, pests=args.pests, strategy=args.strategy,
+                               region=tuple(args.region) if args.region else None, coverage=args.coverage or 0.0,
+                               budget_s=args.budget)
+    result = run_inspection(cfg)
+    report = write_report(result.mission, inspection=result)
+    f = result.figures
+    print(f"[demo] report: {report}")
+    print(f"[demo] {cfg.strategy}: ended {result.mission.cause.value} after {result.mission.duration_s:.1f} s, "
+          f"{result.mission.steps} actions; underside pests found {f.recall_under:.0%} of {len(f.under_ids)}, "
+          f"all {f.recall_all:.0%} of {len(f.truth_ids)}, precision {f.precision:.2f}; coverage undersides "
+          f"{f.coverage_fraction('leaf_underside'):.0%}, stems {f.coverage_fraction('stem'):.0%}")
+    typed_ends = {PlannerCause.COVERAGE_REACHED, PlannerCause.BUDGET_EXHAUSTED, PlannerCause.NO_GOAL_STATE}
+    if result.mission.cause not in typed_ends:
+        print(f"[demo] FAILED: {result.mission.reason}", file=sys.stderr)
+        return 1
     return 0
 
 
@@ -157,6 +197,7 @@ def add_arguments(sub: argparse._SubParsersAction) -> None:
                               "  stembot demo --stem-mesh scan/stem.ply --leaf-mesh scan/leaves.ply --goal 0.01 0 0.25\n"
                               "  stembot demo --plant olea --visible -0.04 0.13 0.60   # a target of one's own\n"
                               "  stembot demo --write-env out/mission.env     # settings for a containerised stack\n"
+                              "  stembot demo --inspect --plant tomato --pests 2 --seed 1   # find the pests\n"
                               "  stembot demo --attach -e tcp/127.0.0.1:7447 --user operator --password-file deploy/zenoh/secrets/operator.password\n")
     p.add_argument("--plant", default="dracaena", help="simulated plant (default dracaena)")
     p.add_argument("--seed", type=int, default=0)
@@ -166,6 +207,16 @@ def add_arguments(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--bus", action="store_true", help="only the loopback bus demo (router, talker, listener)")
     p.add_argument("--duration", type=float, default=4.0, help="--bus: seconds to run (default 4)")
     p.add_argument("--port", type=int, default=0, help="router port (default: a free one)")
+    i = p.add_argument_group("inspection (--inspect: find the pests, app/inspect_mission.py)")
+    i.add_argument("--inspect", action="store_true", help="an inspection mission instead of the point goal")
+    i.add_argument("--pests", type=float, default=2.0, metavar="D",
+                   help="pest groups per dm^2 of leaf, drawn by --seed (default 2)")
+    i.add_argument("--strategy", choices=["planner", "baseline"], default="planner",
+                   help="planner: an inspect goal; baseline: climb with a full turn every 3 cm (default planner)")
+    i.add_argument("--region", nargs=6, type=float, metavar=("XMIN", "YMIN", "ZMIN", "XMAX", "YMAX", "ZMAX"),
+                   help="inspect only this box (m; default the whole plant)")
+    i.add_argument("--coverage", type=float, default=None, metavar="F", help="coverage target (default the planner's)")
+    i.add_argument("--budget", type=float, default=240.0, metavar="S", help="time budget in s (default 240)")
     from app.mission import add_plant_arguments
     add_plant_arguments(p)
     p.add_argument("--write-env", metavar="FILE", help="write the services' settings of this mission as an env file and exit")

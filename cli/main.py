@@ -26,6 +26,7 @@ examples:
   stembot record run.mcap                      # record every key of the robot
   stembot replay run.mcap --rate 0.5 --loop    # play it back at half speed
   stembot bench paper                          # the paper's four plant experiments, its figures beside ours
+  stembot bench inspect                        # inspection: the planner against a climb with turns
   stembot view --mcap run.mcap --save run.rrd  # a recording in Rerun (live: -e tcp/rig:7447)
   stembot export foxglove run.mcap fox.mcap    # a recording in Foxglove's schemas (live: view --foxglove)
 """
@@ -55,6 +56,10 @@ COMMAND_MODULES: dict[str, str] = {
 }
 
 
+# groups whose subcommands come from more modules than the group's own: each has ``extend(parser)``
+GROUP_EXTENSIONS: dict[str, tuple[str, ...]] = {"bench": ("cli.bench_inspect",)}
+
+
 def build_parser(only: str | None = None) -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="stembot", description="STEMbot command line.", epilog=EXAMPLES,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -72,6 +77,8 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
         if hasattr(mod, "add_arguments"):
             mod.add_arguments(sub)
             loaded.add(module)
+            for ext in GROUP_EXTENSIONS.get(name, ()):
+                importlib.import_module(ext).extend(sub.choices[name])
     return parser
 
 

@@ -12,11 +12,14 @@ Entity tree (world z up, metres; the camera frames are OpenCV's):
 - ``world/camera`` (Transform3D, ``slam/pose``), ``world/camera/image`` (Pinhole), its children
   ``rgb``, ``depth`` (``camera/rgbd``) and ``labels`` (``semantics/labels``, SegmentationImage);
 - ``world/trajectory/slam``, ``.../keyframes`` (``slam/trajectory``), ``.../truth`` (``sim/truth``);
+- ``world/camera/image/detections`` (Boxes2D on the image, ``semantics/detections``),
+  ``world/pests`` (Points3D, one per fused pest, coloured by class, ``semantics/pests``);
 - ``world/map`` (Boxes3D coloured by class), ``world/plan/path``, ``world/plan/n``,
   ``world/plan/b`` (``planner/plan``), ``world/goal``;
 - ``log/planner``, ``log/actions``, ``log/slam``, ``log/robot``, ``log/viewer`` (TextLog);
 - ``robot/tof/distance_mm``, ``robot/motors/*``, ``robot/pid/*``, ``robot/attitude/*``,
-  ``slam/latency_ms``, ``slam/inliers``, ``planner/planning_ms`` (Scalars).
+  ``slam/latency_ms``, ``slam/inliers``, ``planner/planning_ms``, ``planner/coverage`` (an
+  inspection's coverage, from the planner's ``info``), ``detector/pests`` (Scalars).
 """
 
 from __future__ import annotations
@@ -29,12 +32,13 @@ from typing import Any, Callable
 import numpy as np
 
 from cli.viewer.config import ViewerConfig
-from cli.viewer.draw import Polyline, annotation, class_colours, label_ids, plan_arrows, thin_voxels
+from cli.viewer.draw import Polyline, annotation, class_colour, class_colours, label_ids, plan_arrows, thin_voxels
 from common.errors import DecodeError
 from common.keys import TOPICS, topic_of
 from common.map_replica import GAP, MapReplica
-from common.messages import (NO_LABEL, Action, ActionStatus, EStop, Frame, Goal, Labels, MapDelta, MapSnapshot,
-                             Plan, PlannerStatus, Pose, RobotState, TofReading, Trajectory, decode_any)
+from common.messages import (NO_LABEL, Action, ActionStatus, Detections, EStop, Frame, Goal, Labels, MapDelta,
+                             MapSnapshot, Pests, Plan, PlannerStatus, Pose, RobotState, ServiceInfo, TofReading,
+                             Trajectory, decode_any)
 from services.semantics.mapper.logodds import decide
 
 log = logging.getLogger("stembot.view")
@@ -47,10 +51,12 @@ TRAJ_SLAM, TRAJ_KEYFRAMES, TRAJ_TRUTH = "world/trajectory/slam", "world/trajecto
 MAP = "world/map"
 PLAN_PATH, PLAN_N, PLAN_B = "world/plan/path", "world/plan/n", "world/plan/b"
 GOAL = "world/goal"
+DETECTIONS, PESTS = f"{IMAGE}/detections", "world/pests"
 LOG_PLANNER, LOG_ACTIONS, LOG_SLAM, LOG_ROBOT, LOG_VIEWER = "log/planner", "log/actions", "log/slam", "log/robot", "log/viewer"
 
 # the Rerun archetypes an entity may name (``sink.py`` builds exactly these)
 KINDS = frozenset({"Transform3D", "Pinhole", "Image", "DepthImage", "SegmentationImage", "LineStrips3D", "Boxes3D",
+                   "Boxes2D",
                    "Points3D", "Arrows3D", "TextLog", "Scalars", "AnnotationContext", "ViewCoordinates"})
 COLOURS = {"slam": (31, 119, 180), "keyframes": (255, 127, 14), "truth": (127, 127, 127), "plan": (214, 39, 40),
            "n": (23, 190, 207), "b": (227, 119, 194), "goal": (255, 215, 0)}
@@ -143,7 +149,9 @@ class Scene:
             "map/snapshot": self._snapshot, "planner/plan": self._plan, "planner/goal": self._goal,
             "planner/status": self._planner_status, "cmd/action": self._action, "cmd/status": self._action_status,
             "cmd/estop": self._estop, "robot/tof": self._tof, "robot/state": self._robot_state,
+            "semantics/detections": self._detections, "semantics/pests": self._pests, "info": self._info,
         }
+        self._coverage: float | None = None
 
     # -- the entry points ---------------------------------------------------------------------------
     def start(self) -> list[Entity]:
@@ -378,6 +386,35 @@ class Scene:
     def _estop(self, e: EStop, t_ns: int) -> list[Entity]:
         what = "engaged" if e.engaged else "released"
         return [text(LOG_ACTIONS, f"e-stop {what} by {e.source or '?'}: {e.reason}", "WARN" if e.engaged else "INFO")]
+
+    # -- pests and coverage (inspection) -------------------------------------------------------------
+    def _detections(self, d: Detections, t_ns: int) -> list[Entity]:
+        """The detector's boxes over the camera image (its classes' colours, the confidence)."""
+        boxes = np.array([det.box for det in d.detections], float).reshape(-1, 4)
+        return [Entity(DETECTIONS, "Boxes2D", {
+            "mins": boxes[:, :2], "sizes": boxes[:, 2:] - boxes[:, :2],
+            "colors": [class_colour(det.label) for det in d.detections],
+            "labels": [f"{det.label} {det.confidence:.2f}" for det in d.detections]})]
+
+    def _pests(self, p: Pests, t_ns: int) -> list[Entity]:
+        """The fused pests in the world: a point per pest, its radius its position's sigma."""
+        pos = np.array([e.position for e in p.pests], float).reshape(-1, 3)
+        return [Entity(PESTS, "Points3D", {
+            "positions": pos, "colors": [class_colour(e.label) for e in p.pests],
+            "radii": [max(float(e.sigma_m), 4 * self.config.line_radius_m) for e in p.pests],
+            "labels": [f"{e.id} {e.label} {e.confidence:.2f} ({e.views} views)" for e in p.pests]}),
+                scalar("detector/pests", len(p.pests))]
+
+    def _info(self, info: ServiceInfo, t_ns: int) -> list[Entity]:
+        """An inspection's coverage, which the planner publishes in its ``info`` stats."""
+        cov = info.stats.get("coverage") if info.name == "planner" else None
+        if not isinstance(cov, (int, float)):
+            return []
+        out = [scalar("planner/coverage", float(cov))]
+        if self._coverage is None or abs(float(cov) - self._coverage) >= 0.01:
+            self._coverage = float(cov)
+            out.append(text(LOG_PLANNER, f"inspection coverage {100 * float(cov):.0f} %"))
+        return out
 
     # -- robot telemetry ----------------------------------------------------------------------------
     def _tof(self, r: TofReading, t_ns: int) -> list[Entity]:

@@ -136,8 +136,12 @@ class SimConfig(ConfigSection):
     start_angle: float = 0.0       # and angle around it (rad, from the segment's first normal)
     stem_mesh: str = ""            # a lab's own scanned plant (sim.importer.load_plant): stem and leaf
     leaf_mesh: str = ""            # mesh files (PLY/OBJ/GLB/STL/OFF); when set they replace ``plant``
+    pests: float = 0.0             # pest groups per dm^2 of leaf the camera sees (sim/pests.py); 0: none
+    pest_seed: int = 0             # their draw (``sim.pests.PestConfig.seed``)
 
     def check(self) -> None:
+        if not self.pests >= 0:
+            raise ConfigError(f"sim.pests: need >= 0 pest groups per dm^2, got {self.pests}")
         if self.firmware not in ("python", "native"):
             raise ConfigError("sim.firmware must be python or native")
         if bool(self.stem_mesh) != bool(self.leaf_mesh):

@@ -28,7 +28,8 @@ class SimWorld:
         except (KeyError, ValueError) as exc:
             raise ConfigError(f"sim.plant={cfg.plant!r}: {exc}") from None
         plant = getattr(self.robot, "plant", None)
-        self.camera_scene = make_scene(plant, seed=cfg.seed) if plant is not None else None
+        self.plant = _with_pests(plant, cfg) if plant is not None else None
+        self.camera_scene = make_scene(self.plant, seed=cfg.seed) if self.plant is not None else None
         if cfg.firmware == "native":
             ensure_native_built()
             self.emulator: Any = NativeFirmware(robot=self.robot, link=link)
@@ -47,6 +48,22 @@ class SimWorld:
 
     def stop(self) -> None:
         self.emulator.stop()
+
+
+def _with_pests(plant: Any, cfg: SimConfig) -> Any:
+    """The plant as the camera sees it: with ``sim.pests`` groups per dm^2 drawn by
+    ``sim.pest_seed`` (the supervisor draws the same ones for its truth). The robot's contact
+    and ToF keep the plant without them: a simplification, a caterpillar on the stem does not
+    stand in the robot's way."""
+    if not cfg.pests:
+        return plant
+    from sim.errors import SimError
+    from sim.pests import PestConfig, with_pests
+
+    try:
+        return with_pests(plant, PestConfig(density=float(cfg.pests), seed=int(cfg.pest_seed)))
+    except SimError as exc:
+        raise ConfigError(f"sim.pests={cfg.pests!r}: {exc}") from None
 
 
 def _imported_robot(cfg: SimConfig) -> Any:

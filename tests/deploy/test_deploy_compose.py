@@ -196,3 +196,36 @@ def test_the_mission_settings_reach_the_service_configs_through_the_entrypoint(t
     assert "mapper-state:/var/lib/stembot" in " ".join(volumes["mapper"])
     prefixes = ("STEMBOT_SLAM_", "STEMBOT_BRIDGE_", "STEMBOT_PLANNER_", "STEMBOT_SEGMENTER_", "STEMBOT_MAPPER_")
     assert all(k.startswith(prefixes) for k in env if k not in ("STEMBOT_MISSION_ENV",))
+
+
+def test_the_detector_runs_on_the_perception_network_in_its_own_profile():
+    """The pest detector (docs/detector.md) joins a perception stack with ``--profile inspect``;
+    a point-goal stack (``perception``, ``sim``) runs without it, as the launcher's does."""
+    s = _compose()["services"]
+    det = s["detector"]
+    assert det["profiles"] == ["inspect"]
+    assert det["networks"] == ["perception"]
+    assert det["command"] == ["python", "-m", "services.semantics.detector"]
+    assert det["environment"]["ZENOH_USER"] == "detector"
+    assert det["secrets"] == [{"source": "detector_password", "target": "zenoh"}]
+    assert _compose()["secrets"]["detector_password"]["file"].endswith("/detector.password")
+    test = " ".join(det["healthcheck"]["test"])
+    assert "stembot-healthcheck" in test and test.split()[-1] == "detector"
+    assert det["restart"] == "unless-stopped"
+    assert all("detector" not in v.get("depends_on", {}) for v in s.values())
+    for name, svc in s.items():
+        if name != "detector":
+            assert "inspect" not in svc.get("profiles", []), name
+
+
+def test_the_detectors_mission_settings_read_back_from_its_environment():
+    """An inspection's detector settings as the compose environment (``ServiceSettings.env_vars``)
+    resolve to the same values in the detector's own config."""
+    from app.mission_settings import ServiceSettings
+    from common.config import load_config
+    from services.semantics.detector.config import DetectorConfig
+
+    settings = ServiceSettings("detector", {"max_rate_hz": 2.0, "fusion.min_confidence": 0.6})
+    settings.check()
+    cfg = load_config(DetectorConfig, env_prefix="STEMBOT_DETECTOR_", env=settings.env_vars())
+    assert cfg.max_rate_hz == 2.0 and cfg.fusion.min_confidence == 0.6
