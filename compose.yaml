@@ -240,8 +240,8 @@ services:
   # stack (`--profile perception`, `--profile sim`) runs as before:
   #   docker compose --profile perception --profile inspect up
   # It runs from the shared runtime image, which holds every service's code. Its Zenoh user
-  # `detector` needs a password (deploy/zenoh/secrets/detector.password) and the router's ACL
-  # rules for its keys (deploy/zenoh/router.json5), as every other service's.
+  # `detector` has its password (deploy/zenoh/secrets/detector.password, make-credentials.sh) and
+  # the router's ACL rules for its keys (deploy/zenoh/router.json5, from common/access.py).
   detector:
     <<: *perception
     profiles: [inspect]

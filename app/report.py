@@ -296,7 +296,7 @@ def write_report(result: MissionResult, plant=None, path: str | None = None, ins
              f"- actions sent: {fig_.steps}; time from goal to end: {fig_.time_to_goal_s:.1f} s",
              f"- robot moving {fig_.moving_fraction:.0%} of that time (paper: 300 ms per 1.3 s = 23 %)",
              f"- SLAM ATE (RMSE against the simulator's truth): raw {fig_.ate_rmse_mm:.2f} mm (SLAM starts at the "
-             f"true pose: the error the planner lived with); after aligning the trajectory to the truth "
+             f"nominal start pitched as its ToF measures: the error the planner lived with); after aligning the trajectory to the truth "
              f"{fig_.ate_aligned_mm:.2f} mm", "",
              "## Trajectory", "", "![trajectory](trajectory.png)", "",
              "## Semantic map", "", "![map](map.png)", "",

@@ -7,8 +7,8 @@ examples:
   python bench/stack.py --plant dracaena --seconds 30
 
 Starts the router and the five services as ``stembot demo`` does (``app.mission.mission_services``:
-the bridge in sim mode hosting the plant, the robot and the emulated Nano, SLAM anchored on the
-robot's true start), with the camera at ``--camera-hz`` and the segmenter capped at
+the bridge in sim mode hosting the plant, the robot and the emulated Nano, SLAM starting from the
+robot's nominal start pitched as its ToF measures), with the camera at ``--camera-hz`` and the segmenter capped at
 ``--segment-hz`` (default: the camera's rate, i.e. uncapped). No goal is sent: the robot holds
 still on the stem, so the figures are the perception stack's, not the planner's search.
 

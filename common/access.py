@@ -74,10 +74,12 @@ _READ_ALL = dict(subscribe=(EVERYTHING,), query=("map/snapshot", "cmd/estop"), w
 GRANTS: tuple[Grant, ...] = (
     _service("bridge", put=("camera/rgbd", "robot/tof", "robot/state", "cmd/status", "sim/truth"),
              subscribe=("cmd/action", "cmd/estop"), query=("cmd/estop",), watch_alive=True),
-    _service("slam", put=("slam/pose", "slam/trajectory"), subscribe=("camera/rgbd", "sim/truth", "robot/state")),
+    _service("slam", put=("slam/pose", "slam/trajectory"), subscribe=("camera/rgbd", "robot/state", "robot/tof")),
     _service("segmenter", put=("semantics/labels",), subscribe=("camera/rgbd",)),
     _service("mapper", put=("map/delta",), queryable=("map/snapshot",),
              subscribe=("camera/rgbd", "slam/pose", "semantics/labels", "slam/trajectory")),
+    _service("detector", put=("semantics/detections", "semantics/pests"),
+             subscribe=("camera/rgbd", "slam/pose", "slam/trajectory")),
     _service("planner", put=("cmd/action", "planner/plan", "planner/status"),
              subscribe=("slam/pose", "map/delta", "planner/goal", "cmd/status"), query=("map/snapshot",)),
     # people: a laptop reads everything and writes nothing; the operator also sets goals and

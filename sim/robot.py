@@ -27,7 +27,7 @@ import numpy as np
 
 from .docking import docking_value, inner_corner, radial_direction
 from .errors import RobotError
-from common.robot_geometry import WHEEL_BASE_M, default_T_body_camera  # noqa: F401  (re-exported)
+from common.robot_geometry import TOF_HEIGHT_M, TOF_STANDOFF_M, WHEEL_BASE_M, default_T_body_camera  # noqa: F401  (re-exported)
 from common.se3 import make_T
 
 from .frames import cross3, normalize, rot_y, rotation_between, slerp_rotation, unit3
@@ -62,8 +62,8 @@ class RobotConfig:
     branch_sector: float = np.pi / 2  # rad: a branch leaving within this angle is in the way
     docking_epsilon: float = 0.40  # the paper's branch switching threshold
     transition_length: float = 0.03  # wheel travel to roll over a 90-degree outer knee (m)
-    tof_height: float = 0.035  # ToF above the drive wheel contact, below the upper wheels (m)
-    tof_standoff: float = 0.012  # ToF window to the stem surface at zero pitch (m)
+    tof_height: float = TOF_HEIGHT_M  # ToF above the drive wheel contact, below the upper wheels (m)
+    tof_standoff: float = TOF_STANDOFF_M  # ToF window to the stem surface at zero pitch (m)
     tip_margin: float = 0.01  # the robot stops this far before a stem tip (m)
     T_body_camera: np.ndarray = field(default_factory=default_T_body_camera)
     tof: ToFConfig = field(default_factory=ToFConfig)

@@ -18,7 +18,7 @@ set -euo pipefail
 dir="${1:-$(dirname "$0")/secrets}"
 mkdir -p "$dir"; chmod 700 "$dir"
 : > "$dir/credentials.txt"
-for user in router planner operator bridge slam segmenter mapper laptop; do
+for user in router planner operator bridge slam segmenter mapper detector laptop; do
   pw="$(head -c 18 /dev/urandom | base64 | tr -d '/+=')"
   printf '%s:%s\n' "$user" "$pw" >> "$dir/credentials.txt"
   printf '%s\n' "$pw" > "$dir/$user.password"
