@@ -23,7 +23,7 @@ from dataclasses import asdict, dataclass
 import numpy as np
 
 from services.slam.backend import SlamError
-from services.slam.geometry import inv, rotation_angle
+from common.se3 import inv, rotation_angle
 
 
 class EvaluationError(SlamError):

@@ -30,7 +30,7 @@ from services.slam.backend import (
     check_next_frame,
 )
 from services.slam.config import SlamConfig
-from services.slam.geometry import inv, orthonormalise, pose_distance, se3_exp, se3_log, transform_points
+from common.se3 import inv, orthonormalise, pose_distance, se3_exp, se3_log, transform_points
 from services.slam.keyframes import KeyframeStore
 from services.slam.loop_closure import LoopCloser
 from services.slam.odometry import CommandMotion, SlideAxis, body_motion_in_camera

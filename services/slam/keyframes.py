@@ -16,7 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from services.slam.geometry import inv, transform_points
+from common.se3 import inv, transform_points
 from services.slam.preprocess import voxel_downsample
 from services.slam.registration import Model
 

@@ -15,7 +15,7 @@ from dataclasses import replace
 import numpy as np
 
 from services.slam.config import LoopConfig, RegistrationConfig, TrackingConfig
-from services.slam.geometry import inv, pose_distance
+from common.se3 import inv, pose_distance
 from services.slam.keyframes import KeyframeStore
 from services.slam.pose_graph import Edge, optimise
 from services.slam.registration import register

@@ -28,11 +28,12 @@ that compose would restart into again.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field, replace
+from dataclasses import replace
 from typing import Callable
 
 import numpy as np
 
+from common.counters import Counters
 from common.errors import EncodeError
 from common.messages import Frame, Pose, RobotState, TofReading, Trajectory
 from common.runtime import Interface, Service
@@ -45,25 +46,21 @@ INTERFACE = Interface(inputs=("camera/rgbd", "robot/state", "robot/tof"),  # rob
                       outputs=("slam/pose", "slam/trajectory"))
 
 
-@dataclass
-class NodeStats:
-    processed: int = 0
-    bad_frames: int = 0
-    errors: int = 0
-    lost: int = 0
-    relocalised: int = 0
-    loop_closures: int = 0
-    loops_unpublished: int = 0          # closed, but every correction below loop.publish_min_correction_*
-    resume_write_errors: int = 0        # resume files that could not be written (disk full, ...)
-    process_ms: list[float] = field(default_factory=list)
+class NodeStats(Counters):
+    """The node's counts (``loops_unpublished``: closed, but every correction below
+    loop.publish_min_correction_*; ``resume_write_errors``: resume files not written, a full disk)
+    and its recent processing times."""
+
+    NAMES = ("processed", "bad_frames", "errors", "lost", "relocalised", "loop_closures",
+             "loops_unpublished", "resume_write_errors")
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.process_ms: list[float] = []
 
     def as_dict(self) -> dict:
         recent = self.process_ms[-100:]
-        return {"processed": self.processed, "bad_frames": self.bad_frames, "errors": self.errors,
-                "lost": self.lost,
-                "relocalised": self.relocalised, "loop_closures": self.loop_closures,
-                "loops_unpublished": self.loops_unpublished, "resume_write_errors": self.resume_write_errors,
-                "process_ms_mean": round(float(np.mean(recent)), 2) if recent else 0.0}
+        return {**super().as_dict(), "process_ms_mean": round(float(np.mean(recent)), 2) if recent else 0.0}
 
 
 class SlamNode:

@@ -32,7 +32,7 @@ import numpy as np
 from common.config import ConfigSection
 from common.errors import ConfigError
 
-from services.slam.geometry import inv, rotation_angle, so3_exp
+from common.se3 import inv, rotation_angle, so3_exp
 from services.slam.surface_follow import SurfaceFollowConfig
 
 

@@ -13,7 +13,7 @@ import numpy as np
 
 from services.slam.backend import PoseEstimate, SlamBackend, TrajectoryUpdate, make_backend
 from services.slam.config import LoopConfig, SlamConfig
-from services.slam.geometry import pose_distance
+from common.se3 import pose_distance
 from services.slam.odometry import CommandMotion, CommandOdometry
 from services.slam.start_pose import StartEstimate, StartPose
 

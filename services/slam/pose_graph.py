@@ -15,7 +15,7 @@ import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
-from services.slam.geometry import inv, se3_exp, se3_log, skew
+from common.se3 import inv, se3_exp, se3_log, skew
 
 
 @dataclass(frozen=True)

@@ -19,7 +19,7 @@ import numpy as np
 import small_gicp
 
 from services.slam.config import RegistrationConfig
-from services.slam.geometry import se3_exp, se3_log, inv
+from common.se3 import se3_exp, se3_log, inv
 
 
 class Model:

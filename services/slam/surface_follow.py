@@ -21,7 +21,7 @@ import numpy as np
 
 from common.config import ConfigSection
 from common.robot_geometry import WHEEL_BASE_M
-from services.slam.geometry import inv
+from common.se3 import inv
 
 
 @dataclass(frozen=True)

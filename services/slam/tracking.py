@@ -21,7 +21,7 @@ from enum import StrEnum
 import numpy as np
 
 from services.slam.config import TrackingConfig
-from services.slam.geometry import pose_distance
+from common.se3 import pose_distance
 from services.slam.registration import RegistrationResult
 
 

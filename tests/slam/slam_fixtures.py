@@ -12,7 +12,7 @@ LIVINGROOM = REPO.parent / "shared" / "datasets" / "livingroom1_clean_micro"
 
 
 def random_pose(rng: np.random.Generator, t_scale: float = 0.01, r_scale: float = 0.05) -> np.ndarray:
-    from services.slam.geometry import se3_exp
+    from common.se3 import se3_exp
 
     return se3_exp(np.concatenate([rng.normal(0, t_scale, 3), rng.normal(0, r_scale, 3)]))
 

@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 
 from services.slam.evaluation import EvaluationError, associate, evaluate, umeyama
-from services.slam.geometry import se3_exp
+from common.se3 import se3_exp
 from services.slam.trajectory_io import TrajectoryFileError, read_tum, write_tum
 
 

@@ -1,7 +1,7 @@
 import numpy as np
 from hypothesis import given, settings, strategies as st
 
-from services.slam.geometry import inv, orthonormalise, pose_distance, se3_exp, se3_log, so3_log
+from common.se3 import inv, orthonormalise, pose_distance, se3_exp, se3_log, so3_log
 
 twists = st.lists(st.floats(-1.0, 1.0), min_size=6, max_size=6).map(np.array)
 

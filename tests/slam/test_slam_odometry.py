@@ -124,7 +124,7 @@ def test_the_turn_rate_the_bridge_reports_integrates_the_yaw():
 
 
 def _slide(d: np.ndarray, turn: float = 0.0) -> np.ndarray:
-    from services.slam.geometry import se3_exp
+    from common.se3 import se3_exp
 
     T = se3_exp(np.array([0.0, 0.0, 0.0, 0.0, 0.0, turn])) if turn else np.eye(4)
     T[:3, 3] = d
@@ -201,7 +201,7 @@ def test_a_turn_is_corrected_about_the_body_origin_where_the_body_leans():
     """The simulator's robot, leaning ~0.29 rad on the junction bench's stem: the commanded turn
     turned onto the learnt axis about the body origin matches the camera's real motion; about
     the camera origin the turn's axis lands ~5 mm away from the stem."""
-    from services.slam.geometry import inv
+    from common.se3 import inv
     from services.slam.odometry import SlideAxis
     from sim.plants import make_plant
     from sim.robot import RobotState, SimRobot

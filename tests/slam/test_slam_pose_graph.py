@@ -1,6 +1,6 @@
 import numpy as np
 
-from services.slam.geometry import inv, pose_distance, se3_exp
+from common.se3 import inv, pose_distance, se3_exp
 from services.slam.pose_graph import Edge, optimise, total_cost
 
 

@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 
 from services.slam.config import RegistrationConfig
-from services.slam.geometry import inv, pose_distance, transform_points
+from common.se3 import inv, pose_distance, transform_points
 from services.slam.registration import Model, degeneracy, register
 
 from slam_fixtures import corner_scene, cylinder_points, plane_points, random_pose

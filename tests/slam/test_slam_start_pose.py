@@ -10,7 +10,7 @@ from common.keys import Keys
 from common.messages import Frame, Intrinsics, Pose, TofReading
 from common.runtime import Service
 from services.slam.config import SlamConfig
-from services.slam.geometry import pose_distance
+from common.se3 import pose_distance
 from services.slam.node import SlamNode
 from services.slam.start_pose import StartConfig, StartPose, pitched_start
 from sim.plants import make_plant

@@ -20,7 +20,7 @@ import pytest
 from services.slam.backend import DepthFrame
 from services.slam.config import SlamConfig
 from services.slam.fast_backend import FastBackend
-from services.slam.geometry import pose_distance
+from common.se3 import pose_distance
 from services.slam.odometry import CommandMotion, CommandOdometry
 from services.slam.surface_follow import SurfaceFollowConfig, SurfacePath
 

@@ -1,7 +1,7 @@
 import cv2
 import numpy as np
 
-from services.slam.geometry import se3_exp
+from common.se3 import se3_exp
 from services.slam.trajectory_io import write_tum
 from services.slam.tum_reader import open_sequence
 

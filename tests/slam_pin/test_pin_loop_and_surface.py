@@ -11,7 +11,7 @@ torch = pytest.importorskip("torch")
 pytest.importorskip("skimage")
 
 from services.slam.config import LoopConfig, PreprocessConfig  # noqa: E402
-from services.slam.geometry import pose_distance, se3_exp  # noqa: E402
+from common.se3 import pose_distance, se3_exp  # noqa: E402
 from services.slam.pin.config import PinConfig  # noqa: E402
 from services.slam.pin.downsample import voxel_pick  # noqa: E402
 from services.slam.pin.loop import LoopCloser, PinKeyframe  # noqa: E402

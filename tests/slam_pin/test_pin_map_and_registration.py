@@ -10,7 +10,7 @@ import pytest
 torch = pytest.importorskip("torch")
 
 from common.errors import ConfigError  # noqa: E402
-from services.slam.geometry import pose_distance, se3_exp  # noqa: E402
+from common.se3 import pose_distance, se3_exp  # noqa: E402
 from services.slam.config import resolve_config  # noqa: E402
 from services.slam.pin.config import PinConfig, room_pin_config, scaled  # noqa: E402
 from services.slam.pin.downsample import voxel_pick  # noqa: E402

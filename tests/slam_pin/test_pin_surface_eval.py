@@ -20,7 +20,7 @@ pytest.importorskip("skimage")
 
 from cli.main import main as stembot  # noqa: E402
 from services.slam.evaluation import EvaluationError, alignment, surface_errors  # noqa: E402
-from services.slam.geometry import inv, se3_exp  # noqa: E402
+from common.se3 import inv, se3_exp  # noqa: E402
 from services.slam.pin.surface import Mesh, SurfaceError, read_mesh, write_mesh  # noqa: E402
 from services.slam.trajectory_io import write_tum  # noqa: E402
 

@@ -35,7 +35,7 @@ from services.slam.backend import (
     check_next_frame,
 )
 from services.slam.config import SlamConfig
-from services.slam.geometry import inv, orthonormalise, pose_distance, se3_exp, se3_log
+from common.se3 import inv, orthonormalise, pose_distance, se3_exp, se3_log
 from services.slam.pin.config import PinConfig
 from services.slam.pin.device import pick_device
 from services.slam.pin.loop import LoopCloser, PinKeyframe

@@ -21,7 +21,7 @@ import numpy as np
 import torch
 
 from services.slam.config import LoopConfig
-from services.slam.geometry import inv, pose_distance
+from common.se3 import inv, pose_distance
 from services.slam.pin.config import PinConfig
 from services.slam.pin.neural_points import NeuralPointMap
 from services.slam.pin.registration import register

@@ -29,7 +29,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from services.slam.geometry import inv, se3_exp, se3_log
+from common.se3 import inv, se3_exp, se3_log
 from services.slam.pin.config import PinConfig
 from services.slam.pin.neural_points import LocalMap, NeuralPointMap
 from services.slam.registration import degeneracy
