@@ -201,7 +201,7 @@ def scene_items(frames: list, every: int = 1):
 
 
 def accuracy_case(spec, n_frames: int, every: int, configs: dict) -> list[dict]:
-    """Rows for one scene: one per mapper configuration (name -> ``ServiceConfig``)."""
+    """Rows for one scene: one per mapper configuration (name -> ``MapperConfig``)."""
     from services.semantics.mapper.evaluate import occupied_voxels, one_way_chamfer
     from services.semantics.mapper.offline import build_map
     from sim import splits
@@ -236,7 +236,7 @@ ACC_COLS = ["crop", "scene", "filter", "frames", "voxels", "all_mean", "all_medi
 
 def accuracy(args) -> int:
     from common.depth_artifacts import DepthArtifactConfig
-    from services.semantics.mapper.config import FusionConfig, OctreeConfig, ServiceConfig
+    from services.semantics.mapper.config import FusionConfig, MapperConfig, OctreeConfig
     from sim import splits
 
     specs = splits.scenes(args.split, crops=args.crops.split(",") if args.crops else None)
@@ -252,12 +252,12 @@ def accuracy(args) -> int:
     filters = {"on": _defaults_with(args.set)}
     if not args.no_peer:
         # the defaults before the noise-aware sensor model: every hit certain, no occupancy prior
-        filters["certain"] = ServiceConfig(octree=OctreeConfig(prior=0.0), fusion=FusionConfig(noise_weighted_hits=False))
+        filters["certain"] = MapperConfig(octree=OctreeConfig(prior=0.0), fusion=FusionConfig(noise_weighted_hits=False))
         # the former accuracy-first option: certain hits, none where the depth noise exceeds 0.75 voxel
-        filters["limit"] = ServiceConfig(octree=OctreeConfig(prior=0.0),
-                                         fusion=FusionConfig(noise_weighted_hits=False, max_hit_sigma_voxels=0.75))
+        filters["limit"] = MapperConfig(octree=OctreeConfig(prior=0.0),
+                                        fusion=FusionConfig(noise_weighted_hits=False, max_hit_sigma_voxels=0.75))
         # the mapper before issue 20: every depth pixel fused as it came
-        filters["off"] = ServiceConfig(octree=OctreeConfig(prior=0.0), fusion=FusionConfig(
+        filters["off"] = MapperConfig(octree=OctreeConfig(prior=0.0), fusion=FusionConfig(
             artifacts=DepthArtifactConfig(enabled=False), smooth=False, noise_weighted_hits=False))
     rows = []
     for spec in specs:
@@ -284,10 +284,10 @@ def _defaults_with(sets: list[str] | None):
     """The mapper's defaults with ``--set KEY=VALUE`` overrides (bare keys are the tree's, as in
     ``stembot map build``), so a setting is measured through the same resolution of the config."""
     from common.config import load_config, parse_sets
-    from services.semantics.mapper.config import ServiceConfig
+    from services.semantics.mapper.config import MapperConfig
 
     overrides = {(k if "." in k else f"octree.{k}"): v for k, v in parse_sets(sets).items()}
-    return load_config(ServiceConfig, overrides=overrides)
+    return load_config(MapperConfig, overrides=overrides)
 
 
 def table(rows: list[dict], cols: list[str] | None = None) -> str:

@@ -72,6 +72,23 @@ def render(w: int, h: int, T_world_camera: np.ndarray, *, wall_z: float = 0.45, 
     return depth, lab
 
 
+def frustum_frame(res: float, angle: float, w: int = 96, h: int = 64):
+    """(frame, block keys, block states, block corners) of the analytic scene seen at ``angle``
+    with holes, the blocks of its frustum classified as ``rays.compute_update`` does."""
+    from services.semantics.mapper import rays
+    from services.semantics.mapper.config import OctreeConfig
+
+    cfg = OctreeConfig(resolution=res)
+    T = pose(rot_y(angle), (0.02, -0.01, -0.03))
+    depth, lab = render(w, h, T, holes=True, wall_z=0.3)
+    fx, fy, cx, cy = intrinsics(w, h)
+    scan = rays.Scan(depth, fx, fy, cx, cy, T, lab)
+    dfree = np.where(depth > cfg.min_range, np.minimum(depth, cfg.max_range), 0).astype(np.float32)
+    fr = rays._Frame(scan, cfg, dfree)
+    keys, state, base, _, _ = rays._frustum_blocks(fr)
+    return fr, keys, state, base
+
+
 @pytest.fixture
 def scene():
     return render

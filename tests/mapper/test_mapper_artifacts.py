@@ -10,7 +10,7 @@ from common.depth_artifacts import (DepthArtifactConfig, DepthArtifactError, art
                                     jump_mask, sigma_z, smooth_depth)
 from common.messages import SEGMENTER_CLASSES, Frame, Intrinsics, Labels, Pose
 from services.semantics.mapper import octree_keys as K
-from services.semantics.mapper.config import FusionConfig, OctreeConfig, ServiceConfig
+from services.semantics.mapper.config import FusionConfig, MapperConfig, OctreeConfig
 from services.semantics.mapper.logodds import decide
 from services.semantics.mapper.mapper import Mapper
 
@@ -57,7 +57,7 @@ def fused(depth: np.ndarray, artifacts: DepthArtifactConfig, **fusion) -> Mapper
     ``test_mapper_noise_model.py``; here the artifact filter is under test)."""
     fusion.setdefault("max_hit_sigma_voxels", 0.0)
     fusion.setdefault("noise_weighted_hits", False)
-    m = Mapper(ServiceConfig(octree=OctreeConfig(resolution=0.003), fusion=FusionConfig(artifacts=artifacts, **fusion)),
+    m = Mapper(MapperConfig(octree=OctreeConfig(resolution=0.003), fusion=FusionConfig(artifacts=artifacts, **fusion)),
                epoch=1)
     f, p, lab = step_messages(0, depth)
     m.on_frame(f), m.on_labels(lab), m.on_pose(p)
@@ -182,8 +182,8 @@ def test_bad_input_is_one_clear_error():
 def test_the_filter_is_configuration():
     from common.config import load_config
 
-    cfg = load_config(ServiceConfig, overrides={"fusion.artifacts.enabled": "false",
-                                                "fusion.artifacts.max_incidence_deg": "75"})
+    cfg = load_config(MapperConfig, overrides={"fusion.artifacts.enabled": "false",
+                                               "fusion.artifacts.max_incidence_deg": "75"})
     assert cfg.fusion.artifacts == DepthArtifactConfig(enabled=False, max_incidence_deg=75.0)
 
 

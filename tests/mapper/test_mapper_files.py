@@ -11,7 +11,7 @@ from conftest import pose
 from test_mapper_sharing import messages
 
 from common.messages import MapSnapshot
-from services.semantics.mapper.config import OctreeConfig, ServiceConfig
+from services.semantics.mapper.config import MapperConfig, OctreeConfig
 from services.semantics.mapper.evaluate import occupied_voxels, one_way_chamfer
 from services.semantics.mapper.files import (MapFileError, load_snapshot, parse_ply, ply_bytes, read_ply,
                                              save_snapshot, write_ply)
@@ -22,7 +22,7 @@ REPO = Path(__file__).resolve().parents[2]
 
 @pytest.fixture(scope="module")
 def snap() -> MapSnapshot:
-    m = Mapper(ServiceConfig(octree=OctreeConfig(resolution=0.004)), epoch=11)
+    m = Mapper(MapperConfig(octree=OctreeConfig(resolution=0.004)), epoch=11)
     f, p, lab = messages(0, pose())
     m.on_frame(f), m.on_labels(lab), m.on_pose(p)
     return m.snapshot()

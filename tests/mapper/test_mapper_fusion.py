@@ -2,11 +2,12 @@
 re-integration after a loop-closure correction."""
 
 import numpy as np
+import pytest
 from conftest import pose, rot_y
 from test_mapper_sharing import messages, views, wire
 
 from common.messages import Trajectory
-from services.semantics.mapper.config import FusionConfig, OctreeConfig, ServiceConfig
+from services.semantics.mapper.config import FusionConfig, MapperConfig, OctreeConfig
 from services.semantics.mapper.fusion import (FusionBuffer, Observation, ObservationStore, PoseHistory,
                                               class_lut, corrected_pose)
 from services.semantics.mapper.logodds import decide
@@ -20,7 +21,7 @@ CLASSES = ("traversable", "obstacle")
 
 
 def mapper(**fusion) -> Mapper:
-    return Mapper(ServiceConfig(octree=OctreeConfig(resolution=0.005), fusion=FusionConfig(**fusion)), epoch=3)
+    return Mapper(MapperConfig(octree=OctreeConfig(resolution=0.005), fusion=FusionConfig(**fusion)), epoch=3)
 
 
 def test_a_frame_fuses_once_when_its_pose_and_labels_are_both_there_in_any_order():
@@ -191,3 +192,17 @@ def test_reintegration_moves_non_keyframes_with_their_keyframe():
     p.epoch = 0
     m.on_frame(f), m.on_labels(lab), m.on_pose(p)
     np.testing.assert_allclose(m.store.items[-1].T_world_camera[:3, 3], (gt[4] @ np.linalg.inv(drifted[4]) @ p.T_world_camera)[:3, 3])
+
+
+@pytest.mark.parametrize("key, value", [("octree.free_level", "3"), ("fusion.min_confidence", "2"),
+                                        ("fusion.temporal.gate_k", "0"), ("fusion.noise.window", "0"),
+                                        ("snapshot_every", "-1")])
+def test_every_section_of_the_config_checks_itself(key, value):
+    """``MapperConfig`` and its nested sections are ``ConfigSection``s: a bad value at any depth is
+    one ``ConfigError`` when the config is resolved, as for every service."""
+    from common.config import load_config
+    from common.errors import ConfigError
+
+    assert load_config(MapperConfig).octree.hit_chord  # the defaults resolve
+    with pytest.raises(ConfigError):
+        load_config(MapperConfig, overrides={key: value})

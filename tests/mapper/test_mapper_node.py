@@ -1,6 +1,7 @@
 """The mapper service: through the in-process bus (a fake of Zenoh), and as its own process over
 real Zenoh on loopback."""
 
+import contextlib
 import time
 
 import numpy as np
@@ -11,14 +12,14 @@ from common.bus import MemoryBus
 from common.keys import Keys
 from common.messages import MapDelta, MapSnapshot, Trajectory
 from common.runtime import Service
-from services.semantics.mapper.config import OctreeConfig, ServiceConfig
+from services.semantics.mapper.config import MapperConfig, OctreeConfig
 from services.semantics.mapper.node import MapperNode, fetch_snapshot
 from common.map_replica import MapReplica
 
 
 def test_node_on_the_memory_bus_publishes_deltas_a_replica_can_follow():
     bus, keys = MemoryBus(), Keys("m1")
-    cfg = ServiceConfig(octree=OctreeConfig(resolution=0.005))
+    cfg = MapperConfig(octree=OctreeConfig(resolution=0.005))
     got: list[MapDelta] = []
     bus.subscribe(keys.topic("map/delta"), lambda k, p: got.append(MapDelta.decode(p)))
     with Service("mapper", bus, keys, settings=cfg) as svc:
@@ -97,17 +98,27 @@ def _fuse(bus, keys, node, n):
         time.sleep(0.02)
 
 
-def test_a_restarted_mapper_starts_from_its_resume_map(tmp_path):
-    """Killed mid-mission and restarted, the mapper holds what it had mapped (not only what the
-    camera sees from where the robot stands), and a damaged file is ignored, not fatal."""
-    keys = Keys("m2")
-    path = tmp_path / "map.bin"
-    cfg = ServiceConfig(octree=OctreeConfig(resolution=0.005), resume_file=str(path), resume_every_s=0.01)
+def _resume_cfg(path, every_s: float) -> MapperConfig:
+    return MapperConfig(octree=OctreeConfig(resolution=0.005), resume_file=str(path), resume_every_s=every_s)
+
+
+@contextlib.contextmanager
+def _fused_node(keys: Keys, cfg: MapperConfig, n: int):
+    """A started mapper node on a memory bus that has fused ``n`` frames."""
     bus = MemoryBus()
     with Service("mapper", bus, keys, settings=cfg) as svc:
         node = MapperNode(svc, cfg)
         svc.start()
-        _fuse(bus, keys, node, 2)
+        _fuse(bus, keys, node, n)
+        yield node
+
+
+def test_a_restarted_mapper_starts_from_its_resume_map(tmp_path):
+    """Killed mid-mission and restarted, the mapper holds what it had mapped (not only what the
+    camera sees from where the robot stands), and a damaged file is ignored, not fatal."""
+    keys, path = Keys("m2"), tmp_path / "map.bin"
+    cfg = _resume_cfg(path, 0.01)
+    with _fused_node(keys, cfg, 2) as node:
         node._save(force=True)
         before = node.mapper.snapshot()
     assert path.is_file() and len(before.keys) > 0
@@ -125,14 +136,8 @@ def test_a_restarted_mapper_starts_from_its_resume_map(tmp_path):
 def test_the_first_fusion_writes_the_resume_map_at_once(tmp_path):
     """A mapper killed soon after it first fused must still leave its map: the first save is not
     held back by ``resume_every_s`` (the later ones are)."""
-    keys = Keys("m3")
     path = tmp_path / "map.bin"
-    cfg = ServiceConfig(octree=OctreeConfig(resolution=0.005), resume_file=str(path), resume_every_s=600.0)
-    bus = MemoryBus()
-    with Service("mapper", bus, keys, settings=cfg) as svc:
-        node = MapperNode(svc, cfg)
-        svc.start()
-        _fuse(bus, keys, node, 1)
+    with _fused_node(Keys("m3"), _resume_cfg(path, 600.0), 1) as node:
         assert node.mapper.stats.fused >= 1
         assert path.is_file()
         first = path.stat().st_mtime_ns

@@ -10,7 +10,7 @@ import pytest
 from conftest import intrinsics, pose
 
 from common.messages import SEGMENTER_CLASSES, Frame, Intrinsics, Labels, Pose
-from services.semantics.mapper.config import OctreeConfig, ServiceConfig
+from services.semantics.mapper.config import MapperConfig, OctreeConfig
 from services.semantics.mapper.logodds import decide
 from services.semantics.mapper.mapper import Mapper
 from services.semantics.mapper.octree import SemanticOctree
@@ -84,6 +84,24 @@ def test_hit_weight_is_the_chance_of_the_surface_in_the_voxel():
     assert np.all(hit_weight(z, 0.0, RES) == 1.0)
 
 
+def test_chord_weight_counts_where_the_endpoint_sits_in_its_voxel():
+    """Mid-voxel on a ray along an axis the chord weight is the centre formula's; an endpoint just
+    inside the voxel's back face is about as likely the next voxel's surface, and weighs less; a
+    ray that only clips a corner of the voxel has a short chord there, and weighs less still; a
+    sharp sensor gives 1."""
+    from services.semantics.mapper.rays import chord_weight
+
+    R, t = np.eye(3), np.zeros(3)  # camera frame = world frame
+    cam = np.array([[0.0015, 0.0015, Z], [0.0015, 0.0015, 0.4018], [0.3992, 0.3992, 0.4018]])
+    idx = np.floor(cam / RES).astype(np.int32)
+    assert (idx[:, 2] == 133).all() and (idx[2, :2] == 133).all()  # each in a voxel [0.399, 0.402] deep
+    sig = SIGMA_2VOX / 4  # half a voxel of noise at Z
+    w = chord_weight(cam, R, t, idx, sig, RES)
+    assert w[0] == pytest.approx(hit_weight(np.array([Z]), sig, RES)[0], rel=1e-6)
+    assert w[1] < 0.8 * w[0] and w[2] < 0.5 * w[1]
+    assert chord_weight(cam[:2], R, t, idx[:2], sig / 50, RES) == pytest.approx([1.0, 1.0])
+
+
 def test_binary_configuration_keeps_octomaps_model():
     assert OctreeConfig.binary().prior == 0.0
     tree = SemanticOctree(OctreeConfig.binary(resolution=RES))
@@ -97,7 +115,7 @@ def test_the_stored_observation_carries_the_noise_model():
     sigma_d / (f B) of the frame it was fused with."""
     w, h = 40, 30
     fx, fy, cx, cy = intrinsics(w, h)
-    m = Mapper(ServiceConfig(), epoch=1)
+    m = Mapper(MapperConfig(), epoch=1)
     depth = np.full((h, w), 0.3, np.float32)
     frame = Frame(seq=0, stamp_ns=0, intrinsics=Intrinsics(fx, fy, cx, cy, w, h), depth_scale=10000.0,
                   depth=np.round(depth * 10000).astype(np.uint16))

@@ -3,7 +3,7 @@ coarser levels, the memory bound, and the hierarchical pass-through test against
 
 import numpy as np
 import pytest
-from conftest import intrinsics, pose, render, rot_y
+from conftest import frustum_frame, intrinsics, pose, render, rot_y
 
 from services.semantics.mapper import octree_keys as K
 from services.semantics.mapper import rays
@@ -80,14 +80,7 @@ def test_max_range_clears_but_does_not_hit():
 @pytest.mark.parametrize("res, angle", [(0.005, 0.3), (0.006, -0.8), (0.008, 2.0)])
 def test_hierarchy_equals_the_per_voxel_test(res, angle):
     """Out/full culling of blocks and octants never changes the per-voxel answer."""
-    cfg = OctreeConfig(resolution=res)
-    T = pose(rot_y(angle), (0.02, -0.01, -0.03))
-    depth, lab = render(W, H, T, holes=True, wall_z=0.3)
-    fx, fy, cx, cy = intrinsics(W, H)
-    scan = Scan(depth, fx, fy, cx, cy, T, lab)
-    dfree = np.where(depth > cfg.min_range, np.minimum(depth, cfg.max_range), 0).astype(np.float32)
-    fr = rays._Frame(scan, cfg, dfree)
-    keys, state, base, _, _ = rays._frustum_blocks(fr)
+    fr, keys, state, base = frustum_frame(res, angle, W, H)
     brute = np.full((len(keys), 512), NONE, np.int8)
     rays._refine(fr, brute, np.arange(len(keys)), base, leaf_edge=8)  # every voxel tested
     fast = np.full_like(brute, NONE)
@@ -97,6 +90,20 @@ def test_hierarchy_equals_the_per_voxel_test(res, angle):
     rays._refine(fr, fast, rows[m], base[m], leaf_edge=2)
     assert (brute == FREE).sum() > 1000
     assert np.array_equal(brute, fast)
+
+
+def test_depth_stacks_are_the_window_max_and_min():
+    """Each level of the stacks is the largest / smallest depth within its window radius (clipped
+    to the image), as a plain filter over the whole window gives it."""
+    from scipy.ndimage import maximum_filter, minimum_filter
+
+    rng = np.random.default_rng(3)
+    d = (rng.random((70, 300)) * 0.5).astype(np.float32)
+    d[rng.random(d.shape) < 0.6] = 0  # invalid pixels count as depth 0
+    mx, mn = rays.depth_stacks(d)
+    for i, r in enumerate(rays.RADII):
+        assert np.array_equal(mx[i], maximum_filter(d, size=2 * r + 1, mode="nearest")), r
+        assert np.array_equal(mn[i], minimum_filter(d, size=2 * r + 1, mode="nearest")), r
 
 
 def test_pruning_keeps_the_state_and_saves_memory():

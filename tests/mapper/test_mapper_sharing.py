@@ -6,7 +6,7 @@ import numpy as np
 from conftest import intrinsics, pose, render, rot_y
 
 from common.messages import Frame, Intrinsics, Labels, MapDelta, MapSnapshot, Pose, SEGMENTER_CLASSES
-from services.semantics.mapper.config import OctreeConfig, ServiceConfig
+from services.semantics.mapper.config import MapperConfig, OctreeConfig
 from services.semantics.mapper.mapper import Mapper
 from common.map_replica import APPLIED, DUPLICATE, GAP, STALE, MapReplica
 
@@ -34,7 +34,7 @@ def views(n: int):
 
 
 def make_mapper(**kw) -> Mapper:
-    return Mapper(ServiceConfig(octree=OctreeConfig(resolution=0.005), **kw), epoch=7)
+    return Mapper(MapperConfig(octree=OctreeConfig(resolution=0.005), **kw), epoch=7)
 
 
 def wire(msg):
@@ -143,7 +143,7 @@ def test_periodic_full_deltas_heal_without_a_query():
 
 
 def test_float16_deltas_are_close_but_smaller():
-    m = Mapper(ServiceConfig(octree=OctreeConfig(resolution=0.005), delta_dtype="float16"), epoch=1)
+    m = Mapper(MapperConfig(octree=OctreeConfig(resolution=0.005), delta_dtype="float16"), epoch=1)
     f, p, lab = messages(0, views(1)[0])
     m.on_frame(f), m.on_labels(lab)
     (d,) = m.on_pose(p)

@@ -3,7 +3,7 @@ keeps of the exact numpy tree (bit-identical free space; the occupied voxels; th
 
 import numpy as np
 import pytest
-from conftest import intrinsics, pose, render, rot_y
+from conftest import frustum_frame, intrinsics, pose, render, rot_y
 
 from services.semantics.mapper import octree_keys as K
 from services.semantics.mapper import rays, compiled
@@ -13,18 +13,6 @@ from services.semantics.mapper.octree import SemanticOctree
 from services.semantics.mapper.rays import Scan
 
 W, H = 96, 64
-
-
-def _frame(res: float, angle: float, w: int = W, h: int = H):
-    cfg = OctreeConfig(resolution=res)
-    T = pose(rot_y(angle), (0.02, -0.01, -0.03))
-    depth, lab = render(w, h, T, holes=True, wall_z=0.3)
-    fx, fy, cx, cy = intrinsics(w, h)
-    scan = Scan(depth, fx, fy, cx, cy, T, lab)
-    dfree = np.where(depth > cfg.min_range, np.minimum(depth, cfg.max_range), 0).astype(np.float32)
-    fr = rays._Frame(scan, cfg, dfree)
-    keys, state, base, _, _ = rays._frustum_blocks(fr)
-    return fr, keys, state, base
 
 
 def _free(fr, keys, state, base, fn) -> np.ndarray:
@@ -41,7 +29,7 @@ def _free(fr, keys, state, base, fn) -> np.ndarray:
 def test_every_voxel_of_the_mixed_blocks_gives_the_hierarchy_s_answer(res, angle, w, h):
     """One test per voxel of each mixed block (compiled, or numpy) frees exactly the voxels the
     octant hierarchy frees: the same floats, the same comparisons."""
-    fr, keys, state, base = _frame(res, angle, w, h)
+    fr, keys, state, base = frustum_frame(res, angle, w, h)
     want = _free(fr, keys, state, base, lambda o, r, b: rays._refine(fr, o, r, b, rays.LEAF_EDGE))
     assert (want == FREE).sum() > 1000
     numpy_ = _free(fr, keys, state, base, lambda o, r, b: rays._mixed_nodes(fr, o, r, b, 1, compiled=False))
@@ -53,7 +41,7 @@ def test_every_voxel_of_the_mixed_blocks_gives_the_hierarchy_s_answer(res, angle
 
 @pytest.mark.parametrize("node", [2, 4])
 def test_coarse_nodes_compiled_and_numpy_agree(node):
-    fr, keys, state, base = _frame(0.004, 0.5, 160, 120)
+    fr, keys, state, base = frustum_frame(0.004, 0.5, 160, 120)
     a = _free(fr, keys, state, base, lambda o, r, b: rays._mixed_nodes(fr, o, r, b, node, compiled=False))
     if not compiled.available():
         pytest.skip("numba is not installed")
@@ -153,3 +141,25 @@ def test_two_half_weight_hits_on_the_prior_make_a_voxel_occupied_in_either_stora
         tree.integrate(FrameUpdate(block, obs))
     val, known = tree.lookup(np.array([[1, 2, 3]]))
     assert known[0] and val[0, 0] == 0.0 and decide(val)[0] == 1
+
+
+def test_the_compiled_endpoint_vote_is_the_numpy_vote():
+    """Endpoint voxels whose pixels carry mixed classes and noise-weighted hits: the compiled vote
+    (``compiled.vote_endpoints``) writes the codes the numpy sort does (majority class, ties to
+    the lower index, that class's best weight step)."""
+    if not compiled.available():
+        pytest.skip("numba is not installed")
+    rng = np.random.default_rng(5)
+    fx, fy, cx, cy = intrinsics(160, 120)
+    cfg_c = OctreeConfig(resolution=0.008, compiled=True)
+    cfg_n = OctreeConfig(resolution=0.008, compiled=False)
+    for i in range(3):
+        T = pose(rot_y(0.2 * i), (0.01 * i, 0, 0))
+        depth, _ = render(160, 120, T, wall_z=0.3)
+        lab = rng.integers(-1, 2, depth.shape).astype(np.int8)  # neighbours of one voxel disagree
+        scan = Scan(depth, fx, fy, cx, cy, T, lab, sigma_per_m2=0.05)  # weights vary with depth
+        a, b = rays.compute_update(scan, cfg_c), rays.compute_update(scan, cfg_n)
+        assert np.array_equal(a.blocks, b.blocks) and a.hits == b.hits > 0
+        assert np.array_equal(a.obs, b.obs)
+        hit = b.obs >= 0
+        assert len(np.unique(b.obs[hit] % 2)) == 2 and len(np.unique(b.obs[hit] // 2)) > 1

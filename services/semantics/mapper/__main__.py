@@ -14,12 +14,12 @@ from __future__ import annotations
 import sys
 
 from common.runtime import run_service
-from services.semantics.mapper.config import ServiceConfig
+from services.semantics.mapper.config import MapperConfig
 from services.semantics.mapper.node import build
 
 
 def main(argv: list[str] | None = None) -> int:
-    return run_service("mapper", ServiceConfig, build, argv=argv, description=__doc__, module="services.semantics.mapper",
+    return run_service("mapper", MapperConfig, build, argv=argv, description=__doc__, module="services.semantics.mapper",
                        env_prefix="STEMBOT_MAPPER_")
 
 

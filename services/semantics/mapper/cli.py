@@ -172,10 +172,10 @@ def cmd_info(args: argparse.Namespace) -> int:
 
 def _mapper_config(args: argparse.Namespace):
     from common.config import load_config, parse_sets
-    from services.semantics.mapper.config import ServiceConfig
+    from services.semantics.mapper.config import MapperConfig
 
     sets = {(k if "." in k else f"octree.{k}"): v for k, v in parse_sets(args.set).items()}
-    return load_config(ServiceConfig, file=args.config, overrides=sets)
+    return load_config(MapperConfig, file=args.config, overrides=sets)
 
 
 def build_request(args: argparse.Namespace):

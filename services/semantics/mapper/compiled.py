@@ -1,6 +1,6 @@
-"""The mapper's two inner loops, compiled with numba when it is installed: the per-voxel
-pass-through test of ``rays._Frame.voxels_free`` over whole mixed blocks, and the log-odds update
-of whole blocks (``SemanticOctree._apply``).
+"""The mapper's inner loops, compiled with numba when it is installed: the per-voxel
+pass-through test of ``rays._Frame.voxels_free`` over whole mixed blocks, the log-odds update
+of whole blocks (``SemanticOctree._apply``), and the class vote of each endpoint voxel.
 
 Why: in numpy the test needs a hierarchy of octants (to keep the temporaries small) and a dozen
 full-array passes per voxel; compiled, one loop over the 512 voxels of each mixed block does the
@@ -125,6 +125,45 @@ def update_blocks(data: np.ndarray, known: np.ndarray, slots: np.ndarray, code: 
             uniform[i] = u
 
 
+def vote_endpoints(o: np.ndarray, vox: np.ndarray, cls: np.ndarray, lev: np.ndarray, ncls: int) -> int:
+    """Writes each endpoint voxel's hit code ``c + ncls * level`` into ``o[vox]``: ``c`` the class
+    most of its endpoints have (ties to the lower index), ``level`` the lowest weight step among
+    that class's endpoints, as ``rays.compute_update`` does with a sort in numpy. One pass through
+    an open-addressing table of the voxels instead of sorting the endpoints. Returns the voxels hit."""
+    n = vox.shape[0]
+    size = 16
+    while size < 2 * n:
+        size *= 2
+    mask = size - 1
+    keys = np.full(size, -1, np.int64)
+    counts = np.zeros((size, ncls), np.int32)
+    best = np.full((size, ncls), 32767, np.int16)
+    used = np.empty(n, np.int64)
+    nused = 0
+    for i in range(n):
+        v = vox[i]
+        h = (v * 0x9E3779B1) & mask
+        while keys[h] != -1 and keys[h] != v:
+            h = (h + 1) & mask
+        if keys[h] == -1:
+            keys[h] = v
+            used[nused] = h
+            nused += 1
+        c = cls[i]
+        counts[h, c] += 1
+        if lev[i] < best[h, c]:
+            best[h, c] = lev[i]
+    for j in range(nused):
+        h = used[j]
+        win = 0
+        for c in range(1, ncls):
+            if counts[h, c] > counts[h, win]:
+                win = c
+        o[keys[h]] = win + ncls * best[h, win]
+    return nused
+
+
 if numba is not None:
     mixed_free = numba.njit(cache=True, nogil=True)(mixed_free)
     update_blocks = numba.njit(cache=True, nogil=True)(update_blocks)
+    vote_endpoints = numba.njit(cache=True, nogil=True)(vote_endpoints)

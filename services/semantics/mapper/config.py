@@ -1,8 +1,9 @@
-"""Configuration of the mapper: the semantic OcTree, the fusion of frames, and the service.
+"""Configuration of the mapper: ``MapperConfig``, with the ``octree`` and ``fusion`` sections, on
+the common ``ConfigSection`` base.
 
 Resolved by ``common.config`` like every service: defaults here, then ``--config FILE``, then
 ``STEMBOT_MAPPER_<SECTION>__<FIELD>`` variables, then ``--set section.field=value``; each
-dataclass checks itself in ``validate()``. Every field says why it has its default.
+section checks its own ranges in ``check()``. Every field says why it has its default.
 """
 
 from __future__ import annotations
@@ -11,6 +12,7 @@ import math
 from dataclasses import dataclass, field
 from typing import Any
 
+from common.config import ConfigSection
 from common.depth_artifacts import DepthArtifactConfig
 from common.errors import ConfigError
 from services.semantics.mapper.noise import NoiseEstimateConfig
@@ -22,7 +24,7 @@ def _logit(p: float) -> float:
 
 
 @dataclass
-class OctreeConfig:
+class OctreeConfig(ConfigSection):
     """The semantic OcTree and its Bayesian update.
 
     Log-odds are per occupied class relative to free (the reference class, fixed at 0). The
@@ -71,6 +73,11 @@ class OctreeConfig:
     """Free space is carved only up to ``z - free_sigma_k * sigma_z`` of each ray (with
     ``Scan.sigma_per_m2`` > 0), so a ray whose noise threw it behind its surface does not free
     that surface. 0: rays clear up to their endpoint, as OctoMap."""
+    hit_chord: bool = True
+    """Weigh a noisy hit by the chance that its surface lies on the ray's own chord through the
+    hit voxel, from where the endpoint sits in it (``rays.chord_weight``): an endpoint that noise
+    threw just past a voxel face counts little there, one in the middle of its voxel fully.
+    False: as if every endpoint sat at its voxel's centre on a chord of one edge (``rays.hit_weight``)."""
     prune: bool = True
     """Collapse blocks of 8^3 voxels that all hold the same state into one node (OctoMap's
     pruning, at the level of one block): clamped free space costs 16 bytes per block."""
@@ -100,7 +107,7 @@ class OctreeConfig:
     def __post_init__(self) -> None:
         self.classes = tuple(self.classes)
 
-    def validate(self) -> None:
+    def check(self) -> None:
         if not (0.0005 <= self.resolution <= 0.5):
             raise ConfigError(f"mapper resolution {self.resolution} m must be within 0.5 mm .. 0.5 m")
         if not self.classes or len(set(self.classes)) != len(self.classes) or "free" in self.classes:
@@ -130,7 +137,7 @@ class OctreeConfig:
 
 
 @dataclass
-class FusionConfig:
+class FusionConfig(ConfigSection):
     """How frames, poses and labels are matched and turned into observations."""
 
     class_map: dict[str, str] = field(default_factory=lambda: {"trunk": "traversable", "leaves": "obstacle"})
@@ -186,19 +193,18 @@ class FusionConfig:
     sigma)) >= 1/2``): the accuracy-first setting, 0.06-0.22 mm lower means on the tuning scenes,
     but a map of few views keeps hardly any far leaf (olea over 6 frames: none). 0: no limit."""
 
-    def validate(self) -> None:
+    def check(self) -> None:
         if not (0.0 <= self.min_confidence <= 1.0):
             raise ConfigError("min_confidence must be within 0..1")
         if not self.max_hit_sigma_voxels >= 0:
             raise ConfigError("max_hit_sigma_voxels must be >= 0 (0: no limit)")
-        self.temporal.validate()
         if self.buffer_frames < 1 or self.buffer_meta < 1 or self.store_max < 2:
             raise ConfigError("buffer sizes must be >= 1 and store_max >= 2")
 
 
 @dataclass
-class ServiceConfig:
-    """The mapper service around the tree."""
+class MapperConfig(ConfigSection):
+    """Everything the mapper service reads: the tree, the fusion, and the service around them."""
 
     octree: OctreeConfig = field(default_factory=OctreeConfig)
     fusion: FusionConfig = field(default_factory=FusionConfig)
@@ -216,9 +222,7 @@ class ServiceConfig:
     and the planner found the goal cut off from the robot on that map."""
     resume_every_s: float = 3.0
 
-    def validate(self) -> None:
-        self.octree.validate()
-        self.fusion.validate()
+    def check(self) -> None:
         if self.snapshot_every < 0:
             raise ConfigError("snapshot_every must be >= 0")
         if not self.resume_every_s > 0:
@@ -228,3 +232,7 @@ class ServiceConfig:
         missing = set(self.fusion.class_map.values()) - set(self.octree.classes)
         if missing:
             raise ConfigError(f"class_map targets {sorted(missing)} are not map classes {self.octree.classes}")
+
+
+ServiceConfig = MapperConfig
+"""The former name, kept for the callers outside the package (``app/``, ``tests/``)."""

@@ -19,7 +19,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from common.messages import MapDelta, MapSnapshot, now_ns
-from services.semantics.mapper.config import ServiceConfig
+from services.semantics.mapper.config import MapperConfig
 from services.semantics.mapper.fusion import (FusionBuffer, Observation, ObservationStore, PoseHistory,
                                               corrected_pose)
 from services.semantics.mapper.logodds import decide
@@ -44,8 +44,8 @@ class MapperStats:
 class Mapper:
     """Frames, poses, labels and trajectories in; ``MapDelta`` messages out."""
 
-    def __init__(self, cfg: ServiceConfig | None = None, epoch: int | None = None) -> None:
-        self.cfg = cfg or ServiceConfig()
+    def __init__(self, cfg: MapperConfig | None = None, epoch: int | None = None) -> None:
+        self.cfg = cfg or MapperConfig()
         self.cfg.validate()
         self.tree = SemanticOctree(self.cfg.octree)
         self.buffer = FusionBuffer(self.cfg.fusion, self.cfg.octree.classes, self.cfg.octree.resolution)

@@ -22,7 +22,7 @@ from common.durable import write_atomic
 from common.errors import DecodeError, StembotError
 from common.messages import Frame, Labels, MapSnapshot, Pose, Trajectory
 from common.runtime import Interface, Service
-from services.semantics.mapper.config import ServiceConfig
+from services.semantics.mapper.config import MapperConfig
 from services.semantics.mapper.mapper import Mapper
 
 INTERFACE = Interface(inputs=("camera/rgbd", "slam/pose", "semantics/labels", "slam/trajectory"),
@@ -37,7 +37,7 @@ class SnapshotUnavailable(StembotError):
 class MapperNode:
     """Glue between the bus and a ``Mapper``."""
 
-    def __init__(self, service: Service, config: ServiceConfig, mapper: Mapper | None = None) -> None:
+    def __init__(self, service: Service, config: MapperConfig, mapper: Mapper | None = None) -> None:
         self.service = service
         service.declare(INTERFACE)
         self.mapper = mapper or Mapper(config)
@@ -152,7 +152,7 @@ class MapperNode:
             self.step()
 
 
-def build(service: Service, config: ServiceConfig) -> Callable[[], None]:
+def build(service: Service, config: MapperConfig) -> Callable[[], None]:
     """``run_service`` hook: declare inputs and outputs, return the worker loop."""
     return MapperNode(service, config).run
 

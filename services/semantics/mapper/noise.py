@@ -22,9 +22,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from common.config import ConfigSection
+from common.errors import ConfigError
+
 
 @dataclass(frozen=True)
-class NoiseEstimateConfig:
+class NoiseEstimateConfig(ConfigSection):
     """How the disparity noise is measured; ``enabled=False`` keeps the configured value."""
 
     enabled: bool = True
@@ -41,6 +44,12 @@ class NoiseEstimateConfig:
     min_depth_m: float = 0.12
     """Pairs nearer than this are not used: there the noise is below the depth quantisation and the
     sub-pixel misalignment, which would dominate the difference."""
+
+    def check(self) -> None:
+        if self.window < 1 or self.min_pairs < 1 or self.stride < 1:
+            raise ConfigError("fusion.noise needs window, min_pairs and stride >= 1")
+        if not (self.max_motion_m > 0 and self.min_depth_m >= 0):
+            raise ConfigError("fusion.noise needs max_motion_m > 0 and min_depth_m >= 0")
 
 
 class DisparityNoise:

@@ -21,13 +21,13 @@ from typing import Callable, Iterable, Optional
 import numpy as np
 
 from common.messages import Frame, Labels, MapSnapshot, Pose
-from services.semantics.mapper.config import ServiceConfig
+from services.semantics.mapper.config import MapperConfig
 from services.semantics.mapper.mapper import Mapper
 
 
-def offline_config(cfg: Optional[ServiceConfig] = None) -> ServiceConfig:
+def offline_config(cfg: Optional[MapperConfig] = None) -> MapperConfig:
     """``cfg`` with the store at its minimum (nothing is re-integrated offline)."""
-    cfg = cfg or ServiceConfig()
+    cfg = cfg or MapperConfig()
     return dataclasses.replace(cfg, fusion=dataclasses.replace(cfg.fusion, store_max=2))
 
 
@@ -45,7 +45,7 @@ class BuildStats:
 class OfflineMapper:
     """A ``Mapper`` fed frame by frame with the frame's pose and labels."""
 
-    def __init__(self, cfg: Optional[ServiceConfig] = None) -> None:
+    def __init__(self, cfg: Optional[MapperConfig] = None) -> None:
         self.mapper = Mapper(offline_config(cfg), epoch=0)
         self.stats = BuildStats()
 
@@ -71,7 +71,7 @@ class OfflineMapper:
         return self.mapper.snapshot()
 
 
-def build_map(items: Iterable[tuple[Frame, Optional[np.ndarray], Labels]], cfg: Optional[ServiceConfig] = None,
+def build_map(items: Iterable[tuple[Frame, Optional[np.ndarray], Labels]], cfg: Optional[MapperConfig] = None,
               step: Optional[Callable[[], None]] = None) -> OfflineMapper:
     """Fuse ``(frame, T_world_camera or None, labels)`` items in order; returns the mapper."""
     om = OfflineMapper(cfg)

@@ -61,7 +61,8 @@ class Scan:
     seq: int = -1
     sigma_per_m2: float = 0.0
     """Depth noise model ``sigma_z = sigma_per_m2 * z^2`` [1/m] (stereo: ``sigma_d / (f B)``). > 0
-    weights each hit by the chance that its surface lies in the hit voxel (``hit_weight``) and lets
+    weights each hit by the chance that its surface lies in the hit voxel (``chord_weight``;
+    ``hit_weight`` with ``OctreeConfig.hit_chord`` off) and lets
     ``OctreeConfig.free_sigma_k`` stop free space short of the noise band; 0: every hit is certain."""
     views: np.ndarray | None = None
     """(H, W) independent measurements each depth averages (the temporal filter's count; None or
@@ -127,6 +128,35 @@ def hit_weight(z: np.ndarray, sigma_per_m2: float, resolution: float, views: np.
     if views is not None:
         sig = sig / np.sqrt(np.maximum(np.asarray(views, np.float64), 1.0))
     return erf(resolution / (2.0 * np.sqrt(2.0) * np.maximum(sig, 1e-12)))
+
+
+def chord_weight(cam: np.ndarray, R: np.ndarray, t: np.ndarray, idx: np.ndarray, sigma_per_m2: float,
+                 resolution: float, views: np.ndarray | None = None) -> np.ndarray:
+    """The chance that the surface a ray measured lies on the ray's own chord through the hit
+    voxel: ``Phi((s1 - s) / sigma_s) - Phi((s0 - s) / sigma_s)``, ``s`` the endpoint's range along
+    the ray, ``[s0, s1]`` where the ray enters and leaves voxel ``idx``, ``sigma_s`` the depth noise
+    along the ray. An endpoint just inside a voxel face is as likely the neighbour's surface.
+    ``cam`` (N, 3) endpoints in the camera frame, ``R``, ``t`` the camera pose."""
+    from scipy.special import ndtr
+
+    n = len(cam)
+    if sigma_per_m2 <= 0 or n == 0:
+        return np.ones(n)
+    rng = np.linalg.norm(cam, axis=1)
+    d = (cam / rng[:, None]) @ R.T  # unit ray directions in the world
+    lo = idx.astype(np.float64) * resolution - t
+    with np.errstate(divide="ignore", invalid="ignore"):
+        inv = 1.0 / d
+        a, b = lo * inv, (lo + resolution) * inv
+    a = np.where(np.isfinite(a), a, -np.inf)
+    b = np.where(np.isfinite(b), b, np.inf)
+    s0 = np.minimum(a, b).max(axis=1)
+    s1 = np.maximum(a, b).min(axis=1)
+    sig = sigma_per_m2 * np.square(cam[:, 2]) * (rng / cam[:, 2])
+    if views is not None:
+        sig = sig / np.sqrt(np.maximum(np.asarray(views, np.float64), 1.0))
+    sig = np.maximum(sig, 1e-12)
+    return np.clip(ndtr((s1 - rng) / sig) - ndtr((s0 - rng) / sig), 0.0, 1.0)
 
 
 def level_weight(level: np.ndarray | int) -> np.ndarray:
@@ -201,11 +231,23 @@ def depth_stacks(dfree: np.ndarray, reuse: bool = False) -> tuple[np.ndarray, np
     prev_r = 0
     for i, r in enumerate(RADII[1:], start=1):
         # growing the previous image by the difference in radius gives the new radius
-        k = np.ones((2 * (r - prev_r) + 1,) * 2, np.uint8)
+        k = _growth_kernel(r - prev_r)
         cv2.dilate(mx[i - 1], k, dst=mx[i])
         cv2.erode(mn[i - 1], k, dst=mn[i])
         prev_r = r
     return mx, mn
+
+
+def _growth_kernel(d: int) -> np.ndarray:
+    """The kernel that grows a window of radius ``a >= d`` to ``a + d``: the square for one pixel,
+    beyond it only the 3x3 taps ``{-d, 0, d}^2`` (the three windows of radius ``a`` they centre
+    tile the new one, since ``d <= a``), so each step costs 9 reads a pixel, not ``(2d + 1)^2``;
+    the maximum is the same, bit for bit (``tests/mapper/test_mapper_octree.py``)."""
+    if d <= 1:
+        return np.ones((2 * d + 1,) * 2, np.uint8)
+    k = np.zeros((2 * d + 1,) * 2, np.uint8)
+    k[np.ix_([0, d, 2 * d], [0, d, 2 * d])] = 1
+    return k
 
 
 class _Frame:
@@ -357,29 +399,37 @@ def compute_update(scan: Scan, cfg: OctreeConfig, skip=None) -> FrameUpdate:
     z = depth[vv, uu].astype(np.float64)
     xc = (uu - scan.cx) * (z / scan.fx)
     yc = (vv - scan.cy) * (z / scan.fy)
-    eidx = np.empty((len(z), 3), np.int32)
+    eidx = np.empty((3, len(z)), np.int32)  # axis-major: every per-axis pass below is contiguous
     for i in range(3):
-        eidx[:, i] = np.floor((xc * R[i, 0] + yc * R[i, 1] + z * R[i, 2] + t[i]) / res)
-    ok = K.in_range(eidx)
+        eidx[i] = np.floor((xc * R[i, 0] + yc * R[i, 1] + z * R[i, 2] + t[i]) / res)
+    # the key space is +-98 m at 3 mm: test the rows only when the extremes leave it
+    ok = None if (len(z) == 0 or (int(eidx.min()) >= -K.KEY_OFFSET and int(eidx.max()) < K.KEY_OFFSET)) \
+        else K.in_range(eidx.T)
     ecls = np.zeros(len(vv), np.int16) if scan.classes is None else np.asarray(scan.classes)[vv, uu].astype(np.int16)
     views = None if scan.views is None else np.asarray(scan.views)[vv, uu]
-    elev = hit_levels(hit_weight(z, scan.sigma_per_m2, res, views), len(cfg.classes)) if scan.sigma_per_m2 > 0 \
-        else np.zeros(len(z), np.int16)
-    if not ok.all():
-        eidx, ecls, elev = eidx[ok], ecls[ok], elev[ok]
+    if scan.sigma_per_m2 <= 0:
+        elev = np.zeros(len(z), np.int16)
+    elif cfg.hit_chord:
+        cam = np.stack([xc, yc, z], 1)
+        elev = hit_levels(chord_weight(cam, R, t, eidx.T, scan.sigma_per_m2, res, views), len(cfg.classes))
+    else:
+        elev = hit_levels(hit_weight(z, scan.sigma_per_m2, res, views), len(cfg.classes))
+    if ok is not None and not ok.all():
+        eidx, ecls, elev = eidx[:, ok], ecls[ok], elev[ok]
     eu = eidx.astype(np.int64) + K.KEY_OFFSET
     lo3 = eu & (K.BLOCK_EDGE - 1)
-    elocal = (lo3[:, 0] << (2 * K.BLOCK_BITS)) | (lo3[:, 1] << K.BLOCK_BITS) | lo3[:, 2]
+    elocal = (lo3[0] << (2 * K.BLOCK_BITS)) | (lo3[1] << K.BLOCK_BITS) | lo3[2]
 
     # -- blocks of the frustum's bounding box, classified out / full / mixed ------------------
     fr = _Frame(scan, cfg, dfree)
     bkeys, bstate, base, blo, dims = _frustum_blocks(fr)
     # endpoints lie inside the box: mark their blocks (a block with an endpoint always counts);
     # the box's blocks are in lexicographic order, so an endpoint's row is its block's place in it
-    bi = (eu >> K.BLOCK_BITS) - blo
-    inbox = ((bi >= 0) & (bi < dims)).all(axis=1)
-    erow = (bi[:, 0] * dims[1] + bi[:, 1]) * dims[2] + bi[:, 2]
-    if not inbox.all():  # only by rounding at the box's edge: drop those few endpoints
+    bi = (eu >> K.BLOCK_BITS) - np.asarray(blo).reshape(3, 1)
+    erow = (bi[0] * dims[1] + bi[1]) * dims[2] + bi[2]
+    if bi.shape[1] and any(int(bi[i].min()) < 0 or int(bi[i].max()) >= dims[i] for i in range(3)):
+        # only by rounding at the box's edge: drop those few endpoints
+        inbox = ((bi >= 0) & (bi < np.asarray(dims).reshape(3, 1))).all(axis=0)
         erow, elocal, ecls, elev = erow[inbox], elocal[inbox], ecls[inbox], elev[inbox]
     has_end = np.zeros(len(bkeys), bool)
     has_end[erow] = True
@@ -409,6 +459,9 @@ def compute_update(scan: Scan, cfg: OctreeConfig, skip=None) -> FrameUpdate:
         ncls = len(cfg.classes)
         if int(ecls[lab].max()) >= ncls:
             raise ScanError(f"class index {int(ecls[lab].max())} beyond the {ncls} map classes")
+        if cfg.compiled and kernels.available():
+            nhit = kernels.vote_endpoints(o, eflat[lab], ecls[lab], elev[lab], ncls)
+            return FrameUpdate(blocks, obs, nvalid, nhit, t.copy())
         code = eflat[lab] * ncls + ecls[lab]
         code = code.astype(np.int32) if len(o) * ncls < 2**31 else code
         uc, inv, cnt = np.unique(code, return_inverse=True, return_counts=True)  # (voxel, class) pairs, sorted

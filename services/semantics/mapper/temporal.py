@@ -31,9 +31,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from common.config import ConfigSection
+
 
 @dataclass(frozen=True)
-class TemporalConfig:
+class TemporalConfig(ConfigSection):
     """The frame-to-frame depth filter; ``max_frames`` <= 1 turns it off."""
 
     max_frames: int = 8
@@ -57,7 +59,7 @@ class TemporalConfig:
     the mask let through, whose depth changes from frame to frame) keeps one frame's small weight.
     Off: on the tuning scenes it added 6 % coverage but 0.09 mm to the mean (docs/mapper.md)."""
 
-    def validate(self) -> None:
+    def check(self) -> None:
         from common.errors import ConfigError
 
         if self.max_frames < 0 or not self.gate_k > 0 or not self.max_motion_m > 0:
