@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 from common import d405
 from common.config import ConfigSection, require_one_of, require_positive
 from common.errors import ConfigError
-from common.robot_geometry import MOUNT_OUT_M, MOUNT_TILT_RAD, MOUNT_UP_M
+from common.robot_geometry import MOUNT_OUT_M, MOUNT_TILT_RAD, MOUNT_UP_M, WHEEL_BASE_M
 from services.planner.inspect_config import InspectConfig
 
 
@@ -112,6 +112,15 @@ class SearchConfig(ConfigSection):
     stem's flanks may be mapped near the robot; the nearest of those, 50 degrees round the stem,
     made the plan start from a state the robot was not in, and the robot cycled DOWN / UP
     there. 180: position alone (the paper)."""
+    max_start_heading_deg: float = 45.0
+    """With the robot's heading known, the start prefers centroids whose heading (the stem's axis
+    there, either sign) is also within this angle of it, when one lies within ``max_start_offset``:
+    the body rides on the stem along its axis (leaning back ~17 degrees), so a centroid whose axis
+    points elsewhere is a ragged edge of the map, not a state the robot is in. Preferred, not
+    required: on the 50 mm curve the body's chord lies up to 45 degrees off the axis under it.
+    At the lower edge of the junction bench's map an edge centroid with its axis 48 degrees off
+    made every plan start with a DOWN (along that axis), which took the robot off the map, and
+    the approach brought it back: DOWN / UP for the whole mission. 180: no heading check."""
     max_expansions: int = 2_000_000
     """Hard stop for one search; a search that runs out reports unreachable, never loops."""
 
@@ -120,6 +129,8 @@ class SearchConfig(ConfigSection):
             require_positive(f"search.{name}", getattr(self, name))
         if not (0 < self.max_start_angle_deg <= 180):
             raise ConfigError(f"search.max_start_angle_deg must be within (0, 180], got {self.max_start_angle_deg}")
+        if not (0 < self.max_start_heading_deg <= 180):
+            raise ConfigError(f"search.max_start_heading_deg must be within (0, 180], got {self.max_start_heading_deg}")
         if self.r_robot < 0 or self.w_theta < 0:
             raise ConfigError("search.r_robot and search.w_theta must be >= 0")
         if not (-1.0 <= self.gamma <= 1.0):
@@ -319,6 +330,17 @@ class HorizonConfig(ConfigSection):
     bridge, so the robot keeps moving between steps instead of the paper's stop, perceive, plan
     (23 % of the time moving). Long enough for a pose (15 Hz, plus SLAM latency) and a plan to
     arrive before the motion ends; 0 switches it off (the paper's stop-and-go)."""
+    docking_guard: float = 0.5
+    """Before an UP that leads into a branch switch within ``docking_lookahead_m`` of path, the
+    robot's own measured normal must pass the docking test at this fraction of ``search.epsilon``
+    (the graph's test holds for map states, and the robot's start node may face up to
+    ``search.max_start_angle_deg`` away from it); else it first yaws to face the branch
+    (``services/planner/junction.py``). The margin covers the yaw creep of the climb still to
+    come. 0 switches it off."""
+    docking_lookahead_m: float = WHEEL_BASE_M + 0.05
+    """... the path length ahead in which a switch counts: the upper wheels meet the branch a wheel
+    base before the contact point reaches it, plus a few steps (one is sent ahead, and a crease
+    spreads the switch over a few states)."""
     ahead_deadline_s: float = 0.5
     """An action sent ahead must start within this long after the running action's expected end,
     else the bridge drops it (its plan assumed the robot at that end, and the robot has stood
@@ -333,6 +355,8 @@ class HorizonConfig(ConfigSection):
             raise ConfigError(f"horizon.stuck_fraction must be within [0, 1), got {self.stuck_fraction}")
         if self.approach_on_map_m < 0:
             raise ConfigError("horizon.approach_on_map_m must be >= 0")
+        if self.docking_guard < 0 or self.docking_lookahead_m < 0:
+            raise ConfigError("horizon.docking_guard and docking_lookahead_m must be >= 0")
         if self.approach_max_m < 0 or self.approach_radius_m <= 0:
             raise ConfigError("horizon.approach_max_m must be >= 0 and horizon.approach_radius_m > 0")
         if self.ahead_s < 0 or self.ahead_deadline_s <= 0:

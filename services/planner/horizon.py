@@ -60,6 +60,7 @@ from services.planner.errors import PlannerInputError
 from services.planner.frames import camera_poses, in_frustum, state_camera, state_from_camera_pose, state_transform
 from services.planner.goals import StateGoal, VisibilityGoal, state_meets_goal
 from services.planner.inspect import InspectGoal, Inspector
+from services.planner.junction import branch_heading, docking_yaw, faces, parent_continues, yawed
 from services.planner.planner import Planner, PlanResult, PlanStatus
 from services.planner.progress import ApproachLatch, Ban, Patience, StuckMonitor
 
@@ -374,7 +375,7 @@ class RecedingHorizon:
         if not ahead and isinstance(self.goal, VisibilityGoal) and self._camera_sees(p, n, b):
             return _Stop("reached", f"goal reached after {self.step} actions (the robot's own camera sees the target)",
                          PlannerCause.GOAL_REACHED)
-        offset = self.planner.start_offset(p, n)
+        offset = self.planner.start_offset(p, n, b)
         # Ahead, the latch is read at the predicted state and updated only if the step is sent
         # (``_plan_ahead``): read as it stood, a robot whose every step went out ahead never left
         # the approach (olea: 89 approach steps up to a knot, on mapped stem from the 19th).
@@ -422,6 +423,9 @@ class RecedingHorizon:
             return None if ahead else _Stop("reached", f"goal reached after {self.step} actions",
                                             PlannerCause.GOAL_REACHED, plan=result)
         if result.status == PlanStatus.FOUND:
+            docking = self._dock_first(result, start, p, n, b)
+            if docking is not None:
+                return docking
             return _Step(result.primitives[0], float(result.magnitudes[0]),
                          f"{len(result.primitives)} actions to go, {result.planning_ms:.1f} ms", PlannerCause.EXECUTING,
                          radius_m=_radius(result), motion=_plan_motion(result), plan=result)
@@ -470,6 +474,11 @@ class RecedingHorizon:
             return _Stop("unreachable", f"exploring made no progress for {ec.patience} actions (score "
                          f"{self._explore_progress.best * 1e3:.0f} mm; {failed.reason})",
                          PlannerCause.BUDGET_EXHAUSTED, plan=failed)
+        docking = self._dock_first(result, start, p, n, b)
+        if docking is not None:  # exploring climbs into a branch switch too
+            docking.cause, docking.explore_score = PlannerCause.EXPLORING, score
+            docking.explore_target = result.explored.target_point
+            return docking
         return _Step(result.primitives[0], float(result.magnitudes[0]), result.reason, PlannerCause.EXPLORING,
                      radius_m=_radius(result), motion=_plan_motion(result), plan=result,
                      explore_score=score, explore_target=result.explored.target_point)
@@ -590,6 +599,51 @@ class RecedingHorizon:
                            self.cause)
         status.actions = out.actions
         return status
+
+    def _dock_first(self, result: PlanResult, start: int, p: np.ndarray, n: np.ndarray,
+                    b: np.ndarray) -> "_Step | None":
+        """The docking test on the robot's own normal ``n`` where the plan switches onto a branch
+        within ``horizon.docking_lookahead_m`` (``services/planner/junction.py``): not facing the
+        branch, it yaws to face it first (before an UP or instead of the plan's yaw); facing it, a
+        planned yaw that would turn it away becomes an UP. None: the plan's first step stands
+        (no switch ahead, the branch on the far side, UP or the yaw banned here: after a stall
+        the guard's yaw back and the plan's way round made a LEFT / RIGHT limit cycle)."""
+        h, s = self.config.horizon, self.config.search
+        first = result.primitives[0]
+        if h.docking_guard <= 0 or first == "DOWN" or self._banned("UP", p, n):
+            return None  # UP stalled here: the plan's way round, not a yaw back to face the branch
+        switch = branch_heading(result.points, result.headings, b, h.docking_lookahead_m)
+        if switch is None:
+            return None
+        b, branch, at = switch  # the yaw is about the parent's axis (the body's own leans and pitches over)
+        n = n - float(n @ b) * b
+        if np.linalg.norm(n) < 1e-6 or float(branch @ n) <= 0.0:
+            return None
+        n = n / np.linalg.norm(n)
+        m = self.planner.manifold
+        radius = float(self.planner.graph.radius[start >> 2]) if self.planner.graph is not None else 0.0
+        radius = max(radius, 0.002)
+        if m is None or not parent_continues(m.points, m.tree, p - radius * n, b, at, radius):
+            return None  # a bend, not a junction: the body follows it
+        limit = h.docking_guard * s.epsilon
+        ahead = f"{len(result.primitives)} actions to go"
+        if faces(n, b, branch, limit):
+            if first == "UP":
+                return None
+            sign = 1.0 if first == "LEFT" else -1.0
+            if faces(yawed(n, b, sign * float(result.magnitudes[0])), b, branch, limit):
+                return None
+            return _Step("UP", self._max_step(), f"a branch switch ahead: UP, not the plan's {first}, which would "
+                         f"turn the body away from the branch ({ahead})", PlannerCause.EXECUTING, plan=result)
+        angle = docking_yaw(n, b, branch, limit)
+        if angle is None:
+            return None
+        turn = "LEFT" if angle > 0 else "RIGHT"
+        if self._banned(turn, p, n):
+            return None
+        return _Step(turn, min(abs(angle), math.radians(45.0)), f"a branch switch ahead: {turn} "
+                     f"{math.degrees(abs(angle)):.0f} deg to face the branch before climbing into it "
+                     f"({ahead})", PlannerCause.EXECUTING, radius_m=radius, plan=result)
 
     def _camera_sees(self, p: np.ndarray, n: np.ndarray, b: np.ndarray) -> bool:
         """A visibility goal's test on the robot's own measured state: the target in its camera's

@@ -141,35 +141,43 @@ class Planner:
         return self.graph
 
     # -- states -------------------------------------------------------------------------------
-    def _nearest(self, p: np.ndarray, normal) -> tuple[float, int]:
+    def _nearest(self, p: np.ndarray, normal, heading=None) -> tuple[float, int]:
         """(distance, index) of the nearest traversable centroid to ``p`` whose normal is within
         ``search.max_start_angle_deg`` of ``normal`` (canonical normals point out of the stem,
-        so the far side of a thin stem, as near as the robot's own, does not count); any centroid
-        when ``normal`` is None. (inf, -1) when none of the 64 nearest faces that way."""
+        so the far side of a thin stem, as near as the robot's own, does not count); with
+        ``heading``, the nearest of those whose axis is also within ``search.max_start_heading_deg``
+        of it (either sign: a ragged edge's axis points anywhere) when one lies within
+        ``search.max_start_offset``, else the nearest by the normal alone (the body's chord on a
+        tight bend is ~45 degrees off the axis there too); any centroid when neither is given or
+        checked. (inf, -1) when none of the 64 nearest qualifies."""
         m = self._require_map().manifold
-        angle = self.config.search.max_start_angle_deg
-        if normal is None or angle >= 180:
+        s = self.config.search
+        angle, turn = s.max_start_angle_deg, s.max_start_heading_deg
+        use_n, use_b = normal is not None and angle < 180, heading is not None and turn < 180
+        if not (use_n or use_b):
             d, i = m.tree.query(p)
             return float(d), int(i)
-        n = np.asarray(normal, dtype=float).reshape(-1)
-        if n.shape != (3,) or not np.isfinite(n).all() or np.linalg.norm(n) < 1e-9:
-            raise PlannerInputError(f"start normal must be 3 finite numbers, not all 0, got {normal!r}")
-        n = n / np.linalg.norm(n)
         k = min(64, len(m.points))
         d, i = m.tree.query(p, k=k)
         d, i = np.atleast_1d(d), np.atleast_1d(i)
-        ok = m.normals[i] @ n >= np.cos(np.radians(angle)) - 1e-9
+        ok = np.ones(len(i), bool)
+        if use_n:
+            ok &= m.normals[i] @ _unit_or_raise(normal, "normal") >= np.cos(np.radians(angle)) - 1e-9
+        if use_b:  # preferred, not required: on a tight bend the body's chord is as far off the axis
+            along = ok & (np.abs(m.headings[i] @ _unit_or_raise(heading, "heading")) >= np.cos(np.radians(turn)) - 1e-9)
+            if (along & (d <= s.max_start_offset)).any():
+                ok = along
         if not ok.any():
             return float("inf"), -1
         j = int(np.argmax(ok))  # the nearest that faces the robot's way (query sorts by distance)
         return float(d[j]), int(i[j])
 
-    def start_offset(self, position, normal=None) -> float:
-        """Distance [m] from ``position`` to the nearest traversable centroid (with ``normal``:
-        the nearest that faces the same way, see ``search.max_start_angle_deg``); inf: no map."""
+    def start_offset(self, position, normal=None, heading=None) -> float:
+        """Distance [m] from ``position`` to the nearest traversable centroid (with ``normal``
+        and ``heading``: the nearest the robot can stand on that way, see ``_nearest``); inf: no map."""
         if self.graph is None or len(self.graph) == 0:
             return float("inf")
-        return self._nearest(np.asarray(position, dtype=float).reshape(3), normal)[0]
+        return self._nearest(np.asarray(position, dtype=float).reshape(3), normal, heading)[0]
 
     def locate(self, position, normal=None, heading=None) -> int:
         """The start node for a robot at ``position``: the nearest traversable centroid (with
@@ -181,7 +189,7 @@ class Planner:
         p = np.asarray(position, dtype=float).reshape(-1)
         if p.shape != (3,) or not np.isfinite(p).all():
             raise PlannerInputError(f"start position must be 3 finite numbers, got {position!r}")
-        dist, i = self._nearest(p, normal)
+        dist, i = self._nearest(p, normal, heading)
         limit = self.config.search.max_start_offset
         if dist > limit:
             facing = (f" facing within {self.config.search.max_start_angle_deg:g} deg of the robot's normal"
@@ -327,3 +335,11 @@ class Planner:
 
 
 __all__ = ["Planner", "PlanResult", "PlanStatus", "StateGoal", "VisibilityGoal", "node_parts"]
+
+
+def _unit_or_raise(v, what: str) -> np.ndarray:
+    """``v`` as a unit 3-vector; ``PlannerInputError`` naming the start's ``what`` otherwise."""
+    a = np.asarray(v, dtype=float).reshape(-1)
+    if a.shape != (3,) or not np.isfinite(a).all() or np.linalg.norm(a) < 1e-9:
+        raise PlannerInputError(f"start {what} must be 3 finite numbers, not all 0, got {v!r}")
+    return a / np.linalg.norm(a)
