@@ -28,7 +28,8 @@ from typing import Any, Callable
 import numpy as np
 
 from app.launcher import Launcher
-from app.mission import MissionConfig, MissionLog, MissionResult, run_mission
+from app.mission import MissionConfig, MissionLog, run_mission
+from app.paper_truth import STATE_GOAL_TOLERANCE_M, final_body_error
 from cli.format import table
 from common.errors import StembotError
 
@@ -38,7 +39,6 @@ MOTION_GRACE_S = 2.5  # the running and the queued action (0.5 s each) end, with
 MAP_SERVICES = ("mapper", "segmenter")
 MAP_GRACE_S = 3.0     # deltas received before the outage are still built and installed (s under load)
 MAX_SLAM_ERROR_M = 0.03   # SLAM after its restart stays in the old map's frame
-GOAL_TOLERANCE_M = 0.03   # the robot's true body position at the end against the goal
 FAULTS = ("services", "mapper", "router")
 
 
@@ -224,17 +224,6 @@ def _slam_worst(log: MissionLog) -> float | None:
     return max(errors) if errors else None
 
 
-def _final_position_error(result: MissionResult) -> float:
-    from sim.robot import default_T_body_camera
-
-    with result.log.lock:
-        if not result.log.truth:
-            return float("inf")
-        last = result.log.truth[max(result.log.truth)][1]
-    body = last @ np.linalg.inv(default_T_body_camera())
-    return float(np.linalg.norm(body[:3, 3] - np.asarray(result.mission.goal, float)))
-
-
 def make_hook(fault: str) -> Any:
     if fault == "services":
         return Outages(["mapper", "slam", "segmenter", "planner"])
@@ -261,8 +250,11 @@ def run_fault(fault: str, seed: int, out_dir: str, *, plant: str = "dracaena", c
     worst = _slam_worst(result.log)
     if not result.reached:
         failed.append(f"goal not reached: {result.cause}: {result.reason}")
-    elif _final_position_error(result) >= GOAL_TOLERANCE_M:
-        failed.append(f"the robot ended {_final_position_error(result) * 1000:.0f} mm from the goal")
+    else:
+        with result.log.lock:
+            off = final_body_error(result.mission.goal, dict(result.log.truth))
+        if off is None or off > STATE_GOAL_TOLERANCE_M:
+            failed.append("no true pose at the end" if off is None else f"the robot ended {off * 1000:.0f} mm from the goal")
     if fault == "services" and (worst is None or worst > MAX_SLAM_ERROR_M):
         failed.append(f"SLAM {'never tracked' if worst is None else f'{worst * 1000:.0f} mm off the truth'} "
                       f"(limit {MAX_SLAM_ERROR_M * 1000:.0f} mm)")

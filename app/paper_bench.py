@@ -221,7 +221,7 @@ def _run_one(name: str, cfg, attempt: int, keep_all: bool) -> dict[str, Any]:
 
     from app.paper_rules import RuleCheckConfig, check_goal
     from app.paper_summary import RunOutcome
-    from app.paper_truth import TARGET_NOT_SEEN, final_view_seen
+    from app.paper_truth import NOT_AT_GOAL, STATE_GOAL_TOLERANCE_M, TARGET_NOT_SEEN, final_body_error, final_view_seen
     from app.mission import build_mission, run_mission
     from app.report import figures as mission_figures, write_report
 
@@ -242,7 +242,7 @@ def _run_one(name: str, cfg, attempt: int, keep_all: bool) -> dict[str, Any]:
                                   ate_rmse_mm=nan, chamfer={}, voxels={})
             row = bench_row(name, mission, figs, step_voxels=cfg.step_voxels, out_dir="", seed=cfg.seed,
                             rule=rule, attempt=attempt)
-            row["target_seen_truth"] = None
+            row["target_seen_truth"] = row["goal_error_truth_mm"] = None
             if row["outcome"] == RunOutcome.FAILED:
                 row["cause"] = STACK_NOT_UP
             row["logs"] = os.path.join(cfg.out_dir, "logs")
@@ -253,7 +253,14 @@ def _run_one(name: str, cfg, attempt: int, keep_all: bool) -> dict[str, Any]:
              "not counted as a success")
     with contextlib.redirect_stdout(sys.stderr):
         figs = mission_figures(result, result.plant)
-        seen = None
+        seen = off = None
+        if result.mission.goal_kind == "state" and figs.reached:
+            with result.log.lock:
+                truth = dict(result.log.truth)
+            off = final_body_error(result.mission.goal, truth)
+            if off is not None and off > STATE_GOAL_TOLERANCE_M:
+                _say(f"{name} seed {cfg.seed}: the planner reached its goal, but the true body ended "
+                     f"{off * 1000:.0f} mm from it: not counted as a success")
         if result.mission.goal_kind == "visibility" and figs.reached:
             # the planner's "reached" is on its live map; the simulator's truth has the last word
             with result.log.lock:
@@ -262,13 +269,17 @@ def _run_one(name: str, cfg, attempt: int, keep_all: bool) -> dict[str, Any]:
             if seen is False:
                 _say(f"{name} seed {cfg.seed}: the planner reached its view, but the true final camera does "
                      "not see the target: not counted as a success")
-        ok = figs.reached and rule.reachable and seen is not False
+        at_goal = off is None or off <= STATE_GOAL_TOLERANCE_M
+        ok = figs.reached and rule.reachable and seen is not False and at_goal
         report = write_report(result) if keep_all or not ok else ""
     row = bench_row(name, result.mission, figs, step_voxels=cfg.step_voxels, out_dir=cfg.out_dir if report else "",
                     seed=cfg.seed, cause=result.cause, rule=rule, attempt=attempt)
     row["target_seen_truth"] = seen
+    row["goal_error_truth_mm"] = None if off is None else round(off * 1000, 1)
     if seen is False and row["outcome"] == RunOutcome.REACHED:
         row["outcome"], row["cause"] = RunOutcome.FAILED.value, TARGET_NOT_SEEN
+    if not at_goal and row["outcome"] == RunOutcome.REACHED:
+        row["outcome"], row["cause"] = RunOutcome.FAILED.value, NOT_AT_GOAL
     return row
 
 

@@ -34,3 +34,19 @@ def test_the_truth_check_confirms_a_real_view_and_refuses_a_hidden_one():
     assert final_view_seen(plant, target, {1: (0, hidden), 2: (1, seen)}) is True
     assert final_view_seen(plant, target, {1: (0, seen), 2: (1, hidden)}) is False
     assert final_view_seen(plant, target, {}) is None
+
+
+def test_a_state_goal_counts_only_where_the_true_body_ends():
+    from app.paper_truth import STATE_GOAL_TOLERANCE_M, final_body_error
+    from sim.robot import default_T_body_camera
+
+    goal = np.array([0.01, 0.0, 0.30])
+    body = np.eye(4)
+    body[:3, 3] = goal + [0.0, 0.0, 0.01]            # 1 cm above the goal: there
+    far = body.copy()
+    far[2, 3] -= 0.06                                 # 5 cm short of it: not there
+    cam = default_T_body_camera()
+    # the last true pose decides, as for a view
+    assert final_body_error(goal, {1: (0, far @ cam), 2: (1, body @ cam)}) <= STATE_GOAL_TOLERANCE_M
+    assert final_body_error(goal, {1: (0, body @ cam), 2: (1, far @ cam)}) > STATE_GOAL_TOLERANCE_M
+    assert final_body_error(goal, {}) is None
