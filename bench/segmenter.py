@@ -42,7 +42,7 @@ CROPS = ("tomato", "pepper", "cucumber")   # sim.splits.CROPS (not imported: the
 def _backends(args) -> dict:
     """name -> segmenter, or name -> str (why it is unavailable)."""
     from common.errors import StembotError
-    from services.semantics.segmenter.config import SamClipConfig, SegmenterConfig
+    from services.semantics.segmenter.config import SamClipConfig, SegmenterBackendConfig
     from services.semantics.segmenter.registry import make_segmenter
 
     out: dict = {}
@@ -50,7 +50,7 @@ def _backends(args) -> dict:
         if name == "samclip" and args.samclip_random:
             out["samclip-random"] = _random_samclip()
             continue
-        cfg = SegmenterConfig(backend=name)
+        cfg = SegmenterBackendConfig(backend=name)
         if name == "samclip":
             cfg.samclip = SamClipConfig(weights_dir=args.samclip_weights or "")
         try:

@@ -32,6 +32,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from common.d405 import BASELINE_M
+
 # neighbour offsets (dv, du) whose mirror images complete the 8-neighbourhood (support and
 # jumps) and the ring at distance 2 (jumps only: a flying pixel beside another flying pixel
 # still sees the clean foreground two pixels away)
@@ -49,8 +51,8 @@ class DepthArtifactConfig:
 
     enabled: bool = True
     """Off: only invalid depth is masked (to compare maps with and without the filter)."""
-    baseline_m: float = 0.018
-    """Stereo baseline B [m] (D405: 18 mm); with ``f`` it turns disparity noise into depth noise."""
+    baseline_m: float = BASELINE_M
+    """Stereo baseline B [m] (``common.d405``); with ``f`` it turns disparity noise into depth noise."""
     subpixel_sigma_px: float = 0.1
     """Disparity noise sigma_d [px]. Intel quotes 0.08 for textured targets; 0.1 leaves room for
     plant surfaces with less texture, so real noise is never read as a jump. The mapper uses it

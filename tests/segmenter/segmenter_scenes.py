@@ -10,9 +10,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from services.semantics.segmenter.base import PinholeIntrinsics
+from common.messages import Intrinsics
 
-D405_424 = PinholeIntrinsics(fx=215.0, fy=215.0, cx=212.0, cy=120.0, width=424, height=240)
+D405_424 = Intrinsics(fx=215.0, fy=215.0, cx=212.0, cy=120.0, width=424, height=240)
 BARK = (125, 108, 92)   # grey-brown bark (HSV saturation 0.26, like the simulator's barks)
 LEAF = (60, 130, 45)
 WALL = (200, 200, 195)
@@ -39,7 +39,7 @@ class Rect:
 @dataclass
 class Scene:
     shapes: list = field(default_factory=list)
-    intrinsics: PinholeIntrinsics = D405_424
+    intrinsics: Intrinsics = field(default_factory=lambda: D405_424)
 
     def rays(self) -> np.ndarray:
         k = self.intrinsics

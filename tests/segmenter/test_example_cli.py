@@ -73,13 +73,13 @@ def test_registry_and_config():
     from common.config import load_config
     from common.errors import ConfigError
     from services.semantics.segmenter.base import SegmenterError
-    from services.semantics.segmenter.config import SegmenterConfig, SegmenterServiceConfig
+    from services.semantics.segmenter.config import SegmenterBackendConfig, SegmenterServiceConfig
     from services.semantics.segmenter.registry import BACKENDS, make_segmenter
 
     assert make_segmenter().name == "geometric"
     assert set(BACKENDS) == {"geometric", "colour", "samclip"}
     with pytest.raises(SegmenterError, match="unknown segmenter backend"):
-        make_segmenter(SegmenterConfig(backend="nope"))
+        make_segmenter(SegmenterBackendConfig(backend="nope"))
     with pytest.raises(ConfigError, match="unknown"):
         load_config(SegmenterServiceConfig, overrides={"segmenter.backend": "nope"}, env={})
     cfg = load_config(SegmenterServiceConfig, env={"STEMBOT_SEGMENTER_SEGMENTER__GEOMETRIC__MAX_DEPTH_M": "0.4"},

@@ -1,10 +1,13 @@
 """The weight-free backend on analytic scenes: what it calls stem, leaf and background, and its contract."""
 
+from types import SimpleNamespace
+
 import numpy as np
 import pytest
 
 from services.semantics.segmenter.backends.geometric import GeometricSegmenter
-from services.semantics.segmenter.base import PinholeIntrinsics, SegmenterError
+from common.messages import Intrinsics
+from services.semantics.segmenter.base import SegmenterError
 from services.semantics.segmenter.config import GeometricConfig
 from services.semantics.segmenter.metrics import per_class_iou
 from services.semantics.segmenter.vocabulary import NO_LABEL, VOCABULARY, to_gt_ids
@@ -118,10 +121,10 @@ def test_nan_depth_and_out_of_range_depth_are_ignored():
     (None, np.zeros((240, 424), np.uint16), None, "depth_m must be float"),
     (None, np.zeros((240, 400), np.float32), None, "intrinsics say"),
     (None, None, None, "needs an RGB image"),
-    (np.zeros((240, 424, 3), np.uint8), None, PinholeIntrinsics(0, 1, 0, 0, 424, 240), "positive"),
+    (np.zeros((240, 424, 3), np.uint8), None, SimpleNamespace(fx=0, fy=1, cx=0, cy=0, width=424, height=240), "positive"),
 ])
 def test_bad_input_raises_one_typed_error(rgb, depth, k, what):
-    k = k or PinholeIntrinsics(215.0, 215.0, 212.0, 120.0, 424, 240)
+    k = k or Intrinsics(215.0, 215.0, 212.0, 120.0, 424, 240)
     with pytest.raises(SegmenterError, match=what):
         SEG.segment(rgb, depth, k)
 

@@ -14,11 +14,12 @@ MISSING = [m for m in ("torch", "segment_anything", "open_clip") if importlib.ut
 pytestmark = pytest.mark.skipif(bool(MISSING), reason=f"samclip backend needs {', '.join(MISSING)} "
                                                       "(pip install 'stembot[samclip]')")
 
-from services.semantics.segmenter.base import PinholeIntrinsics, SegmenterError  # noqa: E402
-from services.semantics.segmenter.config import SamClipConfig, SegmenterConfig  # noqa: E402
+from common.messages import Intrinsics  # noqa: E402
+from services.semantics.segmenter.base import SegmenterError  # noqa: E402
+from services.semantics.segmenter.config import SamClipConfig, SegmenterBackendConfig  # noqa: E402
 from services.semantics.segmenter.vocabulary import NO_LABEL, VOCABULARY, to_gt_ids  # noqa: E402
 
-K = PinholeIntrinsics(60.0, 60.0, 40.0, 24.0, 80, 48)
+K = Intrinsics(60.0, 60.0, 40.0, 24.0, 80, 48)
 TRUNK, LEAVES, WALL = VOCABULARY.index("trunk"), VOCABULARY.index("leaves"), VOCABULARY.index("wall")
 
 
@@ -147,8 +148,8 @@ def test_refuses_to_start_without_weights_naming_the_files(tmp_path):
     from services.semantics.segmenter.registry import make_segmenter
 
     with pytest.raises(SegmenterError, match="weights_dir"):
-        make_segmenter(SegmenterConfig(backend="samclip"))
-    cfg = SegmenterConfig(backend="samclip", samclip=SamClipConfig(weights_dir=str(tmp_path)))
+        make_segmenter(SegmenterBackendConfig(backend="samclip"))
+    cfg = SegmenterBackendConfig(backend="samclip", samclip=SamClipConfig(weights_dir=str(tmp_path)))
     with pytest.raises(SegmenterError) as err:
         make_segmenter(cfg)
     assert "sam_vit_b_01ec64.pth" in str(err.value) and "open_clip_pytorch_model.bin" in str(err.value)
@@ -163,7 +164,7 @@ def test_corrupt_checkpoints_are_a_clear_error(tmp_path):
 
     (tmp_path / "sam_vit_b_01ec64.pth").write_bytes(b"not a checkpoint")
     (tmp_path / "open_clip_pytorch_model.bin").write_bytes(b"not a checkpoint")
-    cfg = SegmenterConfig(backend="samclip", samclip=SamClipConfig(weights_dir=str(tmp_path), device="cpu"))
+    cfg = SegmenterBackendConfig(backend="samclip", samclip=SamClipConfig(weights_dir=str(tmp_path), device="cpu"))
     with pytest.raises(SegmenterError, match="cannot load the checkpoints"):
         make_segmenter(cfg)
 

@@ -9,7 +9,7 @@ where colour cannot tell stem from leaf.
 
 import pytest
 
-from services.semantics.segmenter.config import SegmenterConfig
+from services.semantics.segmenter.config import SegmenterBackendConfig
 from services.semantics.segmenter.evaluate import render_frames, score
 from services.semantics.segmenter.registry import make_segmenter
 
@@ -20,7 +20,7 @@ TARGET = {"dracaena": 0.85, "olea": 0.85, "monstera": 0.70, "ficus": 0.70}
 
 @pytest.fixture(scope="module")
 def segmenters():
-    return {b: make_segmenter(SegmenterConfig(backend=b)) for b in ("geometric", "colour")}
+    return {b: make_segmenter(SegmenterBackendConfig(backend=b)) for b in ("geometric", "colour")}
 
 
 @pytest.mark.slow

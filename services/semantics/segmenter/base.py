@@ -24,19 +24,8 @@ class SegmenterError(StembotError):
 
 
 class CameraIntrinsics(Protocol):
-    """Pinhole intrinsics of the depth image; ``common.messages.Intrinsics`` satisfies it."""
-
-    fx: float
-    fy: float
-    cx: float
-    cy: float
-    width: int
-    height: int
-
-
-@dataclass(frozen=True)
-class PinholeIntrinsics:
-    """A plain intrinsics record for callers that have no message at hand (tests, notebooks)."""
+    """Pinhole intrinsics of the depth image: ``common.messages.Intrinsics`` (the one record of
+    them, also for callers without a message at hand) or anything with the same attributes."""
 
     fx: float
     fy: float

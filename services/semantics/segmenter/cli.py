@@ -98,12 +98,12 @@ def _frames(p: argparse.ArgumentParser) -> None:
 
 def _config(args: argparse.Namespace):
     from common.config import load_config, parse_sets
-    from services.semantics.segmenter.config import SegmenterConfig
+    from services.semantics.segmenter.config import SegmenterBackendConfig
 
     sets = parse_sets(getattr(args, "set", None))
     if args.backend:
         sets["backend"] = args.backend
-    return load_config(SegmenterConfig, file=args.config, env_prefix="STEMBOT_SEGMENTER_SEGMENTER__",
+    return load_config(SegmenterBackendConfig, file=args.config, env_prefix="STEMBOT_SEGMENTER_SEGMENTER__",
                        overrides=sets)
 
 
@@ -125,13 +125,13 @@ def _load_frames(args: argparse.Namespace) -> list:
 
 def cmd_backends(args: argparse.Namespace) -> int:
     from common.errors import StembotError
-    from services.semantics.segmenter.config import SegmenterConfig
+    from services.semantics.segmenter.config import SegmenterBackendConfig
     from services.semantics.segmenter.registry import BACKENDS, DESCRIPTIONS, make_segmenter
 
     base = _config(args)
     for name in BACKENDS:
         try:
-            make_segmenter(SegmenterConfig(backend=name, geometric=base.geometric, samclip=base.samclip))
+            make_segmenter(SegmenterBackendConfig(backend=name, geometric=base.geometric, samclip=base.samclip))
             state = "ready"
         except StembotError as exc:
             state = f"cannot start: {exc}"

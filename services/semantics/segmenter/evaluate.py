@@ -26,6 +26,7 @@ from typing import Iterable, Iterator
 
 import numpy as np
 
+from common import d405
 from services.semantics.segmenter.base import Segmenter
 from services.semantics.segmenter.metrics import IoUAccumulator, valid_depth
 from services.semantics.segmenter.vocabulary import to_gt_ids
@@ -41,8 +42,9 @@ class ViewConfig:
     max_distance_m: float = 0.25
     #: tilt of the view along the stem [rad] (the robot looks up or down its stem)
     max_tilt_rad: float = 0.6
-    width: int = 424
-    height: int = 240
+    #: the image size: the stack's D405 mode
+    width: int = d405.DEFAULT_MODE[0]
+    height: int = d405.DEFAULT_MODE[1]
 
 
 def _look_at(eye: np.ndarray, target: np.ndarray, up: np.ndarray) -> np.ndarray:

@@ -24,75 +24,7 @@ import numpy as np
 
 from common.robot_geometry import default_T_body_camera
 from services.semantics.segmenter.base import CameraIntrinsics
-
-
-@dataclass
-class OwnStemConfig:
-    """How the own stem is found and followed."""
-
-    #: look for the robot's own stem at all (off for cameras not on the robot)
-    enabled: bool = True
-    #: the camera mount (``common.robot_geometry.default_T_body_camera``): tilt [rad] and offset [m]
-    mount_tilt_rad: float = 0.2
-    mount_offset_m: tuple[float, float, float] = (0.030, 0.0, 0.050)
-    #: climbable radii [m] (5-33 mm stems, with margin for a pixel lost at each silhouette edge)
-    min_radius_m: float = 0.0018
-    max_radius_m: float = 0.0175
-    #: the seed (the tube's lowest row) must be nearer than this [m]: the stem the robot stands
-    #: on enters the image's bottom edge a few centimetres away (the mount's 3 cm offset; the
-    #: body's pitch on its ToF hold moves it to ~8 cm, so the depth is not predicted exactly)
-    seed_max_depth_m: float = 0.20
-    #: the seed's run may lie this far [px] beside the contact line's column: a vine winding
-    #: round its string or a bent stem leaves the straight line within the first centimetres
-    seed_reach_px: float = 30.0
-    #: ... and at most this far [m] at its depth: a bend or a winding leaves the line by a few
-    #: millimetres at the bottom edge; a petiole or a twig crossing the view further away can
-    #: lie as many pixels beside it, but centimetres off
-    seed_reach_m: float = 0.008
-    #: at most this many candidate seeds are tried, nearest to the contact line's column first
-    max_seed_candidates: int = 4
-    #: within the seed rows a candidate's run may lie this far [px] from its column (it leans)
-    seed_follow_px: float = 6.0
-    #: pixels without depth count as part of a row's run up to this far [px] from a measured one
-    max_dropout_px: int = 3
-    #: ... in a run with more than this many pixels without depth per pixel with depth; a run
-    #: mostly measured keeps its unmeasured pixels (``restrict_dropouts``)
-    max_unmeasured: float = 1.0
-    #: rows at the bottom of the image in which the seed must be found
-    seed_rows: int = 40
-    #: gaps in a row's run up to this wide [px] are closed where nothing in them lies behind the
-    #: run (a string or tendril in front of the stem; ``bridge_occluders``)
-    max_bridge_px: int = 10
-    #: relative depth change between consecutive tracked rows that ends the tube (an occluder)
-    max_row_depth_step: float = 0.06
-    #: the run's width may grow per row by this fraction plus 2 px; wider runs (a leaf or petiole
-    #: joining, a stake touching in the image) are clipped to the tube
-    max_width_growth: float = 0.08
-    #: rows the tube coasts (straight on, unmarked) behind an occluder before it is given up
-    max_gap_rows: int = 15
-    #: a stem-like part not connected to the own stem, within this angle of its axis [deg] and
-    #: more than 2 radii plus ``support_min_gap_m`` beside it, is a support (stake, post, string)
-    support_max_angle_deg: float = 12.0
-    support_min_gap_m: float = 0.005
-    #: supports are judged only beside a tube this many rows long: the robot's own stem runs from
-    #: the bottom edge far up the image, a leaf or twig crossing the bottom of another view does not
-    support_min_tube_rows: int = 45
-    #: elongation 1 - l2/l1 of a support's points: a stake or post is straight over the view; a
-    #: piece of it between two leaves is still three times as long as wide (1 - 1/9 = 0.89)
-    support_min_elongation: float = 0.8
-    #: a tube shorter than this many rows is not taken for the own stem: the robot's stem runs
-    #: from the bottom edge far up the image, a leaf or twig crossing the bottom of another view
-    #: rarely does
-    min_tube_rows: int = 20
-    #: the tube ends where it is narrower than this half-width [px]: too few pixels to follow
-    #: (coasting over such rows instead took the tube of olea's inspection views into other
-    #: branches: traversable IoU 0.85 -> 0.78)
-    min_half_width_px: float = 1.5
-    #: the tube's depth further up is predicted from the inverse depth along its rows
-    #: (``_Tube.expected_depth``; off: each row is compared with the last row's depth)
-    depth_trend: bool = True
-    #: seed rows without any depth take the contact line's depth from the mount for the radius
-    seed_depth_from_mount: bool = True
+from services.semantics.segmenter.config import OwnStemConfig
 
 
 @dataclass(frozen=True)

@@ -1,7 +1,7 @@
 """The backends by name, and the factory that builds the configured one.
 
 An explicit dict (no registration by import side effect): adding a backend is one line here.
-Each entry builds its backend from the whole ``SegmenterConfig`` and may raise
+Each entry builds its backend from the whole ``SegmenterBackendConfig`` (the service config's ``segmenter`` section) and may raise
 ``SegmenterError`` when it cannot start (the samclip backend without its weights).
 """
 
@@ -10,28 +10,28 @@ from __future__ import annotations
 from typing import Callable
 
 from services.semantics.segmenter.base import Segmenter, SegmenterError
-from services.semantics.segmenter.config import SegmenterConfig
+from services.semantics.segmenter.config import SegmenterBackendConfig
 
 
-def _geometric(config: SegmenterConfig) -> Segmenter:
+def _geometric(config: SegmenterBackendConfig) -> Segmenter:
     from services.semantics.segmenter.backends.geometric import GeometricSegmenter
 
     return GeometricSegmenter(config.geometric)
 
 
-def _colour(config: SegmenterConfig) -> Segmenter:
+def _colour(config: SegmenterBackendConfig) -> Segmenter:
     from services.semantics.segmenter.backends.colour_only import ColourSegmenter
 
     return ColourSegmenter(config.geometric)
 
 
-def _samclip(config: SegmenterConfig) -> Segmenter:
+def _samclip(config: SegmenterBackendConfig) -> Segmenter:
     from services.semantics.segmenter.backends.samclip import load_samclip
 
     return load_samclip(config.samclip)
 
 
-BACKENDS: dict[str, Callable[[SegmenterConfig], Segmenter]] = {
+BACKENDS: dict[str, Callable[[SegmenterBackendConfig], Segmenter]] = {
     "geometric": _geometric,   # default: colour indices + depth geometry, no weights
     "colour": _colour,         # colour indices only: the baseline the geometry is measured against
     "samclip": _samclip,       # the paper's SAM + CLIP, weights from samclip.weights_dir
@@ -44,9 +44,9 @@ DESCRIPTIONS: dict[str, str] = {
 }
 
 
-def make_segmenter(config: SegmenterConfig | None = None) -> Segmenter:
+def make_segmenter(config: SegmenterBackendConfig | None = None) -> Segmenter:
     """Build the backend named by ``config.backend``; ``SegmenterError`` if it cannot start."""
-    config = config or SegmenterConfig()
+    config = config or SegmenterBackendConfig()
     try:
         build = BACKENDS[config.backend]
     except KeyError:

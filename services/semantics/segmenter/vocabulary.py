@@ -2,14 +2,15 @@
 
 The vocabulary is the paper's closed CLIP vocabulary. Only ``trunk`` (traversable stem) and
 ``leaves`` (obstacle) reach the map; the other five exist to claim background pixels so they are
-not mistaken for plant. Ground-truth ids are those of ``sim`` and of the evaluation tools:
-0 no surface, 1 traversable stem, 2 obstacle leaf (leaves, petioles), 3 other (pot, stake, wall).
+not mistaken for plant. Ground-truth ids are the stack's label ids (``common.labels``): no
+surface, traversable stem, obstacle leaf (leaves, petioles), other (pot, stake, wall).
 """
 
 from __future__ import annotations
 
 import numpy as np
 
+from common.labels import LABEL_NAMES, LABEL_NONE, LABEL_OBSTACLE, LABEL_OTHER, LABEL_TRAVERSABLE
 from common.messages import NO_LABEL, SEGMENTER_CLASSES
 
 VOCABULARY: tuple[str, ...] = tuple(SEGMENTER_CLASSES)  # ("leaves", "trunk", "sky", "light", "wall", "curtain", "grate")
@@ -17,8 +18,9 @@ LEAVES = VOCABULARY.index("leaves")
 TRUNK = VOCABULARY.index("trunk")
 BACKGROUND_CLASSES: tuple[str, ...] = tuple(c for c in VOCABULARY if c not in ("leaves", "trunk"))
 
-GT_NONE, GT_TRAVERSABLE, GT_OBSTACLE, GT_OTHER = 0, 1, 2, 3
-GT_NAMES = {GT_TRAVERSABLE: "traversable", GT_OBSTACLE: "obstacle", GT_OTHER: "other"}
+GT_NONE, GT_TRAVERSABLE, GT_OBSTACLE, GT_OTHER = LABEL_NONE, LABEL_TRAVERSABLE, LABEL_OBSTACLE, LABEL_OTHER
+#: the scored ids and their names (no surface is not scored)
+GT_NAMES: dict[int, str] = {k: v for k, v in LABEL_NAMES.items() if k != LABEL_NONE}
 
 #: class name -> ground-truth id, for scoring: trunk is traversable, leaves is obstacle,
 #: every background class is "other".

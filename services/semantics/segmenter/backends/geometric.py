@@ -149,7 +149,7 @@ class GeometricSegmenter(Segmenter):
         fully while sigma_z stays below ``max_depth_noise_m`` and not at all beyond twice that
         (for the D405 at 424x240: full trust to ~22 cm, none beyond ~31 cm)."""
         c = self.config
-        sigma = depth_m.astype(np.float64) ** 2 * c.disparity_sigma_px / (float(fx) * c.stereo_baseline_m)
+        sigma = c.depth_sigma_m(depth_m.astype(np.float64), float(fx))
         return np.clip(2.0 - sigma / c.max_depth_noise_m, 0.0, 1.0)
 
     def colour_logodds(self, green: np.ndarray, bark: np.ndarray, saturation: np.ndarray) -> np.ndarray:
@@ -309,6 +309,11 @@ class GeometricSegmenter(Segmenter):
                     # but they border the branch's measured pixels, so those stay
                     beside = cv2.dilate(core.astype(np.uint8), np.ones((5, 5), np.uint8)) > 0
                     far = regions.dense(far, solid, c.far_stem_min_fill) | (far & beside)
+                if c.far_stem_needs_stem and own.rows >= c.far_stem_min_tube_rows:
+                    # a plant is one connected body: on the robot's own climb a stem beyond the
+                    # range continues a stem seen in range (past its occlusion-edge ring)
+                    seen = cv2.dilate((stem | own.mask).astype(np.uint8), np.ones((5, 5), np.uint8)) > 0
+                    far = self.connected_to(far | seen, seen) & far
                 colour_stem = continues | far
             if support.any():
                 # nor where it continues a support
@@ -337,4 +342,11 @@ class GeometricSegmenter(Segmenter):
 
         low = conf < c.min_confidence
         index[low], conf[low] = NO_LABEL, 0.0
+        if c.min_trunk_area_m2 > 0:
+            # the smallest piece of stem: pixels without depth count at the far end of the range
+            # (as large as they can be), so only what is too small at any depth is dropped
+            trunk = index == TRUNK
+            area_any = regions.pixel_area_m2(np.where(valid, z, c.max_depth_m), intrinsics.fx, intrinsics.fy)
+            tiny = trunk & ~regions.drop_small_regions(trunk, area_any, c.min_trunk_area_m2)
+            index[tiny] = np.where(green[tiny] >= bark[tiny], LEAVES, WALL)
         return SegmentationResult(self.classes, index, conf.astype(np.float32))
