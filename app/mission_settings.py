@@ -23,7 +23,7 @@ from common.errors import ConfigError
 CONFIG_CLASSES: dict[str, str] = {
     "slam": "services.slam.config:SlamConfig",
     "segmenter": "services.semantics.segmenter.config:SegmenterServiceConfig",
-    "mapper": "services.semantics.mapper.config:ServiceConfig",
+    "mapper": "services.semantics.mapper.config:MapperConfig",
     "planner": "services.planner.config:PlannerConfig",
     "bridge": "services.bridge.config:BridgeConfig",
     "detector": "services.semantics.detector.config:DetectorConfig",

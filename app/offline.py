@@ -18,7 +18,7 @@ import numpy as np
 
 from common.messages import Frame, Intrinsics, Labels
 from common.progress import Progress
-from services.semantics.mapper.config import ServiceConfig
+from services.semantics.mapper.config import MapperConfig
 from services.semantics.mapper.offline import OfflineMapper, build_map
 
 Item = tuple[Frame, Optional[np.ndarray], Optional[Labels]]
@@ -67,7 +67,7 @@ class OfflineBuild:
     """Lines printed while building (the SLAM preset chosen)."""
 
 
-def build(req: BuildRequest, cfg: ServiceConfig, progress: bool = True,
+def build(req: BuildRequest, cfg: MapperConfig, progress: bool = True,
           say: Callable[[str], None] = lambda line: print(line, flush=True)) -> OfflineBuild:
     """Runs the pipeline; ``progress``: counter lines on stderr (``common.progress``); ``say``
     receives the lines worth printing as they come (the SLAM preset chosen)."""

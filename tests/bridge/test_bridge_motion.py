@@ -83,7 +83,7 @@ def test_a_turn_is_timed_for_the_stem_radius_it_is_made_on():
 def test_bad_turn_radius_and_new_settings_are_refused_with_one_clear_error():
     from common.messages import Action
     from services.planner.config import HorizonConfig
-    from services.semantics.mapper.config import ServiceConfig as MapperConfig
+    from services.semantics.mapper.config import MapperConfig
     from services.slam.config import LoopConfig, SlamConfig
     with pytest.raises(ValueError, match="radius_m"):
         Action(id="a", primitive="LEFT", magnitude=0.2, radius_m=-0.01)

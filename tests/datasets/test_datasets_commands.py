@@ -186,14 +186,14 @@ def test_offline_fusion_equals_direct_insertion():
     """Through the node's path (buffer, Labels with ground-truth ids, Mapper.fuse) the tree is the one
     direct insertion of the same scans builds, voxel for voxel."""
     from common.datasets import labels_from_ids
-    from services.semantics.mapper.config import ServiceConfig
+    from services.semantics.mapper.config import MapperConfig
     from services.semantics.mapper.mapper import Mapper
     from services.semantics.mapper.offline import build_map
     from services.semantics.mapper.rays import Scan
     from sim.sequence import climb_sequence
 
     frames = list(climb_sequence("dracaena", n_frames=2, seed=0))
-    direct = Mapper(ServiceConfig(), epoch=0)
+    direct = Mapper(MapperConfig(), epoch=0)
     lut = np.full(256, -1, np.int8)
     lut[1], lut[2] = 0, 1
     for f in frames:

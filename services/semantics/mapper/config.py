@@ -233,6 +233,3 @@ class MapperConfig(ConfigSection):
         if missing:
             raise ConfigError(f"class_map targets {sorted(missing)} are not map classes {self.octree.classes}")
 
-
-ServiceConfig = MapperConfig
-"""The former name, kept for the callers outside the package (``app/``, ``tests/``)."""
