@@ -22,7 +22,7 @@ from common.errors import ConfigError
 
 CONFIG_CLASSES: dict[str, str] = {
     "slam": "services.slam.config:SlamConfig",
-    "segmenter": "services.semantics.segmenter.config:SegmenterServiceConfig",
+    "segmenter": "services.semantics.segmenter.config:SegmenterConfig",
     "mapper": "services.semantics.mapper.config:MapperConfig",
     "planner": "services.planner.config:PlannerConfig",
     "bridge": "services.bridge.config:BridgeConfig",

@@ -176,12 +176,12 @@ def source_items(req: BuildRequest, progress: bool = False,
 def make_segmenter(name: str, sets: list[str] | None):
     """A segmenter backend by name with ``KEY=VALUE`` settings, resolved as the service resolves them."""
     from common.config import load_config, parse_sets
-    from services.semantics.segmenter.config import SegmenterConfig
+    from services.semantics.segmenter.config import SegmenterBackendConfig
     from services.semantics.segmenter.registry import make_segmenter as make
 
     overrides = parse_sets(sets)
     overrides["backend"] = name
-    return make(load_config(SegmenterConfig, overrides=overrides))
+    return make(load_config(SegmenterBackendConfig, overrides=overrides))
 
 
 def slam_poses(source, req: BuildRequest, every: int, total: int, progress: bool = False,

@@ -188,9 +188,9 @@ def test_the_mission_settings_reach_the_service_configs_through_the_entrypoint(t
     assert bridge.mode == "sim" and bridge.sim.plant == "dracaena" and bridge.camera.source == "sim"
     planner = load_config(PlannerConfig, env_prefix="STEMBOT_PLANNER_", env=env)
     assert planner.search.delta_l_voxels == 2.5
-    from services.semantics.segmenter.config import SegmenterServiceConfig
+    from services.semantics.segmenter.config import SegmenterConfig
 
-    segmenter = load_config(SegmenterServiceConfig, env_prefix="STEMBOT_SEGMENTER_", env=env)
+    segmenter = load_config(SegmenterConfig, env_prefix="STEMBOT_SEGMENTER_", env=env)
     assert segmenter.max_rate_hz == 2.0  # capped in missions: SLAM needs the CPU (app/mission.py)
     assert env["STEMBOT_MAPPER_RESUME_FILE"] == "/var/lib/stembot/mapper-map.bin"
     assert "mapper-state:/var/lib/stembot" in " ".join(volumes["mapper"])

@@ -11,13 +11,13 @@ from common.config import ConfigSection, load_config
 from common.errors import ConfigError
 from services.semantics.segmenter.backends.geometric import GeometricSegmenter
 from services.semantics.segmenter.config import (GeometricConfig, OwnStemConfig, SamClipConfig,
-                                                 SegmenterBackendConfig, SegmenterServiceConfig)
+                                                 SegmenterBackendConfig, SegmenterConfig)
 from services.semantics.segmenter.own_stem import contact_line
 from services.semantics.segmenter.vocabulary import CLASS_TO_GT, GT_NAMES, to_gt_ids, VOCABULARY
 
 
 def test_every_section_is_a_config_section():
-    for cls in (SegmenterServiceConfig, SegmenterBackendConfig, GeometricConfig, OwnStemConfig, SamClipConfig):
+    for cls in (SegmenterConfig, SegmenterBackendConfig, GeometricConfig, OwnStemConfig, SamClipConfig):
         assert issubclass(cls, ConfigSection)
 
 
@@ -66,10 +66,10 @@ def test_scored_ids_are_the_stack_label_ids():
 ])
 def test_a_bad_value_anywhere_is_one_config_error_naming_it(key, value, names):
     with pytest.raises(ConfigError, match=names.replace(".", r"\.")):
-        load_config(SegmenterServiceConfig, overrides={key: value}, env={})
+        load_config(SegmenterConfig, overrides={key: value}, env={})
 
 
 def test_a_good_override_reaches_the_nested_section():
-    cfg = load_config(SegmenterServiceConfig, overrides={"segmenter.geometric.own_stem.seed_rows": "30"}, env={})
+    cfg = load_config(SegmenterConfig, overrides={"segmenter.geometric.own_stem.seed_rows": "30"}, env={})
     assert cfg.segmenter.geometric.own_stem.seed_rows == 30
     assert cfg.segmenter.geometric.own_stem.mount_tilt_rad == robot_geometry.MOUNT_TILT_RAD

@@ -73,7 +73,7 @@ def test_registry_and_config():
     from common.config import load_config
     from common.errors import ConfigError
     from services.semantics.segmenter.base import SegmenterError
-    from services.semantics.segmenter.config import SegmenterBackendConfig, SegmenterServiceConfig
+    from services.semantics.segmenter.config import SegmenterBackendConfig, SegmenterConfig
     from services.semantics.segmenter.registry import BACKENDS, make_segmenter
 
     assert make_segmenter().name == "geometric"
@@ -81,8 +81,8 @@ def test_registry_and_config():
     with pytest.raises(SegmenterError, match="unknown segmenter backend"):
         make_segmenter(SegmenterBackendConfig(backend="nope"))
     with pytest.raises(ConfigError, match="unknown"):
-        load_config(SegmenterServiceConfig, overrides={"segmenter.backend": "nope"}, env={})
-    cfg = load_config(SegmenterServiceConfig, env={"STEMBOT_SEGMENTER_SEGMENTER__GEOMETRIC__MAX_DEPTH_M": "0.4"},
+        load_config(SegmenterConfig, overrides={"segmenter.backend": "nope"}, env={})
+    cfg = load_config(SegmenterConfig, env={"STEMBOT_SEGMENTER_SEGMENTER__GEOMETRIC__MAX_DEPTH_M": "0.4"},
                       env_prefix="STEMBOT_SEGMENTER_", overrides={"max_rate_hz": "2"})
     assert cfg.segmenter.geometric.max_depth_m == 0.4 and cfg.max_rate_hz == 2.0
 

@@ -11,7 +11,7 @@ from common.keys import Keys
 from common.messages import Frame, Intrinsics, Labels
 from common.runtime import Service
 from services.semantics.segmenter.base import SegmenterError
-from services.semantics.segmenter.config import SegmenterServiceConfig
+from services.semantics.segmenter.config import SegmenterConfig
 from services.semantics.segmenter.node import SegmenterNode, build
 from services.semantics.segmenter.vocabulary import VOCABULARY
 
@@ -36,7 +36,7 @@ def _sent(bus, keys, topic, cls):
 def test_labels_carry_the_frame_seq_stamp_and_vocabulary():
     bus, keys = MemoryBus(), Keys("r1")
     with Service("segmenter", bus, keys) as svc:
-        node = SegmenterNode(svc, SegmenterServiceConfig())
+        node = SegmenterNode(svc, SegmenterConfig())
         for i in range(2):
             node.handle(_frame(i))
     out = _sent(bus, keys, "semantics/labels", Labels)
@@ -59,7 +59,7 @@ class _Refusing:
 def test_a_frame_the_backend_refuses_is_dropped_and_the_node_goes_on():
     bus, keys = MemoryBus(), Keys()
     with Service("segmenter", bus, keys) as svc:
-        node = SegmenterNode(svc, SegmenterServiceConfig(), segmenter=_Refusing())
+        node = SegmenterNode(svc, SegmenterConfig(), segmenter=_Refusing())
         assert node.handle(_frame(0)) is None
     assert node.stats.bad_frames == 1 and not _sent(bus, keys, "semantics/labels", Labels)
 
@@ -67,7 +67,7 @@ def test_a_frame_the_backend_refuses_is_dropped_and_the_node_goes_on():
 def test_rate_limit_takes_the_newest_frame_after_each_rest():
     bus, keys = MemoryBus(), Keys()
     frames = [_frame(i) for i in range(6)]
-    cfg = SegmenterServiceConfig(max_rate_hz=4.0)
+    cfg = SegmenterConfig(max_rate_hz=4.0)
     with Service("segmenter", bus, keys) as svc:
         node = SegmenterNode(svc, cfg)
         worker = threading.Thread(target=node.run, daemon=True)
@@ -92,7 +92,7 @@ def test_rate_limit_takes_the_newest_frame_after_each_rest():
 def test_samclip_without_weights_is_a_configuration_error():
     from common.errors import ConfigError
 
-    cfg = SegmenterServiceConfig()
+    cfg = SegmenterConfig()
     cfg.segmenter.backend = "samclip"
     with Service("segmenter", MemoryBus(), Keys()) as svc:
         with pytest.raises(ConfigError, match="weights_dir|samclip needs"):

@@ -16,14 +16,14 @@ from __future__ import annotations
 import sys
 
 from common.runtime import backend_shorthand, run_service
-from services.semantics.segmenter.config import SegmenterServiceConfig
+from services.semantics.segmenter.config import SegmenterConfig
 from services.semantics.segmenter.node import build
 from services.semantics.segmenter.registry import BACKENDS
 
 
 def main(argv: list[str] | None = None) -> int:
     rest = backend_shorthand(argv, "segmenter.backend", BACKENDS)
-    return run_service("segmenter", SegmenterServiceConfig, build, argv=rest, description=__doc__,
+    return run_service("segmenter", SegmenterConfig, build, argv=rest, description=__doc__,
                        module="services.semantics.segmenter")
 
 

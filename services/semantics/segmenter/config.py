@@ -1,4 +1,4 @@
-"""Configuration of the segmenter: ``SegmenterServiceConfig``, with a section per backend, on
+"""Configuration of the segmenter: ``SegmenterConfig``, with a section per backend, on
 the common ``ConfigSection`` base.
 
 Resolved by ``common.config`` like every service's (defaults here, then a file, then
@@ -306,12 +306,8 @@ class SegmenterBackendConfig(ConfigSection):
             raise ConfigError(f"segmenter.backend {self.backend!r} is unknown; known: {', '.join(BACKENDS)}")
 
 
-#: the backend section's former name, still imported as such by ``app/offline.py``
-SegmenterConfig = SegmenterBackendConfig
-
-
 @dataclass
-class SegmenterServiceConfig(ConfigSection):
+class SegmenterConfig(ConfigSection):
     """The segmenter process: its backend and how often it labels."""
 
     segmenter: SegmenterBackendConfig = field(default_factory=SegmenterBackendConfig)

@@ -20,7 +20,7 @@ from common.messages import Frame, Labels
 from common.runtime import Interface, Service
 from services.semantics.frame_stats import FrameStats, serve_newest
 from services.semantics.segmenter.base import Segmenter, SegmenterError
-from services.semantics.segmenter.config import SegmenterServiceConfig
+from services.semantics.segmenter.config import SegmenterConfig
 from services.semantics.segmenter.registry import make_segmenter
 
 INTERFACE = Interface(inputs=("camera/rgbd",), outputs=("semantics/labels",))
@@ -29,7 +29,7 @@ INTERFACE = Interface(inputs=("camera/rgbd",), outputs=("semantics/labels",))
 class SegmenterNode:
     """Glue between the bus and a ``Segmenter``; ``handle`` is the whole per-frame job."""
 
-    def __init__(self, service: Service, config: SegmenterServiceConfig,
+    def __init__(self, service: Service, config: SegmenterConfig,
                  segmenter: Segmenter | None = None) -> None:
         self.service = service
         service.declare(INTERFACE)
@@ -64,7 +64,7 @@ class SegmenterNode:
         serve_newest(self.service, self.frames, self.config.max_rate_hz, self.handle)
 
 
-def build(service: Service, config: SegmenterServiceConfig,
+def build(service: Service, config: SegmenterConfig,
           segmenter: Segmenter | None = None) -> Callable[[], None]:
     """``run_service`` hook: build the backend (a backend that cannot start, e.g. samclip without
     its weights, is a configuration error: the service exits 2 with the reason), declare the
