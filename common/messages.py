@@ -7,7 +7,9 @@ a class checks the schema, the version and every field (type, dtype, shape, allo
 finiteness of poses, every out-of-band reference) and raises one ``DecodeError`` naming the
 message and field at fault, so a service can log and drop a bad sample and carry on.
 ``decode_any`` picks the class from the payload's schema. What to check per field is worked out
-once per class (``_Plan``), not per message.
+once per class (``_Plan``), not per message, and written out as one straight-line encoder and
+decoder per class (``common/compiled_codec.py``); a value those do not take as it is goes the
+generic way, which decides and names the error.
 
 Each field states its value range (``number``, ``integer``, ``stamp``, ``count``; array fields a
 largest shape and, for poses, rigidity), and ``encode()`` checks what ``decode`` checks: a message
@@ -35,6 +37,8 @@ import numpy as np
 
 from common.codec import (MaxShape, Segments, Tail, check_max_shape, decode_array, decode_image, encode_array,
                           encode_image, packb, unpack_payload)
+from common.compiled_codec import FastDecoder, FastEncoder, FieldInfo
+from common.compiled_codec import build as build_fast
 from common.errors import DecodeError, EncodeError
 
 INT64_MIN, INT64_MAX = -(2**63), 2**63 - 1
@@ -319,7 +323,15 @@ class Message:
             raise EncodeError(f"{what}: {exc}") from None
 
     def encode(self) -> bytes:
-        """The payload: the msgpack map (schema, v, fields), then the tail of large arrays."""
+        """The payload: the msgpack map (schema, v, fields), then the tail of large arrays.
+        The class's compiled fast path writes it; a value it does not take as it is goes the
+        generic way (``to_obj``), which raises the ``EncodeError`` of a bad one."""
+        plan = _plan(type(self))
+        if plan.fast_enc is not None:
+            tail = Tail()
+            obj = plan.fast_enc(self, tail, plan.head)
+            if obj is not None:
+                return tail.join(packb(obj))
         tail = Tail()
         obj: dict[str, Any] = {"schema": self.SCHEMA, "v": self.VERSION}
         obj.update(self.to_obj(tail))
@@ -363,7 +375,12 @@ class Message:
 
     @classmethod
     def _decode_top(cls, obj: dict[str, Any], tail: Segments | None):
-        msg = cls.from_obj(obj, cls.SCHEMA, tail)
+        fast = _plan(cls).fast_dec
+        msg = fast(obj, tail) if fast is not None else None
+        if msg is None:  # not in the exact form the fast path takes: the generic one decides, and says why
+            if tail is not None:
+                tail.claims.clear()
+            msg = cls.from_obj(obj, cls.SCHEMA, tail)
         if tail is not None:
             tail.finish(cls.SCHEMA)  # every byte after the map belongs to exactly one field
         return msg
@@ -394,6 +411,10 @@ class _Plan:
     encoders: tuple[tuple[str, str, Optional[ArraySpec], Optional[Checker]], ...]  # (name, kind, spec, check)
     decoders: tuple[tuple[str, Decoder, bool, bool], ...]        # (name, decode, nullable, required)
     nullable: frozenset[str] = frozenset()
+    # the class's straight-line fast paths (``common/compiled_codec.py``); None answers: generic
+    fast_enc: Optional[FastEncoder] = None
+    fast_dec: Optional[FastDecoder] = None
+    head: dict = field(default_factory=dict)  # {"schema", "v"}: what a payload's map starts with
 
 
 _PLANS: dict[type, _Plan] = {}
@@ -406,10 +427,21 @@ def _plan(cls: type) -> _Plan:
     return plan
 
 
+def _no_fast(*args: Any) -> None:
+    """The fast path of a class that has none: always the generic way."""
+    return None
+
+
+def _fast_of(cls: type) -> tuple[FastEncoder, FastDecoder]:
+    """A nested class's fast encoder and decoder, for the generated code of the class holding it."""
+    plan = _plan(cls)
+    return plan.fast_enc or _no_fast, plan.fast_dec or _no_fast
+
+
 def _compile(cls: type) -> _Plan:
     """The plan of ``cls``; a field type that cannot travel is a bug in the class (``TypeError``)."""
     hints = typing.get_type_hints(cls)
-    encoders, decoders, nullables = [], [], set()
+    encoders, decoders, nullables, infos = [], [], set(), []
     for f in dataclasses.fields(cls):  # type: ignore[arg-type]
         hint, nullable = hints[f.name], bool(f.metadata.get("optional"))
         if typing.get_origin(hint) in (typing.Union, types.UnionType):
@@ -425,11 +457,19 @@ def _compile(cls: type) -> _Plan:
             if isinstance(item, type) and issubclass(item, Message):
                 kind = _MESSAGES
         required = f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING  # type: ignore[misc]
-        encoders.append((f.name, kind, spec, _checker(f, hint, spec, kind)))
-        decoders.append((f.name, _decoder(cls, f, hint, spec), nullable, required))
+        check, decode = _checker(f, hint, spec, kind), _decoder(cls, f, hint, spec)
+        encoders.append((f.name, kind, spec, check))
+        decoders.append((f.name, decode, nullable, required))
         if nullable:
             nullables.add(f.name)
-    return _Plan(tuple(encoders), tuple(decoders), frozenset(nullables))
+        nested = hint if kind == _MESSAGE else typing.get_args(hint)[0] if kind == _MESSAGES else None
+        infos.append(FieldInfo(f.name, kind, hint, nullable, _range_of(f, hint) if hint in (int, float) else None,
+                               f.metadata.get("choices"), spec, check, decode, nested))
+    fields = dataclasses.fields(cls)  # type: ignore[arg-type]
+    positional = all(f.init and not f.kw_only for f in fields)  # the generated decoder calls cls(v0, v1, ...)
+    fast_enc, fast_dec = build_fast(cls, infos, _fast_of, RIGID_TOL)
+    return _Plan(tuple(encoders), tuple(decoders), frozenset(nullables), fast_enc,
+                 fast_dec if positional else None, {"schema": cls.SCHEMA, "v": cls.VERSION})  # type: ignore[attr-defined]
 
 
 def _range_of(f: dataclasses.Field, hint: Any) -> Range | None:
