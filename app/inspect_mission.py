@@ -31,7 +31,8 @@ import numpy as np
 
 from app.inspect_baseline import BaselineConfig, BaselineRoutine
 from app.launcher import Launcher, default_services
-from app.mission import MissionConfig, MissionLog, MissionResult, _say, _subscribe, build_mission, mission_settings
+from app.mission import (MissionConfig, MissionLog, MissionResult, _say, _subscribe, build_mission, mission_settings,
+                         decoding, put_when_matched, wait_for_stack)
 from app.mission_policy import Decision, Limits, decide
 from app.mission_settings import ServiceSettings, check_all
 from common.bus import ZenohBus
@@ -128,11 +129,7 @@ def inspect_goal(cfg: InspectMissionConfig) -> Goal:
 def _subscribe_inspection(bus: ZenohBus, keys, ilog: InspectLog) -> list[object]:
     import cv2
 
-    def on_frame(key: str, payload: bytes) -> None:
-        try:
-            f = Frame.decode(payload)
-        except DecodeError:
-            return
+    def on_frame(f: Frame) -> None:
         if f.rgb is None:
             return
         ok, jpg = cv2.imencode(".jpg", cv2.cvtColor(np.asarray(f.rgb), cv2.COLOR_RGB2BGR),
@@ -143,11 +140,7 @@ def _subscribe_inspection(bus: ZenohBus, keys, ilog: InspectLog) -> list[object]
                 for s in sorted(ilog.recent)[:-KEEP_FRAMES]:
                     del ilog.recent[s]
 
-    def on_detections(key: str, payload: bytes) -> None:
-        try:
-            d = Detections.decode(payload)
-        except DecodeError:
-            return
+    def on_detections(d: Detections) -> None:
         with ilog.lock:
             ilog.detected_seqs.append(d.seq)
             ilog.intrinsics = d.intrinsics
@@ -156,17 +149,13 @@ def _subscribe_inspection(bus: ZenohBus, keys, ilog: InspectLog) -> list[object]
                 if d.seq in ilog.recent:
                     ilog.jpegs[d.seq] = ilog.recent[d.seq]
 
-    def on_pests(key: str, payload: bytes) -> None:
-        try:
-            p = Pests.decode(payload)
-        except DecodeError:
-            return
+    def on_pests(p: Pests) -> None:
         with ilog.lock:
             ilog.pests.append((time.monotonic(), p))
 
-    return [bus.subscribe(keys.topic("camera/rgbd"), on_frame),
-            bus.subscribe(keys.topic("semantics/detections"), on_detections),
-            bus.subscribe(keys.topic("semantics/pests"), on_pests)]
+    return [bus.subscribe(keys.topic("camera/rgbd"), decoding(Frame, on_frame)),
+            bus.subscribe(keys.topic("semantics/detections"), decoding(Detections, on_detections)),
+            bus.subscribe(keys.topic("semantics/pests"), decoding(Pests, on_pests))]
 
 
 def run_inspection(cfg: InspectMissionConfig) -> InspectionResult:
@@ -200,7 +189,7 @@ def run_inspection(cfg: InspectMissionConfig) -> InspectionResult:
             bus = ZenohBus(session)
             keys = bus_settings.keys
             subs = _subscribe(bus, keys, log) + _subscribe_inspection(bus, keys, ilog)
-            _wait_for_stack(launcher, bus, keys, log, mcfg)
+            wait_for_stack(launcher, bus, keys, log, mcfg)
             t_goal = time.monotonic()
             if cfg.strategy == "planner":
                 reached, reason, cause = _run_planner(cfg, launcher, bus, keys, log, events)
@@ -225,24 +214,6 @@ def run_inspection(cfg: InspectMissionConfig) -> InspectionResult:
     return InspectionResult(result, cfg, ilog, truth_plant(cfg, plant))
 
 
-def _wait_for_stack(launcher, bus: ZenohBus, keys, log: MissionLog, mcfg: MissionConfig) -> None:
-    t_start = time.monotonic()
-    while True:
-        launcher.watch_once()
-        alive = {k.rsplit("/", 1)[-1] for k in bus.alive(keys.alive_all, timeout=0.5)}
-        with log.lock:
-            ready = len(log.poses) > 0 and log.map_voxels > 0
-        if alive >= set(launcher.procs) and ready:
-            break
-        if time.monotonic() - t_start > mcfg.startup_timeout_s:
-            missing = sorted(set(launcher.procs) - alive)
-            raise StembotError(f"the stack did not come up within {mcfg.startup_timeout_s:.0f} s (not alive: "
-                               f"{', '.join(missing) or 'none'}; poses: {len(log.poses)}, map voxels: "
-                               f"{log.map_voxels}); see {mcfg.out_dir}/logs")
-        time.sleep(0.5)
-    _say(mcfg, f"stack up in {time.monotonic() - t_start:.1f} s; map has {log.map_voxels} voxels")
-
-
 def _run_planner(cfg: InspectMissionConfig, launcher, bus: ZenohBus, keys, log: MissionLog,
                  events: list[str]) -> tuple[bool, str, PlannerCause]:
     """Send the inspect goal and follow the planner's status until a typed end (or the budget
@@ -252,11 +223,7 @@ def _run_planner(cfg: InspectMissionConfig, launcher, bus: ZenohBus, keys, log: 
     pub = bus.publisher(keys.topic("planner/goal"), "command")
 
     def send() -> None:
-        for _ in range(40):
-            if pub.matching():
-                break
-            time.sleep(0.05)
-        pub.put(goal.encode())
+        put_when_matched(pub, goal.encode())
 
     send()
     t0 = time.monotonic()

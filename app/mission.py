@@ -113,17 +113,29 @@ class MissionResult:
         return self.t_end - self.t_goal_sent
 
 
+def decoding(cls: Any, fn: Callable[[Any], None], on_bad: Callable[[], None] | None = None):
+    """A subscriber callback that hands ``fn`` each payload decoded as ``cls``; a malformed one
+    is dropped (``on_bad`` counts it), so one bad message never stops the supervisor."""
+    def cb(key: str, payload: bytes) -> None:
+        try:
+            msg = cls.decode(payload)
+        except DecodeError:
+            if on_bad is not None:
+                on_bad()
+            return
+        fn(msg)
+    return cb
+
+
 def _subscribe(bus: ZenohBus, keys, log: MissionLog) -> list[object]:
+    def bad() -> None:
+        log.bad += 1
+
     def guard(cls, fn):
-        def cb(key: str, payload: bytes) -> None:
-            try:
-                msg = cls.decode(payload)
-            except DecodeError:
-                log.bad += 1
-                return
+        def locked(msg) -> None:
             with log.lock:
                 fn(msg, time.monotonic())
-        return cb
+        return decoding(cls, locked, bad)
 
     subs = [
         bus.subscribe(keys.topic("slam/pose"), guard(Pose, lambda m, t: log.poses.append(
@@ -334,6 +346,36 @@ def _say(cfg: MissionConfig, text: str) -> None:
         print(f"[mission {time.strftime('%H:%M:%S')}] {text}", flush=True)
 
 
+def wait_for_stack(launcher: Launcher | AttachedStack, bus: ZenohBus, keys: Any, log: MissionLog, cfg: MissionConfig) -> None:
+    """Block until every service is alive, poses flow and a map lies under the robot: a goal sent
+    earlier would meet a planner with nothing to plan on. Raises after ``cfg.startup_timeout_s``."""
+    t_start = time.monotonic()
+    while True:
+        launcher.watch_once()
+        alive = {k.rsplit("/", 1)[-1] for k in bus.alive(keys.alive_all, timeout=0.5)}
+        with log.lock:
+            ready = len(log.poses) > 0 and log.map_voxels > 0
+        if alive >= set(launcher.procs) and ready:
+            break
+        if time.monotonic() - t_start > cfg.startup_timeout_s:
+            missing = sorted(set(launcher.procs) - alive)
+            raise StembotError(f"the stack did not come up within {cfg.startup_timeout_s:.0f} s "
+                               f"(not alive: {', '.join(missing) or 'none'}; poses: {len(log.poses)}, "
+                               f"map voxels: {log.map_voxels}); see {cfg.out_dir}/logs")
+        time.sleep(0.5)
+    _say(cfg, f"stack up in {time.monotonic() - t_start:.1f} s; map has {log.map_voxels} voxels")
+
+
+def put_when_matched(pub: Any, payload: bytes, wait_s: float = 2.0) -> None:
+    """Put ``payload`` once a subscriber matches (waiting at most ``wait_s``): a goal put before
+    Zenoh has a route to the planner is lost, not queued."""
+    for _ in range(int(round(wait_s / 0.05))):
+        if pub.matching():
+            break
+        time.sleep(0.05)
+    pub.put(payload)
+
+
 def run_mission(cfg: MissionConfig, *, on_running: Callable[[Launcher, MissionLog], None] | None = None) -> MissionResult:
     """Run one mission; ``on_running`` is called once per second while the goal is active
     (fault-injection tests kill services from there)."""
@@ -363,31 +405,12 @@ def run_mission(cfg: MissionConfig, *, on_running: Callable[[Launcher, MissionLo
             keys = settings.keys
             subs = _subscribe(bus, keys, log)
             goal_pub = bus.publisher(keys.topic("planner/goal"), "command")
-            # -- wait for the stack: everyone alive, poses flowing, a map under the robot ---------
-            t_start = time.monotonic()
-            while True:
-                launcher.watch_once()
-                alive = {k.rsplit("/", 1)[-1] for k in bus.alive(keys.alive_all, timeout=0.5)}
-                with log.lock:
-                    ready = len(log.poses) > 0 and log.map_voxels > 0
-                if alive >= set(launcher.procs) and ready:
-                    break
-                if time.monotonic() - t_start > cfg.startup_timeout_s:
-                    missing = sorted(set(launcher.procs) - alive)
-                    raise StembotError(f"the stack did not come up within {cfg.startup_timeout_s:.0f} s "
-                                       f"(not alive: {', '.join(missing) or 'none'}; poses: {len(log.poses)}, "
-                                       f"map voxels: {log.map_voxels}); see {cfg.out_dir}/logs")
-                time.sleep(0.5)
-            _say(cfg, f"stack up in {time.monotonic() - t_start:.1f} s; map has {log.map_voxels} voxels")
+            wait_for_stack(launcher, bus, keys, log, cfg)
             goal = Goal(id=f"mission-{uuid.uuid4().hex[:6]}", kind=mission.goal_kind, point=np.asarray(mission.goal, float),
                         stamp_ns=now_ns())
 
             def send_goal() -> None:
-                for _ in range(40):
-                    if goal_pub.matching():
-                        break
-                    time.sleep(0.05)
-                goal_pub.put(goal.encode())
+                put_when_matched(goal_pub, goal.encode())
 
             send_goal()
             t_goal = time.monotonic()

@@ -32,6 +32,12 @@ class ConfigSection:
     def check(self) -> None:
         """This section's own ranges (nested sections are checked by ``validate``)."""
 
+    def require_positive(self, *names: str, prefix: str = "") -> None:
+        """``require_positive`` on each named field of this section, the error naming it
+        ``prefix + name`` (the section's dotted key, e.g. ``"search."``)."""
+        for name in names:
+            require_positive(f"{prefix}{name}", getattr(self, name))
+
     def validate(self) -> None:
         self.check()
         for f in dataclasses.fields(self):  # type: ignore[arg-type]

@@ -20,7 +20,7 @@ from .frames import normalize
 from .materials import STEM_LEVELS
 from .meshing import disk, tube
 from .plant import LABEL_LEAF, LABEL_OTHER, Plant
-from .plants import Z, _Builder, _dir, _leaf_up, _surface, _tapered, grow
+from .plants import GOLDEN_ANGLE, Z, _Builder, _dir, _leaf_up, _surface_at, _tapered, grow
 from .skeleton import Protrusion, Segment
 
 STEM_DIAMETER_MM = (5.0, 16.0)  # what the presets and overrides may span
@@ -89,7 +89,7 @@ def _broad_leaf(b: _Builder, seg: Segment, s: float, az: float, petiole: float, 
                 width: float, shape: str, material: str) -> None:
     """A broad blade on a short petiole, leaving the stem at azimuth ``az`` (world)."""
     rng = b.rng
-    p, t, e = _surface(seg, s, np.array([np.cos(az), np.sin(az), 0.0]))
+    p, t, e = _surface_at(seg, s, az)
     pts = _rachis(b, p, normalize(e + 0.7 * t), petiole, 0.0022, droop=0.5, n=6)
     td = normalize(pts[-1] - pts[-2])
     elev = np.radians(rng.uniform(-10, 30))
@@ -143,19 +143,16 @@ def tomato(seed: int = 0, stem_colour=None, stem_diameter_mm=None, leaf_scale: f
     r0 = _stem_radius(float(rng.uniform(8.0, 12.0)), stem_diameter_mm)
     _pot(b, rng)
     L = float(rng.uniform(0.85, 1.0))
-    trunk = grow([0, 0, -0.02], _dir(Z, 0.03, rng.uniform(0, 6.28)), L, 90, rng, wobble=0.12,
-                 gravitropism=0.8)
-    t0 = b.stem(trunk, _taper(len(trunk), r0, r0 * 0.6))
+    t0 = b.trunk(0.03, L, 90, r0, r0 * 0.6, r_min=R_MIN, wobble=0.12, gravitropism=0.8)
     seg = b.segments[t0]
-    golden = np.pi * (3 - np.sqrt(5))
     az0 = rng.uniform(0, 2 * np.pi)
     nodes = np.arange(0.10, seg.length - 0.05, rng.uniform(0.06, 0.09))
     shoots = 0
     for k, s in enumerate(nodes):
-        az = az0 + k * golden
+        az = az0 + k * GOLDEN_ANGLE
         # the node: a slight swelling, far below the torque limit
         b.protrusions.append(Protrusion(t0, float(s), float(rng.uniform(0, 6.28)), 0.0007, 0.004))
-        p, t, e = _surface(seg, float(s), np.array([np.cos(az), np.sin(az), 0.0]))
+        p, t, e = _surface_at(seg, float(s), az)
         frac = s / seg.length
         if rng.random() < leaf_scale:
             d = normalize(np.cos(np.radians(rng.uniform(35, 55))) * e + 0.7 * t)
@@ -172,7 +169,7 @@ def tomato(seed: int = 0, stem_colour=None, stem_diameter_mm=None, leaf_scale: f
             ss = b.segments[sid]
             for j in range(2):
                 s2 = ss.length * (0.45 + 0.4 * j)
-                p2, t2, e2 = _surface(ss, s2, np.array([np.cos(az + np.pi * j), np.sin(az + np.pi * j), 0.0]))
+                p2, t2, e2 = _surface_at(ss, s2, az + np.pi * j)
                 _compound_leaf(b, p2, normalize(e2 + 0.6 * t2), float(rng.uniform(0.08, 0.14)), 2,
                                float(rng.uniform(0.03, 0.045)))
             shoots += 1
@@ -200,8 +197,7 @@ def tomato(seed: int = 0, stem_colour=None, stem_diameter_mm=None, leaf_scale: f
                 r_here = float(np.interp(z, seg.points[:, 2], seg.radii))
                 _tie(b, ps, r_here, c, r_k, float(z))
         meta.update({"support": "stake", "support_xy": (float(c[0]), float(c[1])), "support_radius": r_k})
-    b.protrusions += list(protrusions or [])
-    return b.build(meta=meta)
+    return b.build(meta=meta, protrusions=protrusions)
 
 
 # ----------------------------------------------------------------------------------- pepper
@@ -216,9 +212,7 @@ def pepper(seed: int = 0, stem_colour=None, stem_diameter_mm=None, leaf_scale: f
     r0 = _stem_radius(float(rng.uniform(8.0, 14.0)), stem_diameter_mm)
     _pot(b, rng)
     L0 = float(rng.uniform(CLEAR_MAIN_STEM_M + 0.01, 0.50))
-    trunk = grow([0, 0, -0.02], _dir(Z, 0.03, rng.uniform(0, 6.28)), L0, 50, rng, wobble=0.2,
-                 gravitropism=0.5)
-    t0 = b.stem(trunk, _taper(len(trunk), r0, r0 * 0.85))
+    t0 = b.trunk(0.03, L0, 50, r0, r0 * 0.85, r_min=R_MIN, wobble=0.2, gravitropism=0.5)
     ts = b.segments[t0]
     az = rng.uniform(0, 2 * np.pi)
     level = [(t0, r0 * 0.85, az)]
@@ -236,24 +230,22 @@ def pepper(seed: int = 0, stem_colour=None, stem_diameter_mm=None, leaf_scale: f
                 nxt.append((sid, rc * 0.8, a0 + np.pi / 2))
                 leafy.append(sid)
         level = nxt
-    golden = np.pi * (3 - np.sqrt(5))
     k = 0
     for s in np.arange(0.14, ts.length - 0.04, rng.uniform(0.07, 0.1)):
         if rng.random() < 0.8 * leaf_scale:
             k += 1
-            _broad_leaf(b, ts, float(s), az + k * golden, float(rng.uniform(0.03, 0.06)),
+            _broad_leaf(b, ts, float(s), az + k * GOLDEN_ANGLE, float(rng.uniform(0.03, 0.06)),
                         float(rng.uniform(0.09, 0.13)), float(rng.uniform(0.045, 0.065)), "ovate", "leaf_pepper")
     for sid in leafy:
         sg = b.segments[sid]
         for s in np.arange(0.05, sg.length - 0.02, rng.uniform(0.05, 0.07)):
             if rng.random() < leaf_scale:
                 k += 1
-                _broad_leaf(b, sg, float(s), az + k * golden, float(rng.uniform(0.03, 0.06)),
+                _broad_leaf(b, sg, float(s), az + k * GOLDEN_ANGLE, float(rng.uniform(0.03, 0.06)),
                             float(rng.uniform(0.08, 0.13)), float(rng.uniform(0.04, 0.065)), "ovate",
                             "leaf_pepper")
-    b.protrusions += list(protrusions or [])
     return b.build(meta={"d_tof_m": 0.020, "crop": "pepper", "stem_diameter_mm": 2000 * r0,
-                         "fork_s": float(ts.length)})
+                         "fork_s": float(ts.length)}, protrusions=protrusions)
 
 
 # ----------------------------------------------------------------------------------- cucumber
@@ -333,17 +325,17 @@ def cucumber(seed: int = 0, stem_colour=None, stem_diameter_mm=None, leaf_scale:
         # the tendril leaves the node in the leaf's axil, beside the petiole (not anywhere round the
         # vine); on a string it reaches for it and coils round
         ta = az + float(rng.uniform(-0.4, 0.4))
-        base, _, e = _surface(seg, float(s) + 0.005, np.array([np.cos(ta), np.sin(ta), 0.0]))
+        base, _, e = _surface_at(seg, float(s) + 0.005, ta)
         if support == "string" and k % 2 == 0:
             to = np.append(cxy - base[:2], 0.0)
             _tendril(b, base, normalize(to + 0.01 * Z + 0.3 * e), float(max(np.linalg.norm(to), 0.004)),
                      (cxy, rs))
         else:
             _tendril(b, base, normalize(e + 0.8 * Z), float(rng.uniform(0.04, 0.09)))
-    b.protrusions += list(protrusions or [])
     return b.build(meta={"d_tof_m": 0.020, "crop": "cucumber", "stem_diameter_mm": 2000 * rv,
                          "support": support, "support_xy": (float(cxy[0]), float(cxy[1])),
-                         "support_radius": rs, "helix_radius_m": a, "helix_pitch_m": pitch})
+                         "support_radius": rs, "helix_radius_m": a, "helix_pitch_m": pitch},
+                   protrusions=protrusions)
 
 
 CROPS = {"tomato": tomato, "pepper": pepper, "cucumber": cucumber}

@@ -61,12 +61,13 @@ class _Builder:
                       min_ring=6, max_ring=8))
         return pts[-1], normalize(pts[-1] - pts[-2])
 
-    def trunk(self, lean: float, length: float, n: int, r0: float, r1: float, **growth) -> int:
+    def trunk(self, lean: float, length: float, n: int, r0: float, r1: float, r_min: float = 0.0,
+              **growth) -> int:
         """The main stem from the soil, ``lean`` rad off vertical at a random azimuth, tapering
-        linearly from radius ``r0`` to ``r1``; ``growth`` goes to ``grow``."""
+        linearly from radius ``r0`` to ``r1`` but never below ``r_min``; ``growth`` goes to ``grow``."""
         d0 = _dir(Z, lean, self.rng.uniform(0, 6.28))
         pts = grow([0, 0, -0.02], d0, length, n, self.rng, **growth)
-        return self.stem(pts, _tapered(len(pts), r0, r1))
+        return self.stem(pts, np.maximum(_tapered(len(pts), r0, r1), r_min))
 
     def pot(self, height, r_top, r_bottom, material, soil_depth=0.015):
         self.base_z = -height

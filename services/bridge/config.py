@@ -5,7 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 from common import d405
-from common.config import ConfigSection, require_one_of, require_positive
+from common.config import ConfigSection, require_one_of
 from common.errors import ConfigError
 
 CAMERA_SOURCES = ("realsense", "sim", "mcap", "tum", "none")
@@ -31,8 +31,7 @@ class SerialConfig(ConfigSection):
     def check(self) -> None:
         if self.heartbeat_s <= 0 or self.heartbeat_s > 0.1:
             raise ConfigError("serial.heartbeat_s must be within (0, 0.1] s: the Nano's watchdog is 250 ms")
-        for name in ("baud", "ack_timeout_s", "hello_timeout_s", "reconnect_initial_s"):
-            require_positive(f"serial.{name}", getattr(self, name))
+        self.require_positive("baud", "ack_timeout_s", "hello_timeout_s", "reconnect_initial_s", prefix="serial.")
         if self.ack_retries < 0:
             raise ConfigError(f"serial.ack_retries must be >= 0, got {self.ack_retries}")
         if self.reconnect_max_s < self.reconnect_initial_s:
@@ -70,8 +69,7 @@ class ActionConfig(ConfigSection):
         if self.settle_s < 0 or not (0 < self.min_effort <= self.default_effort <= 1):
             raise ConfigError("actions: need actions.settle_s >= 0 and 0 < actions.min_effort <= "
                               "actions.default_effort <= 1")
-        for name in ("vertical_speed_m_s", "yaw_rate_rad_s", "yaw_surface_speed_m_s"):
-            require_positive(f"actions.{name}", getattr(self, name))
+        self.require_positive("vertical_speed_m_s", "yaw_rate_rad_s", "yaw_surface_speed_m_s", prefix="actions.")
         if self.queue_size < 0 or self.done_margin_s < 0:
             raise ConfigError("actions.queue_size and actions.done_margin_s must be >= 0")
         if not 0 <= self.estop_latch_poll_s <= 10:
@@ -117,8 +115,7 @@ class CameraSourceConfig(ConfigSection):
             raise ConfigError("camera.rate_hz must be within (0, 120]")
         require_one_of("camera.rgb_codec", self.rgb_codec, RGB_CODECS)
         require_one_of("camera.depth_codec", self.depth_codec, DEPTH_CODECS)
-        for name in ("width", "height", "tum_depth_scale"):
-            require_positive(f"camera.{name}", getattr(self, name))
+        self.require_positive("width", "height", "tum_depth_scale", prefix="camera.")
 
 
 @dataclass
@@ -160,6 +157,6 @@ class BridgeConfig(ConfigSection):
 
     def check(self) -> None:
         require_one_of("mode", self.mode, MODES)
-        require_positive("state_hz", self.state_hz)
+        self.require_positive("state_hz")
         if self.camera.source == "sim" and self.mode != "sim":
             raise ConfigError("camera.source=sim needs mode=sim (the simulated world lives in the bridge)")

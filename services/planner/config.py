@@ -13,7 +13,7 @@ import math
 from dataclasses import dataclass, field
 
 from common import d405
-from common.config import ConfigSection, require_one_of, require_positive
+from common.config import ConfigSection, require_one_of
 from common.errors import ConfigError
 from common.robot_geometry import MOUNT_OUT_M, MOUNT_TILT_RAD, MOUNT_UP_M, WHEEL_BASE_M
 from services.planner.inspect_config import InspectConfig
@@ -55,8 +55,7 @@ class ManifoldConfig(ConfigSection):
     not r_branch: the r_branch mean at a junction lies outside the parent stem."""
 
     def check(self) -> None:
-        for name in ("r_normal", "r_branch", "branch_cell", "r_orient"):
-            require_positive(f"manifold.{name}", getattr(self, name))
+        self.require_positive("r_normal", "r_branch", "branch_cell", "r_orient", prefix="manifold.")
         require_one_of("manifold.branch_method", self.branch_method, ("normals", "position"))
         if self.normal_min_neighbors < 3 or self.normal_knn < 3:
             raise ConfigError("manifold.normal_min_neighbors and normal_knn must be >= 3 (a plane needs 3 points)")
@@ -125,8 +124,8 @@ class SearchConfig(ConfigSection):
     """Hard stop for one search; a search that runs out reports unreachable, never loops."""
 
     def check(self) -> None:
-        for name in ("delta_l_voxels", "delta_a_voxels", "d_goal", "weight", "yaw_radius_fallback"):
-            require_positive(f"search.{name}", getattr(self, name))
+        self.require_positive("delta_l_voxels", "delta_a_voxels", "d_goal", "weight", "yaw_radius_fallback",
+                              prefix="search.")
         if not (0 < self.max_start_angle_deg <= 180):
             raise ConfigError(f"search.max_start_angle_deg must be within (0, 180], got {self.max_start_angle_deg}")
         if not (0 < self.max_start_heading_deg <= 180):
@@ -171,8 +170,7 @@ class CameraViewConfig(ConfigSection):
     """Farthest useful range (``d405.FAR_M``)."""
 
     def check(self) -> None:
-        for name in ("hfov_deg", "vfov_deg", "near", "far"):
-            require_positive(f"camera.{name}", getattr(self, name))
+        self.require_positive("hfov_deg", "vfov_deg", "near", "far", prefix="camera.")
         if self.far <= self.near:
             raise ConfigError("camera.far must exceed camera.near")
 
@@ -212,11 +210,10 @@ class VisibilityConfig(ConfigSection):
     refuses (the bench counts that as a failure). The rule check uses the camera's ``far``."""
 
     def check(self) -> None:
-        require_positive("visibility.max_view_m", self.max_view_m)
+        self.require_positive("max_view_m", prefix="visibility.")
         if self.n_rays < 1 or self.max_goals < 1 or self.max_camera_tests < 1:
             raise ConfigError("visibility.n_rays, max_goals and max_camera_tests must be >= 1")
-        for name in ("max_range", "step_voxels"):
-            require_positive(f"visibility.{name}", getattr(self, name))
+        self.require_positive("max_range", "step_voxels", prefix="visibility.")
         if self.skip_voxels < 0:
             raise ConfigError("visibility.skip_voxels must be >= 0")
 
@@ -267,8 +264,7 @@ class ExploreConfig(ConfigSection):
     def check(self) -> None:
         if self.max_steps < 0 or self.patience < 1:
             raise ConfigError("explore.max_steps must be >= 0 and explore.patience >= 1")
-        for name in ("radius_m",):
-            require_positive(f"explore.{name}", getattr(self, name))
+        self.require_positive("radius_m", prefix="explore.")
         if not (0 <= self.view_near_m < self.view_far_m):
             raise ConfigError("explore.view_near_m must be >= 0 and below explore.view_far_m")
         for name in ("progress_m", "margin_m", "angle_weight_m", "occluded_m"):
@@ -345,6 +341,11 @@ class HorizonConfig(ConfigSection):
     """An action sent ahead must start within this long after the running action's expected end,
     else the bridge drops it (its plan assumed the robot at that end, and the robot has stood
     since): the deadline_ns of the Action. Covers the bridge's done margin and link latency."""
+    confirm_view: bool = True
+    """A visibility goal is reached only on a map that holds a frame taken from the view itself
+    (a map delta's ``frame_seq`` at or after the pose's): the live map holds only what the camera
+    has seen, so a leaf between the view and the target is missing from it until the camera
+    looks from there. Off: reached as soon as the current map says the target is seen."""
 
     def check(self) -> None:
         if self.stuck_window < 1 or self.stuck_max_bans < 1 or self.approach_patience < 1:
@@ -361,8 +362,8 @@ class HorizonConfig(ConfigSection):
             raise ConfigError("horizon.approach_max_m must be >= 0 and horizon.approach_radius_m > 0")
         if self.ahead_s < 0 or self.ahead_deadline_s <= 0:
             raise ConfigError("horizon.ahead_s must be >= 0 and horizon.ahead_deadline_s > 0")
-        for name in ("action_duration_s", "action_timeout_s", "map_stale_s", "pose_stale_s"):
-            require_positive(f"horizon.{name}", getattr(self, name))
+        self.require_positive("action_duration_s", "action_timeout_s", "map_stale_s", "pose_stale_s",
+                              prefix="horizon.")
         if self.max_steps < 1:
             raise ConfigError("horizon.max_steps must be >= 1")
 

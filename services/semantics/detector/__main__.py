@@ -15,16 +15,15 @@ from __future__ import annotations
 
 import sys
 
-from common.runtime import backend_shorthand, run_service
+from common.backends import run_backend_service
 from services.semantics.detector.config import DetectorConfig
 from services.semantics.detector.node import build
 from services.semantics.detector.registry import BACKENDS
 
 
 def main(argv: list[str] | None = None) -> int:
-    rest = backend_shorthand(argv, "detector.backend", BACKENDS)
-    return run_service("detector", DetectorConfig, build, argv=rest, description=__doc__,
-                       module="services.semantics.detector")
+    return run_backend_service("detector", DetectorConfig, build, BACKENDS, argv, __doc__,
+                               "services.semantics.detector")
 
 
 if __name__ == "__main__":

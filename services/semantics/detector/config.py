@@ -12,7 +12,7 @@ from pathlib import Path
 from typing import ClassVar
 
 from common import d405
-from common.config import ConfigSection, require_one_of, require_positive
+from common.config import ConfigSection, require_one_of
 from common.errors import ConfigError
 
 
@@ -45,8 +45,7 @@ class StereoNoiseConfig(ConfigSection):
         return d405.depth_sigma_m(z_m, fx, self.stereo_baseline_m, self.disparity_sigma_px)
 
     def check(self) -> None:
-        require_positive(f"{self.SECTION}stereo_baseline_m", self.stereo_baseline_m)
-        require_positive(f"{self.SECTION}disparity_sigma_px", self.disparity_sigma_px)
+        self.require_positive("stereo_baseline_m", "disparity_sigma_px", prefix=self.SECTION)
 
 
 @dataclass
@@ -133,8 +132,7 @@ class BlobConfig(StereoNoiseConfig):
         super().check()
         if not 0 < self.min_depth_m < self.max_depth_m:
             raise ConfigError("detector.blob.min_depth_m and max_depth_m: need 0 < min < max")
-        for name in ("min_delta_e", "background_mm", "near_m"):
-            require_positive(f"detector.blob.{name}", getattr(self, name))
+        self.require_positive("min_delta_e", "background_mm", "near_m", prefix="detector.blob.")
         if not 0 <= self.min_confidence < 1:
             raise ConfigError(f"detector.blob.min_confidence: need 0-1, got {self.min_confidence}")
 
@@ -215,6 +213,6 @@ class DetectorConfig(ConfigSection):
     pose_wait_s: float = 2.0
 
     def check(self) -> None:
-        require_positive("max_rate_hz", self.max_rate_hz)
+        self.require_positive("max_rate_hz")
         if self.pose_wait_s < 0:
             raise ConfigError(f"pose_wait_s: need >= 0, got {self.pose_wait_s}")

@@ -8,26 +8,13 @@ from __future__ import annotations
 
 from typing import Callable
 
-from common.backends import build_backend
+from common.backends import build_backend, lazy_backend
 from services.semantics.detector.base import Detector, DetectorError
 from services.semantics.detector.config import DetectorBackendConfig
 
-
-def _blob(config: DetectorBackendConfig) -> Detector:
-    from services.semantics.detector.blob import BlobDetector
-
-    return BlobDetector(config.blob)
-
-
-def _model(config: DetectorBackendConfig) -> Detector:
-    from services.semantics.detector.model import load_model
-
-    return load_model(config.model)
-
-
 BACKENDS: dict[str, Callable[[DetectorBackendConfig], Detector]] = {
-    "blob": _blob,    # default: colour contrast + metric size, no weights
-    "model": _model,  # a TorchScript detection model from model.path
+    "blob": lazy_backend("services.semantics.detector.blob", "BlobDetector", "blob"),
+    "model": lazy_backend("services.semantics.detector.model", "load_model", "model"),
 }
 
 DESCRIPTIONS: dict[str, str] = {

@@ -29,17 +29,13 @@ examples:
 
 
 def add_arguments(subparsers: argparse._SubParsersAction) -> None:
-    p = subparsers.add_parser("map", help="semantic OcTree maps: build, fetch, export, evaluate",
-                              description="Semantic OcTree map tools.", epilog=EXAMPLES,
-                              formatter_class=argparse.RawDescriptionHelpFormatter)
-    sub = p.add_subparsers(dest="map_command", metavar="SUBCOMMAND")
-    p.set_defaults(func=lambda args: (p.print_help(), 1)[1])
+    from cli.groups import command_group, subcommand
+
+    _, sub = command_group(subparsers, "map", "semantic OcTree maps: build, fetch, export, evaluate",
+                           "Semantic OcTree map tools.", EXAMPLES)
 
     def add(name: str, help_: str, func) -> argparse.ArgumentParser:
-        sp = sub.add_parser(name, help=help_, description=help_, epilog=EXAMPLES,
-                            formatter_class=argparse.RawDescriptionHelpFormatter)
-        sp.set_defaults(func=func)
-        return sp
+        return subcommand(sub, name, help_, func, EXAMPLES, description=help_)
 
     ev = add("eval", "one-way Chamfer distance from the map's occupied voxels to the ground truth", cmd_eval)
     ev.add_argument("--snapshot", required=True, help="snapshot file (.msgpack or .npz)")

@@ -15,16 +15,15 @@ from __future__ import annotations
 
 import sys
 
-from common.runtime import backend_shorthand, run_service
+from common.backends import run_backend_service
 from services.semantics.segmenter.config import SegmenterConfig
 from services.semantics.segmenter.node import build
 from services.semantics.segmenter.registry import BACKENDS
 
 
 def main(argv: list[str] | None = None) -> int:
-    rest = backend_shorthand(argv, "segmenter.backend", BACKENDS)
-    return run_service("segmenter", SegmenterConfig, build, argv=rest, description=__doc__,
-                       module="services.semantics.segmenter")
+    return run_backend_service("segmenter", SegmenterConfig, build, BACKENDS, argv, __doc__,
+                               "services.semantics.segmenter")
 
 
 if __name__ == "__main__":

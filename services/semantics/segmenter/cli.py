@@ -38,28 +38,22 @@ pixels with valid depth (those the mapper fuses). Folder format: docs/datasets.m
 
 
 def add_arguments(subparsers: argparse._SubParsersAction) -> None:
-    p = subparsers.add_parser("segmenter", help="segmenter backends: list, evaluate on the simulator, picture labels",
-                              description="Segmenter tools.", epilog=EXAMPLES,
-                              formatter_class=argparse.RawDescriptionHelpFormatter)
-    sub = p.add_subparsers(dest="segmenter_command", metavar="SUBCOMMAND")
-    p.set_defaults(func=lambda args: (p.print_help(), 1)[1])
+    from cli.groups import command_group, subcommand
 
-    b = sub.add_parser("backends", help="list the backends and whether each can start here",
-                       epilog=EXAMPLES, formatter_class=argparse.RawDescriptionHelpFormatter)
+    _, sub = command_group(subparsers, "segmenter", "segmenter backends: list, evaluate on the simulator, picture labels",
+                           "Segmenter tools.", EXAMPLES)
+
+    b = subcommand(sub, "backends", "list the backends and whether each can start here", cmd_backends, EXAMPLES)
     _settings(b)
-    b.set_defaults(func=cmd_backends)
 
-    ev = sub.add_parser("eval", help="per-class IoU and frames/s of a backend on simulated frames",
-                        epilog=EXAMPLES, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ev = subcommand(sub, "eval", "per-class IoU and frames/s of a backend on simulated frames", cmd_eval, EXAMPLES)
     _frames(ev)
     ev.add_argument("--json", action="store_true", help="print one JSON object")
-    ev.set_defaults(func=cmd_eval)
 
-    lb = sub.add_parser("label", help="write RGB | ground truth | prediction pictures of simulated frames",
-                        epilog=EXAMPLES, formatter_class=argparse.RawDescriptionHelpFormatter)
+    lb = subcommand(sub, "label", "write RGB | ground truth | prediction pictures of simulated frames", cmd_label,
+                    EXAMPLES)
     _frames(lb)
     lb.add_argument("--out", required=True, help="output directory (created)")
-    lb.set_defaults(func=cmd_label)
 
     add_segment_command(subparsers)
 

@@ -13,7 +13,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 from common import d405
-from common.config import ConfigSection, require_positive
+from common.config import ConfigSection
 from common.errors import ConfigError
 from common.robot_geometry import MOUNT_OUT_M, MOUNT_TILT_RAD, MOUNT_UP_M
 
@@ -89,8 +89,7 @@ class OwnStemConfig(ConfigSection):
     def check(self) -> None:
         if not 0 < self.min_radius_m < self.max_radius_m:
             raise ConfigError("segmenter.geometric.own_stem: need 0 < min_radius_m < max_radius_m")
-        for name in ("seed_max_depth_m", "max_row_depth_step"):
-            require_positive(f"segmenter.geometric.own_stem.{name}", getattr(self, name))
+        self.require_positive("seed_max_depth_m", "max_row_depth_step", prefix="segmenter.geometric.own_stem.")
 
 @dataclass
 class GeometricConfig(ConfigSection):
@@ -219,8 +218,7 @@ class GeometricConfig(ConfigSection):
         return d405.depth_sigma_m(z_m, fx, self.stereo_baseline_m, self.disparity_sigma_px)
 
     def check(self) -> None:
-        require_positive("segmenter.geometric.stereo_baseline_m", self.stereo_baseline_m)
-        require_positive("segmenter.geometric.disparity_sigma_px", self.disparity_sigma_px)
+        self.require_positive("stereo_baseline_m", "disparity_sigma_px", prefix="segmenter.geometric.")
         if not 0 <= self.min_depth_m < self.max_depth_m:
             raise ConfigError(f"segmenter.geometric: need 0 <= min_depth_m < max_depth_m, got {self.min_depth_m}, {self.max_depth_m}")
         if not 0 < self.small_radius_m < self.middle_radius_m:
@@ -318,4 +316,4 @@ class SegmenterConfig(ConfigSection):
     png_index: bool = True
 
     def check(self) -> None:
-        require_positive("max_rate_hz", self.max_rate_hz)
+        self.require_positive("max_rate_hz")

@@ -9,32 +9,14 @@ from __future__ import annotations
 
 from typing import Callable
 
+from common.backends import build_backend, lazy_backend
 from services.semantics.segmenter.base import Segmenter, SegmenterError
 from services.semantics.segmenter.config import SegmenterBackendConfig
 
-
-def _geometric(config: SegmenterBackendConfig) -> Segmenter:
-    from services.semantics.segmenter.backends.geometric import GeometricSegmenter
-
-    return GeometricSegmenter(config.geometric)
-
-
-def _colour(config: SegmenterBackendConfig) -> Segmenter:
-    from services.semantics.segmenter.backends.colour_only import ColourSegmenter
-
-    return ColourSegmenter(config.geometric)
-
-
-def _samclip(config: SegmenterBackendConfig) -> Segmenter:
-    from services.semantics.segmenter.backends.samclip import load_samclip
-
-    return load_samclip(config.samclip)
-
-
 BACKENDS: dict[str, Callable[[SegmenterBackendConfig], Segmenter]] = {
-    "geometric": _geometric,   # default: colour indices + depth geometry, no weights
-    "colour": _colour,         # colour indices only: the baseline the geometry is measured against
-    "samclip": _samclip,       # the paper's SAM + CLIP, weights from samclip.weights_dir
+    "geometric": lazy_backend("services.semantics.segmenter.backends.geometric", "GeometricSegmenter", "geometric"),
+    "colour": lazy_backend("services.semantics.segmenter.backends.colour_only", "ColourSegmenter", "geometric"),
+    "samclip": lazy_backend("services.semantics.segmenter.backends.samclip", "load_samclip", "samclip"),
 }
 
 DESCRIPTIONS: dict[str, str] = {
@@ -47,8 +29,4 @@ DESCRIPTIONS: dict[str, str] = {
 def make_segmenter(config: SegmenterBackendConfig | None = None) -> Segmenter:
     """Build the backend named by ``config.backend``; ``SegmenterError`` if it cannot start."""
     config = config or SegmenterBackendConfig()
-    try:
-        build = BACKENDS[config.backend]
-    except KeyError:
-        raise SegmenterError(f"unknown segmenter backend {config.backend!r}; known: {', '.join(BACKENDS)}") from None
-    return build(config)
+    return build_backend(BACKENDS, config.backend, config, SegmenterError, "segmenter")
