@@ -118,6 +118,9 @@ class RecedingHorizon:
         self._prefix = id_prefix
         self._pose: tuple[int, np.ndarray] | None = None  # (stamp_ns, T_world_camera)
         self._map_ns: int | None = None
+        self._map_frame_seq: int | None = None  # the newest frame fused into the installed map (None: unknown)
+        self._pose_seq: int | None = None       # the frame of the newest pose
+        self._view_seq: int | None = None       # the frame of the first pose at a view of the target
         self._goal_ns = 0
         self._action: ActionCommand | None = None
         self._sent_ns = 0
@@ -143,6 +146,7 @@ class RecedingHorizon:
         # the same inspection re-sent keeps what it saw and its clock (Inspector.for_goal)
         self.inspector = Inspector.for_goal(goal, self.config, self.inspector if goal_id == self.goal_id else None, now_ns)
         self.goal_id, self.goal, self.step = goal_id, goal, 0
+        self._view_seq = None
         self._new_goal_progress()
         self._bans = list(bans)
         if self._pose is not None:  # where the first action starts from: the no-progress baseline
@@ -161,15 +165,20 @@ class RecedingHorizon:
         self.goal = None
         return out
 
-    def on_map(self, now_ns: int) -> Output:
-        """The planner's map was updated (the node already called ``planner.set_map``)."""
+    def on_map(self, now_ns: int, frame_seq: int | None = None) -> Output:
+        """The planner's map was updated (the node already called ``planner.set_map``);
+        ``frame_seq``: the newest camera frame fused into it, where known."""
         self._map_ns = now_ns
+        if frame_seq is not None:
+            self._map_frame_seq = max(int(frame_seq), self._map_frame_seq if self._map_frame_seq is not None else -1)
         if self.state == "waiting" and self._action is None:
             return self._try_plan(now_ns)
         return Output()
 
-    def on_pose(self, stamp_ns: int, T_world_camera: np.ndarray, tracking: str, now_ns: int) -> Output:
-        """A SLAM pose (capture time ``stamp_ns``, tracking state ok / lost / relocalised)."""
+    def on_pose(self, stamp_ns: int, T_world_camera: np.ndarray, tracking: str, now_ns: int,
+                seq: int | None = None) -> Output:
+        """A SLAM pose (capture time ``stamp_ns``, tracking state ok / lost / relocalised; ``seq``
+        the camera frame it is of, where known)."""
         if int(stamp_ns) - now_ns > CLOCK_OFFSET_S * 1e9:
             self.future_poses += 1  # a broken clock or a forged pose: never fresh, never "newer"
             return Output()
@@ -180,6 +189,7 @@ class RecedingHorizon:
                                   PlannerCause.TRACKING_LOST, send_stop=True)
             return Output()
         self._pose = (int(stamp_ns), np.asarray(T_world_camera, float))
+        self._pose_seq = None if seq is None else int(seq)
         if self.inspector is not None and self.goal is not None and self.state == "executing" and self.planner.graph \
                 is not None and len(self.planner.graph):
             self.inspector.observe(self.planner, self._pose[1])  # throttled: once per step or so
@@ -320,6 +330,7 @@ class RecedingHorizon:
                                h.action_duration_s, deadline_ns=end_ns + int(h.ahead_deadline_s * 1e9), ahead=True,
                                radius_m=step.radius_m)
         self._next, self._next_motion, self._next_sent_ns = action, step.motion, now_ns
+        self._view_seq = None
         self.step += 1
         self.sent_ahead += 1
         out = self._set("executing", f"step {self.step}: {action.primitive} {action.magnitude:.4f} "
@@ -351,6 +362,9 @@ class RecedingHorizon:
         p, n, b = state_from_camera_pose(self._pose[1], self.config.camera)
         step = self._decide(p, n, b, ahead=False)
         self._done_ns = None
+        if isinstance(step, _Stop) and step.cause == PlannerCause.GOAL_REACHED and not self._view_confirmed():
+            return self._wait("at a view of the target; waiting for a map that holds a frame from it",
+                              PlannerCause.NOT_YET_MAPPED)
         if isinstance(step, _Stop):
             out = self._stop(step.state, step.reason, step.cause, send_stop=False)
             out.plan = step.plan
@@ -645,6 +659,18 @@ class RecedingHorizon:
                      f"{math.degrees(abs(angle)):.0f} deg to face the branch before climbing into it "
                      f"({ahead})", PlannerCause.EXECUTING, radius_m=radius, plan=result)
 
+    def _view_confirmed(self) -> bool:
+        """A visibility goal's "reached" stands on a map that fused a frame from this very view
+        (``horizon.confirm_view``): one at or after the first pose here, kept while the robot stands
+        (later poses come faster than fusions); without frame numbers (offline, tests) it stands."""
+        if not isinstance(self.goal, VisibilityGoal) or not self.config.horizon.confirm_view:
+            return True
+        if self._pose_seq is None or self._map_frame_seq is None:
+            return True
+        if self._view_seq is None:
+            self._view_seq = self._pose_seq
+        return self._map_frame_seq >= self._view_seq
+
     def _camera_sees(self, p: np.ndarray, n: np.ndarray, b: np.ndarray) -> bool:
         """A visibility goal's test on the robot's own measured state: the target in its camera's
         frustum, nothing mapped in between. Live, a goal node one tiny step away was planned to
@@ -674,6 +700,7 @@ class RecedingHorizon:
                                self.config.horizon.action_duration_s, radius_m=radius_m)
         self._action, self._sent_ns, self._done_ns = action, now_ns, None
         self._motion, self._run_ns, self._no_ahead = None, None, False
+        self._view_seq = None  # the robot moves on: a view it reaches next is confirmed afresh
         self.step += 1
         out = self._set("executing", f"step {self.step}: {primitive} {magnitude:.4f} ({why})", cause)
         out.actions.append(action)

@@ -57,6 +57,7 @@ class PlannerNode:
         self._map_dirty = threading.Event()
         self._need_snapshot = True
         self._installed = (-1, -1)
+        self._fused_seq = -1  # the newest camera frame a map delta fused (frame_seq), for confirm_view
         self.actions = service.output("cmd/action")
         self.plans = service.output("planner/plan")
         self.status = service.output("planner/status")
@@ -74,6 +75,8 @@ class PlannerNode:
     def _on_delta(self, delta: MapDelta) -> None:
         with self._lock:
             result = self.replica.apply_delta(delta)
+            if result != DUPLICATE:
+                self._fused_seq = max(self._fused_seq, int(delta.frame_seq))
             if result == GAP:
                 self._need_snapshot = True
         if result != DUPLICATE:
@@ -141,7 +144,7 @@ class PlannerNode:
             pose = self.pose_in.get(timeout=0.05)
             with self._lock:
                 if pose is not None:
-                    self._publish(self.horizon.on_pose(pose.stamp_ns, pose.T_world_camera, pose.state, now_ns()))
+                    self._publish(self.horizon.on_pose(pose.stamp_ns, pose.T_world_camera, pose.state, now_ns(), seq=pose.seq))
                 self._publish(self.horizon.tick(now_ns()))
                 active = self.horizon.goal is not None
             path = self.config.resume_file
@@ -169,6 +172,7 @@ class PlannerNode:
                 r = self.replica
                 version = (r.epoch, r.seq)
                 keys, logodds, classes, res = r.keys.copy(), r.logodds.copy(), list(r.classes), r.resolution
+                fused = self._fused_seq
             try:
                 trav, obs = split_voxels(keys, logodds, classes, res)
                 built = self.planner.build_map(trav, obs, res)
@@ -179,7 +183,7 @@ class PlannerNode:
             with self._lock:
                 self.planner.install(built)
                 self._installed = version
-                self._publish(self.horizon.on_map(now_ns()))
+                self._publish(self.horizon.on_map(now_ns(), frame_seq=fused if fused >= 0 else None))
 
     def _fetch_snapshot(self) -> None:
         replies = self.svc.bus.get(self.svc.keys.topic("map/snapshot"), timeout=2.0)

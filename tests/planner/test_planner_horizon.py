@@ -468,3 +468,46 @@ def test_a_robot_on_a_scrap_of_map_climbs_to_the_mapped_stem_ahead_for_a_visibil
     out = h.set_goal("v", VisibilityGoal([0.0, -0.1, 0.9]), 0)  # far above, out of any camera's range
     assert out.actions and out.actions[0].primitive == "UP", h.reason
     assert h.cause == PlannerCause.EXPLORING and "climbing to the mapped stem" in h.reason
+
+
+def test_a_visibility_goal_is_reached_only_on_a_map_that_holds_a_frame_from_the_view():
+    """The live map holds only what the camera has seen: at a view that the current map says sees
+    the target, the planner waits for a map that fused a frame from there (a delta's frame_seq at
+    or after the first pose's). If that map now has a leaf in between, the goal is not reached
+    (olea: five of ten 'reached' views were refused by the simulator's truth)."""
+    from services.planner.planner import VisibilityGoal
+    from sim.groundtruth import plant_map
+    from sim.planner_scenes import leafy_stem
+
+    plant, target, _ = leafy_stem()
+    res = 0.002
+    trav, obs = plant_map(plant, res).clouds()
+
+    def at_view(confirm: bool):
+        cfg = PlannerConfig()
+        cfg.horizon.confirm_view = confirm
+        planner = Planner(cfg)
+        planner.set_map(trav, obs, res)
+        goals = planner.goal_set(VisibilityGoal(target))[0]
+        T = state_transform(goals.points[0], goals.normals[0], goals.headings[0]) @ state_camera(cfg.camera)
+        h = RecedingHorizon(planner, cfg)
+        h.on_map(0, frame_seq=10)
+        h.on_pose(S, T, "ok", S, seq=12)
+        return planner, h, T, h.set_goal("v", VisibilityGoal(target), S)
+
+    planner, h, T, out = at_view(confirm=False)
+    assert h.state == "reached", h.reason            # the map as it stands decides
+    planner, h, T, out = at_view(confirm=True)
+    assert h.state == "waiting" and h.cause == PlannerCause.NOT_YET_MAPPED and not out.actions, h.reason
+    h.on_pose(2 * S, T, "ok", 2 * S, seq=20)         # standing: later poses do not move the bar
+    assert h.on_map(2 * S, frame_seq=11).actions == [] and h.state == "waiting"
+    h.on_map(3 * S, frame_seq=12)
+    assert h.state == "reached", h.reason
+    # the same view, but the frame from it showed a leaf between the camera and the target
+    planner, h, T, out = at_view(confirm=True)
+    cam = T[:3, 3]
+    leaf = cam + np.outer(np.linspace(0.35, 0.65, 16), target - cam)
+    offsets = np.array([[x, y, z] for x in (-1, 0, 1) for y in (-1, 0, 1) for z in (-1, 0, 1)]) * res
+    planner.set_map(trav, np.vstack([obs, (leaf[:, None, :] + offsets[None]).reshape(-1, 3)]), res)
+    h.on_map(2 * S, frame_seq=12)
+    assert h.state != "reached", h.reason
