@@ -16,8 +16,10 @@ Each replan (receding horizon, as for point goals):
    replanned. States the robot has stood on are not candidates again (what they see was booked
    from the measured pose; a prediction the real pose did not bear out must not hold the robot).
 
-No view left with ``min_gain`` of expected gain: ``NO_GOAL_STATE`` (the supervisor may re-send
-when the map has grown). No I/O.
+No reachable view with ``min_gain`` of expected gain: the inspection explores (``explore_view``):
+a step towards a state whose camera is where no booked camera has been, preferring one that
+looks at open surface mapped from afar, so the map grows there and views gain again. Only a
+reachable plant whose every camera position is booked stops, ``NO_GOAL_STATE``. No I/O.
 """
 
 from __future__ import annotations
@@ -36,8 +38,8 @@ from services.planner.explore import forward_matrix, route_to
 from services.planner.frames import camera_poses, state_camera, state_transform
 from services.planner.graph import PRIMITIVES, StateGraph
 from services.planner.inspect_coverage import Coverage, CoverageBook
-from services.planner.inspect_surface import Occupancy, Region, Surfels, target_surfels
-from services.planner.inspect_view import view_gains
+from services.planner.inspect_surface import STEM, Occupancy, Region, Surfels, target_surfels
+from services.planner.inspect_view import seen_views
 from services.planner.planner import PlanResult, PlanStatus
 
 
@@ -70,6 +72,7 @@ class InspectChoice:
     utility: float
     candidates: int
     kept: bool = False
+    exploring: bool = False  # no view gains: a step towards where the camera has not been
 
 
 @dataclass
@@ -101,6 +104,7 @@ class Inspector:
         self._target: _Target | None = None
         self._visited: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
         self._last_obs: np.ndarray | None = None
+        self._cams: list[np.ndarray] = []  # booked camera positions: exploring goes elsewhere
         self._tilts: list[float] = []  # measured camera tilt about the state's y axis minus the mount's (rad)
         self._offsets: list[np.ndarray] = []  # measured camera position in the located state's frame
 
@@ -150,6 +154,7 @@ class Inspector:
                 return 0
         mv = self.map_view(planner)
         self._last_obs = T
+        self._cams.append(T[:3, 3].copy())
         return self.book.observe(T, mv.surfels, mv.occupancy, self.config.camera, self.cfg, mv.tree)
 
     def coverage(self, planner) -> Coverage:
@@ -171,6 +176,12 @@ class Inspector:
             self._tilts = (self._tilts + [d])[-self.cfg.tilt_window:]
             self._offsets = (self._offsets + [rel[:3, 3].copy()])[-self.cfg.tilt_window:]
         return self.tilt
+
+    @property
+    def _heading_slope(self) -> float:
+        """Widening per metre of the own-stem cone: the map's heading error, taken as large as its
+        normal error on a thin stem (``view_roll_deg``)."""
+        return math.tan(math.radians(self.cfg.view_roll_deg))
 
     @property
     def tilt(self) -> float:
@@ -200,23 +211,92 @@ class Inspector:
     # -- views --------------------------------------------------------------------------------
     def next_view(self, planner, start: int, bans=()) -> InspectChoice | None:
         """The path to the view with the most expected gain per cost within ``radius_m`` of path,
-        else anywhere on the reachable graph; None when no reachable view would gain ``min_gain``.
-        Near views first: a far one passes nothing new on its way (the camera looks along the
-        stem it has just seen), so walking to it is mostly lost time."""
+        else anywhere on the reachable graph, else an exploring step (``explore_view``); None
+        only when the reachable plant is exhausted. Near views first: a far one passes nothing
+        new on its way (the camera looks along the stem it has just seen), so walking to it is
+        mostly lost time."""
         choice = self._view_within(planner, start, bans, self.cfg.radius_m)
         if choice is None:
             choice = self._view_within(planner, start, bans, np.inf)
+        if choice is None:
+            choice = self.explore_view(planner, start, bans)
         return choice
+
+    def explore_view(self, planner, start: int, bans=()) -> InspectChoice | None:
+        """No reachable view gains: go where the camera has not been, so the map grows there.
+
+        Candidates are reachable states whose predicted camera lies beyond ``explore_novel_m`` of
+        every booked camera position (climbing, turning round the stem, crossing junctions: the
+        same state graph). Among them, the most open surface in view within ``explore_range_m``
+        per cost (going nearer to a leaf mapped from afar brings it into the pest range), else
+        the nearest by path (the map ends ahead of the camera: moving extends it). None: every
+        reachable camera position is booked, the reachable plant is exhausted; also when every
+        mapped target surfel is seen for sure (the coverage is then complete: nothing to explore for)."""
+        graph = _graph(planner)
+        mv = self.map_view(planner)
+        if not (self.book.uncertainty(mv.surfels) >= self.cfg.min_uncertainty).any():
+            return None
+        table, matrix = self._matrices(planner, graph, mv, bans)
+        dist, pred = scipy.sparse.csgraph.dijkstra(matrix, directed=True, indices=int(start),
+                                                   return_predecessors=True)
+        nodes = self._candidates(graph, dist, start, limit=None)
+        if not len(nodes):
+            return None
+        p, n, b = _states(graph, nodes)
+        cams = self.camera_poses(p, n, b)
+        if self._cams:
+            far, _ = cKDTree(np.array(self._cams)).query(cams[:, :3, 3])
+            novel = far > self.cfg.explore_novel_m
+            nodes, cams, p, b = nodes[novel], cams[novel], p[novel], b[novel]
+        if not len(nodes):
+            return None
+        order = np.argsort(dist[nodes], kind="stable")[: self.cfg.max_explore_candidates]
+        nodes, cams, p, b = nodes[order], cams[order], p[order], b[order]
+        gains = self._look_at(cams, mv, p, b)
+        if gains.max() >= self.cfg.min_gain:
+            util = gains / (dist[nodes] + self.cfg.cost_offset_m)
+            best = int(np.argmax(util))
+            gain, utility = float(gains[best]), float(util[best])
+        else:
+            best, gain, utility = 0, 0.0, 0.0
+        self._target = None
+        choice = self._choice(graph, table, pred, start, int(nodes[best]), gain, utility, len(nodes))
+        choice.exploring = True
+        return choice
+
+    def _look_at(self, cams: np.ndarray, mv: _MapView, p: np.ndarray, b: np.ndarray) -> np.ndarray:
+        """Per camera (of the state p, b): the open surface (uncertainty-weighted, pooled per
+        ``explore_cell_m``) in its view and facing it within ``explore_range_m``, less the stem
+        it stands on (going along that stem never brings it into view); no occlusion test."""
+        residual = self.book.uncertainty(mv.surfels)
+        open_ = residual >= self.cfg.min_uncertainty
+        if not open_.any():
+            return np.zeros(len(cams))
+        s, w = mv.surfels.subset(open_), residual[open_]
+        cell = np.floor(s.points / self.cfg.explore_cell_m).astype(np.int64)
+        _, first, inverse = np.unique(cell, axis=0, return_index=True, return_inverse=True)
+        weight = np.bincount(inverse.reshape(-1), weights=w, minlength=len(first))
+        pts, nrm = s.points[first], s.normals[first]
+        cam, surf, _ = seen_views(cams, pts, nrm, None, self.config.camera, self.cfg,
+                                  max_range_m=self.cfg.explore_range_m)
+        pooled = Surfels(pts, nrm, s.kind[first], s.codes[first])
+        w = np.where(_on_own_stem(pooled, surf, p[cam], b[cam], self.cfg.own_stem_m, self._heading_slope), 0.0,
+                     weight[surf])
+        return np.bincount(cam, weights=w, minlength=len(cams)).astype(float)
+
+    def _matrices(self, planner, graph: StateGraph, mv: _MapView, bans) -> tuple[np.ndarray, object]:
+        """The successor table and its sparse matrix for these bans, once per map version."""
+        key = tuple(bans)
+        if key not in mv.matrices:
+            succ = planner.succ_table(bans)
+            mv.matrices[key] = (graph.node_succ if succ is None else succ, forward_matrix(graph, succ))
+        return mv.matrices[key]
 
     def _view_within(self, planner, start: int, bans, limit: float) -> InspectChoice | None:
         """``next_view`` over the states within ``limit`` of path length."""
         graph = _graph(planner)
         mv = self.map_view(planner)
-        key = tuple(bans)
-        if key not in mv.matrices:
-            succ = planner.succ_table(bans)
-            mv.matrices[key] = (graph.node_succ if succ is None else succ, forward_matrix(graph, succ))
-        table, matrix = mv.matrices[key]
+        table, matrix = self._matrices(planner, graph, mv, bans)
         dist, pred = scipy.sparse.csgraph.dijkstra(matrix, directed=True, indices=int(start),
                                                    return_predecessors=True, limit=limit)
         residual = self.book.uncertainty(mv.surfels)
@@ -264,7 +344,9 @@ class Inspector:
                           headings=np.array([s[2] for s in states]), primitives=[PRIMITIVES[a] for a in prims],
                           magnitudes=[graph.magnitude_of(u, a) for u, a in zip(nodes[:-1], prims)],
                           radii=[graph.radius_of(u, a) for u, a in zip(nodes[:-1], prims)],
-                          reason=f"inspection view: expected gain {choice.gain:.0f} surfels, utility {choice.utility:.0f}/m",
+                          reason=(f"inspection explores: no view gains, open surface in view {choice.gain:.0f}"
+                                  if choice.exploring else
+                                  f"inspection view: expected gain {choice.gain:.0f} surfels, utility {choice.utility:.0f}/m"),
                           goal_count=choice.candidates)
 
     def _gains(self, graph: StateGraph, nodes: np.ndarray, unseen: Surfels, weights: np.ndarray, mv: _MapView,
@@ -274,19 +356,25 @@ class Inspector:
         +-``view_roll_deg`` about its heading (the error of the map's normal on thin stems)."""
         p, n, b = _states(graph, nodes)
         if not robust or self.cfg.view_roll_deg <= 0:
-            poses = self.camera_poses(p, n, b)
-            return view_gains(poses, unseen.points, unseen.normals, mv.occupancy, self.config.camera, self.cfg, tree,
-                              weights)
-        a = math.radians(self.cfg.view_roll_deg)
-        m = np.cross(b, n)
-        rolls = [(n, b)] + [(math.cos(r) * n + math.sin(r) * m, b) for r in (a, -a)]
+            rolls = [(n, b)]
+        else:
+            a = math.radians(self.cfg.view_roll_deg)
+            m = np.cross(b, n)
+            rolls = [(n, b)] + [(math.cos(r) * n + math.sin(r) * m, b) for r in (a, -a)]
         poses = np.concatenate([self.camera_poses(p, nn, bb) for nn, bb in rolls])
-        g = view_gains(poses, unseen.points, unseen.normals, mv.occupancy, self.config.camera, self.cfg, tree, weights)
+        cam, surf, prob = seen_views(poses, unseen.points, unseen.normals, mv.occupancy, self.config.camera, self.cfg,
+                                     tree)
+        own = _on_own_stem(unseen, surf, p[cam % len(nodes)], b[cam % len(nodes)], self.cfg.own_stem_m,
+                           self._heading_slope)
+        w = np.where(own, 0.0, prob * weights[surf])
+        g = np.bincount(cam, weights=w, minlength=len(poses)).astype(float)
         return g.reshape(len(rolls), len(nodes)).mean(axis=0)
 
-    def _candidates(self, graph: StateGraph, dist: np.ndarray, start: int) -> np.ndarray:
+    def _candidates(self, graph: StateGraph, dist: np.ndarray, start: int,
+                    limit: int | None = -1) -> np.ndarray:
         """Reachable states, not the start nor one stood on, thinned to one per cell and sign pair
-        (the nearest by path), at most ``max_candidates`` (the nearest)."""
+        (the nearest by path), at most ``limit`` (-1: ``max_candidates``; None: all) the nearest."""
+        limit = self.cfg.max_candidates if limit == -1 else limit
         nodes = np.flatnonzero(np.isfinite(dist))
         nodes = nodes[nodes != start]
         if not len(nodes):
@@ -304,8 +392,8 @@ class Inspector:
         first = np.ones(len(order), bool)
         first[1:] = np.any(c[1:] != c[:-1], axis=1) | (bo[1:] != bo[:-1])
         nodes = nodes[order[first]]
-        if len(nodes) > self.cfg.max_candidates:
-            nodes = nodes[np.argsort(dist[nodes], kind="stable")[: self.cfg.max_candidates]]
+        if limit is not None and len(nodes) > limit:
+            nodes = nodes[np.argsort(dist[nodes], kind="stable")[:limit]]
         return nodes
 
     @staticmethod
@@ -313,6 +401,22 @@ class Inspector:
                 util: float, candidates: int, kept: bool = False) -> InspectChoice:
         path, prims = route_to(graph, table, pred, start, node)
         return InspectChoice(path, prims, gain, util, candidates, kept)
+
+
+def _on_own_stem(surfels: Surfels, idx: np.ndarray, p: np.ndarray, b: np.ndarray, radius: float,
+                 slope: float) -> np.ndarray:
+    """Per (surfel idx, state p, b) pair: a stem surfel inside the cone round the state's heading
+    from its contact point (``radius`` plus ``slope`` per metre along it: the map's heading error
+    on a thin stem), i.e. on the stem the robot stands on. The camera looks up that stem from
+    the mount, so its surface within the pest range lies below the image's lower edge; a
+    predicted view that sees it owes it to the map's normal and heading errors, and the real
+    camera books none of it."""
+    if radius <= 0 or not len(idx):
+        return np.zeros(len(idx), bool)
+    d = surfels.points[idx] - p
+    along = np.einsum("ij,ij->i", d, b)
+    perp = np.linalg.norm(d - along[:, None] * b, axis=1)
+    return (surfels.kind[idx] == STEM) & (perp <= radius + slope * np.abs(along))
 
 
 def _graph(planner) -> StateGraph:

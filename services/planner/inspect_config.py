@@ -97,6 +97,25 @@ class InspectConfig(ConfigSection):
     (``Inspector.learn_tilt``): the body pitch the ToF hold keeps turns the mount."""
     max_tilt_rad: float = 0.6
     """A measured tilt beyond this is a mislocated state (the wheels lose the stem at 0.45), ignored."""
+    own_stem_m: float = 0.02
+    """Predicted gains leave out stem surfels within this of the line through the candidate
+    state's contact point along its heading, widened by tan ``view_roll_deg`` per metre along it
+    (the stem it stands on: the mount cannot see it within the pest range,
+    ``inspect._on_own_stem``); wider than the stems the robot climbs. 0: off."""
+    explore_novel_m: float = 0.03
+    """No reachable view gains: the inspection explores to a state whose predicted camera lies
+    farther than this from every camera position booked so far (within it, a camera sees
+    mostly what one booked saw: the pest range is 7.2 cm). None left: the plant is exhausted."""
+    explore_range_m: float = 0.30
+    """Exploring goes towards the state whose camera looks at the most open surface within this
+    range (in view, facing it; no occlusion test), per cost: the camera maps well to 30 cm
+    (``explore.view_far_m``), and nearing what it sees brings it into the pest range. Nothing open
+    in view: the nearest novel state by path."""
+    explore_cell_m: float = 0.01
+    """Open surfels are pooled per cell of this size for the exploring score (weights summed):
+    a coarse look-at proxy needs no voxel detail, and it bounds the camera-surfel pairs."""
+    max_explore_candidates: int = 400
+    """At most this many novel states (the nearest by path) are scored when exploring."""
     max_grid_cells: int = 64_000_000
     """The dense occupancy grid for ray casting is used up to this many cells (64 MB); a larger
     map bounding box falls back to the sorted voxel index (slower)."""
@@ -108,7 +127,7 @@ class InspectConfig(ConfigSection):
 
     def check(self) -> None:
         for name in ("fx_px", "min_pest_m", "min_pixels", "near_m", "step_voxels", "budget_s", "radius_m",
-                     "candidate_cell_m"):
+                     "candidate_cell_m", "explore_range_m", "explore_cell_m"):
             v = getattr(self, name)
             if not (v > 0 and math.isfinite(v)):
                 raise ConfigError(f"inspect.{name} must be a positive finite number, got {v!r}")
@@ -129,7 +148,10 @@ class InspectConfig(ConfigSection):
             raise ConfigError("inspect.tilt_window must be >= 1 and max_tilt_rad within [0, pi/2]")
         if self.normal_knn < 3 or self.max_candidates < 1 or self.min_gain < 1 or self.max_grid_cells < 1:
             raise ConfigError("inspect.normal_knn >= 3, max_candidates, min_gain, max_grid_cells >= 1")
-        for name in ("skip_voxels", "cost_offset_m", "observe_move_m", "observe_turn_deg"):
+        if self.max_explore_candidates < 1:
+            raise ConfigError("inspect.max_explore_candidates must be >= 1")
+        for name in ("skip_voxels", "cost_offset_m", "observe_move_m", "observe_turn_deg", "explore_novel_m",
+                     "own_stem_m"):
             v = getattr(self, name)
             if not (v >= 0 and math.isfinite(v)):
                 raise ConfigError(f"inspect.{name} must be a finite number >= 0, got {v!r}")

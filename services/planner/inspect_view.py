@@ -60,16 +60,19 @@ def seen_pairs(T_world_camera: np.ndarray, points: np.ndarray, normals: np.ndarr
     return cam, surf
 
 
-def seen_views(T_world_camera: np.ndarray, points: np.ndarray, normals: np.ndarray, occupancy: Occupancy,
-               camera: CameraView, cfg: InspectConfig,
-               tree: cKDTree | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """``seen_pairs`` with each pair's detection probability (``detect_probability``)."""
+def seen_views(T_world_camera: np.ndarray, points: np.ndarray, normals: np.ndarray, occupancy: Occupancy | None,
+               camera: CameraView, cfg: InspectConfig, tree: cKDTree | None = None,
+               max_range_m: float | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``seen_pairs`` with each pair's detection probability (``detect_probability``).
+
+    ``max_range_m`` (None: the pest range) and ``occupancy`` None (no occlusion test) widen the
+    test for exploring: which open surface a camera looks at from farther, to go nearer to it."""
     T = np.asarray(T_world_camera, float).reshape(-1, 4, 4)
     pts = np.asarray(points, float).reshape(-1, 3)
     empty = (np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0))
     if not len(T) or not len(pts):
         return empty
-    r_max = cfg.max_range_m
+    r_max = cfg.max_range_m if max_range_m is None else float(max_range_m)
     tree = tree if tree is not None else cKDTree(pts)
     near = tree.query_ball_point(T[:, :3, 3], r_max)
     counts = np.fromiter((len(x) for x in near), np.int64, len(near))
@@ -89,7 +92,7 @@ def seen_views(T_world_camera: np.ndarray, points: np.ndarray, normals: np.ndarr
     facing = -np.einsum("ij,ij->i", rel, np.asarray(normals, float)[surf]) / np.maximum(dist, 1e-12)
     ok &= facing >= math.cos(math.radians(cfg.max_incidence_deg))
     rows = np.flatnonzero(ok)
-    if len(rows):
+    if len(rows) and occupancy is not None:
         blocked = _blocked(c[rows], pts[surf[rows]], occupancy, cfg)
         ok[rows[blocked]] = False
     return cam[ok], surf[ok], detect_probability(dist[ok], cfg)

@@ -11,7 +11,7 @@ from services.planner.errors import PlannerInputError
 from services.planner.frames import camera_poses, state_camera, state_transform
 from services.planner.horizon import RecedingHorizon
 from services.planner.inspect import InspectGoal, Inspector
-from services.planner.inspect_surface import UNDERSIDE, Region
+from services.planner.inspect_surface import STEM, UNDERSIDE, Region
 from services.planner.inspect_view import seen_views
 from services.planner.node import goal_spec
 from services.planner.planner import Planner
@@ -141,7 +141,7 @@ def test_a_resent_inspection_keeps_its_coverage_and_its_clock(scene):
 
 
 def test_an_inspection_replans_as_the_map_grows(scene):
-    """The map holds only what lies within 15 cm of where the camera has been (a live map grows
+    """The map holds only what lies within 10 cm of where the camera has been (a live map grows
     as the robot climbs): new surface becomes targets, and the inspection goes on to its target."""
     full, cfg, start = scene
     trav, obs = full.graph.manifold.points, full.graph.obstacle_tree.data
@@ -150,7 +150,7 @@ def test_an_inspection_replans_as_the_map_grows(scene):
 
     def grow() -> None:
         c = np.array(cams)
-        near = [P[np.min(np.linalg.norm(P[:, None, :] - c[None], axis=2), axis=1) <= 0.15] for P in (trav, obs)]
+        near = [P[np.min(np.linalg.norm(P[:, None, :] - c[None], axis=2), axis=1) <= 0.10] for P in (trav, obs)]
         planner.set_map(near[0], near[1], RES)
 
     grow()
@@ -201,3 +201,21 @@ def test_predicted_views_use_the_camera_the_measured_poses_show(scene):
     assert np.allclose(predicted, expected, atol=1e-9)
     far = state_transform(p, n, b) @ pitch @ pitch @ pitch @ state_camera(cfg.camera)  # 0.75 rad: mislocated
     assert ins.learn_tilt(planner, node, far) == pytest.approx(0.25, abs=1e-9)
+
+
+def test_the_stem_the_robot_stands_on_attracts_no_view(scene):
+    """The camera looks up its own stem from the mount: that stem's surface within the pest range
+    lies below the image. A prediction that sees it (the fixed mount's tilt towards the stem, the
+    map's normals on a thin stem) is one the real camera does not bear out, so it gains nothing
+    and, with nothing else open, the inspection explores instead (live, such gains held the robot
+    at 0.0 % coverage)."""
+    planner, cfg, start = scene
+    stem_only = Region((-0.02, -0.02, 0.05), (0.02, 0.02, 0.15))
+    ins = Inspector(InspectGoal(stem_only), cfg)
+    assert np.all(ins.map_view(planner).surfels.kind == STEM)
+    choice = ins.next_view(planner, start)
+    assert choice is not None and choice.exploring and choice.gain == 0.0
+    off = PlannerConfig()
+    off.inspect.own_stem_m = 0.0  # counted, the own stem looks like a view worth going to
+    blind = Inspector(InspectGoal(stem_only), off).next_view(planner, start)
+    assert blind is not None and not blind.exploring and blind.gain >= cfg.inspect.min_gain

@@ -88,7 +88,8 @@ def _inspect(plant, planner, cfg, goal: InspectGoal, max_steps: int = 150):
 
 @pytest.fixture(scope="module")
 def full_run(scene):
-    """An inspection whose target cannot be reached: it goes on until no view gains."""
+    """An inspection whose target cannot be reached: it goes on, exploring when no view gains,
+    until the plant is exhausted or the run is cut at ``max_steps``."""
     plant, planner, cfg = scene
     return _inspect(plant, planner, cfg, InspectGoal(REGION, 1.0, 1e4))
 
@@ -96,9 +97,9 @@ def full_run(scene):
 def test_inspection_with_the_simulated_robot_sees_the_leaf_underside_and_stops_typed(scene, full_run):
     plant, planner, cfg = scene
     h, out, robot, poses, pitches, coverage = full_run
-    # nothing left that a reachable view would see: a typed stop, not a wander until the budget
-    assert h.state == "unreachable" and h.cause == PlannerCause.NO_GOAL_STATE, h.reason
-    assert len(poses) < 150
+    # the views of the leaf run out after ~40 actions: it explores on (the stem above, round it)
+    # rather than stop early, until cut at max_steps or the reachable plant is exhausted (typed)
+    assert (h.state == "executing" and len(poses) > 150) or h.cause == PlannerCause.NO_GOAL_STATE, h.reason
     assert all(b >= a for a, b in zip(coverage, coverage[1:]))
     ins = h.inspector
     seen, total = ins.coverage(planner).by_kind["leaf_underside"]
