@@ -31,7 +31,7 @@ import numpy as np
 
 from app.inspect_baseline import BaselineConfig, BaselineRoutine
 from app.launcher import Launcher, default_services
-from app.mission import (MissionConfig, MissionLog, MissionResult, _say, _subscribe, build_mission, mission_settings,
+from app.mission import (GoalStatuses, MissionConfig, MissionLog, MissionResult, _say, _subscribe, build_mission, mission_settings,
                          decoding, put_when_matched, wait_for_stack)
 from app.mission_policy import Decision, Limits, decide
 from app.mission_settings import ServiceSettings, check_all
@@ -227,18 +227,15 @@ def _run_planner(cfg: InspectMissionConfig, launcher, bus: ZenohBus, keys, log: 
 
     send()
     t0 = time.monotonic()
-    resumes = retries = seen = 0
-    handled: set[tuple[str, int, str]] = set()
+    resumes = retries = 0
+    statuses = GoalStatuses(goal.id)
     limits = Limits(mcfg.max_resumes, mcfg.unmapped_retries)
     last_print = 0.0
     while True:
         launcher.watch_once()
         now = time.monotonic()
         with log.lock:
-            new = [s for _, s in log.planner[seen:] if s.goal_id == goal.id
-                   and (s.goal_id, s.stamp_ns, s.state) not in handled]
-            seen = len(log.planner)
-        handled.update((s.goal_id, s.stamp_ns, s.state) for s in new)
+            new = statuses.take(log)
         for st in new:
             decision = decide(st, resumes, retries, limits)
             if decision == Decision.REACHED:

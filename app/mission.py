@@ -376,6 +376,26 @@ def put_when_matched(pub: Any, payload: bytes, wait_s: float = 2.0) -> None:
     pub.put(payload)
 
 
+class GoalStatuses:
+    """The planner's statuses of one goal, each taken once (the planner repeats its status)."""
+
+    def __init__(self, goal_id: str) -> None:
+        self.goal_id = goal_id
+        self._seen = 0
+        self._handled: set[tuple[str, int, str]] = set()
+
+    def take(self, log: MissionLog) -> list[PlannerStatus]:
+        """The statuses logged since the last call; call with ``log.lock`` held."""
+        new = []
+        for _, s in log.planner[self._seen:]:
+            key = (s.goal_id, s.stamp_ns, s.state)
+            if s.goal_id == self.goal_id and key not in self._handled:
+                self._handled.add(key)
+                new.append(s)
+        self._seen = len(log.planner)
+        return new
+
+
 def run_mission(cfg: MissionConfig, *, on_running: Callable[[Launcher, MissionLog], None] | None = None) -> MissionResult:
     """Run one mission; ``on_running`` is called once per second while the goal is active
     (fault-injection tests kill services from there)."""
@@ -414,17 +434,14 @@ def run_mission(cfg: MissionConfig, *, on_running: Callable[[Launcher, MissionLo
 
             send_goal()
             t_goal = time.monotonic()
-            resumes, retries, last_print, seen = 0, 0, 0.0, 0
-            handled: set[tuple[str, int, str]] = set()
+            resumes, retries, last_print = 0, 0, 0.0
+            statuses = GoalStatuses(goal.id)
             while True:
                 launcher.watch_once()
                 now = time.monotonic()
                 with log.lock:
-                    new = [s for _, s in log.planner[seen:] if s.goal_id == goal.id
-                           and (s.goal_id, s.stamp_ns, s.state) not in handled]
-                    seen = len(log.planner)
+                    new = statuses.take(log)
                     steps = sum(1 for _, a in log.actions if a.primitive != "STOP")
-                handled.update((s.goal_id, s.stamp_ns, s.state) for s in new)  # the planner repeats its status
                 limits = Limits(cfg.max_resumes, cfg.unmapped_retries)
                 for st in new:
                     decision = decide(st, resumes, retries, limits)

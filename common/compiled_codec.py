@@ -85,6 +85,24 @@ def build(cls: type, fields: list[FieldInfo], fast_of: Callable[[type], tuple], 
 
 
 
+def _scalar_test(i: int, f: FieldInfo, v: str, env: dict[str, Any]) -> list[str] | None:
+    """Lines that return None unless ``v`` is an exact bool / int / float / str of the field
+    (in range, one of its choices); None for a field of another kind. Encoder and decoder alike."""
+    if f.kind != "plain":
+        return None
+    if f.hint is bool:
+        return [f"if type({v}) is not bool: return None"]
+    if f.hint in (int, float):
+        return _number_test(i, f, v, env)
+    if f.hint is str:
+        test = [f"if type({v}) is not str: return None"]
+        if f.choices:
+            env[f"choices{i}"] = frozenset(f.choices)
+            test.append(f"if {v} not in choices{i}: return None")
+        return test
+    return None
+
+
 def _number_test(i: int, f: FieldInfo, v: str, env: dict[str, Any]) -> list[str]:
     """Lines that return None unless ``v`` is an exact int/float within the field's range."""
     lines = []
@@ -118,15 +136,9 @@ def _encoder_source(cls: type, fields: list[FieldInfo], env: dict[str, Any]) -> 
         lines = [f"{v} = self.{f.name}"]
         test: list[str] = []
         out = v
-        if f.kind == "plain" and f.hint is bool:
-            test = [f"if type({v}) is not bool: return None"]
-        elif f.kind == "plain" and f.hint in (int, float):
-            test = _number_test(i, f, v, env)
-        elif f.kind == "plain" and f.hint is str:
-            test = [f"if type({v}) is not str: return None"]
-            if f.choices:
-                env[f"choices{i}"] = frozenset(f.choices)
-                test.append(f"if {v} not in choices{i}: return None")
+        scalar = _scalar_test(i, f, v, env)
+        if scalar is not None:
+            test = scalar
         elif f.kind == "plain":
             if f.check is not None:
                 env[f"check{i}"] = f.check
@@ -188,15 +200,9 @@ def _decoder_source(cls: type, fields: list[FieldInfo], env: dict[str, Any]) -> 
         env[f"name{i}"] = f.name
         lines = [f"{v} = obj.get({f.name!r}, MISS)"]
         test: list[str] = []
-        if f.kind == "plain" and f.hint is bool:
-            test = [f"if type({v}) is not bool: return None"]
-        elif f.kind == "plain" and f.hint in (int, float):
-            test = _number_test(i, f, v, env)
-        elif f.kind == "plain" and f.hint is str:
-            test = [f"if type({v}) is not str: return None"]
-            if f.choices:
-                env[f"choices{i}"] = frozenset(f.choices)
-                test.append(f"if {v} not in choices{i}: return None")
+        scalar = _scalar_test(i, f, v, env)
+        if scalar is not None:
+            test = scalar
         elif f.kind == "array" and f.spec.small is not None:
             _small_names(i, f.spec, env)
             test = [f"if type({v}) is not dict or len({v}) != 3 or {v}.get('shape') != dims{i} "

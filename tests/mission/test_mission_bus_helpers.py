@@ -73,3 +73,19 @@ def test_a_stack_that_does_not_come_up_names_what_is_missing():
     cfg = MissionConfig(quiet=True, startup_timeout_s=0.3, out_dir="out/x")
     with pytest.raises(StembotError, match=r"not alive: mapper; poses: 0, map voxels: 0\); see out/x/logs"):
         wait_for_stack(_Stack(["slam", "mapper"]), _bus(["slam"]), SimpleNamespace(alive_all="*"), log, cfg)
+
+
+def test_each_planner_status_of_the_goal_is_taken_once():
+    """The planner repeats its status every second; the supervisor acts on each one once, and
+    never on another goal's."""
+    from app.mission import GoalStatuses, MissionLog
+    from common.messages import PlannerStatus
+
+    log = MissionLog()
+    statuses = GoalStatuses("g")
+    a = PlannerStatus(state="executing", goal_id="g", stamp_ns=1)
+    log.planner += [(0.0, a), (0.1, PlannerStatus(state="reached", goal_id="other", stamp_ns=2)), (0.2, a)]
+    assert statuses.take(log) == [a]
+    b = PlannerStatus(state="reached", goal_id="g", stamp_ns=3)
+    log.planner += [(0.3, a), (0.4, b)]
+    assert statuses.take(log) == [b] and statuses.take(log) == []
