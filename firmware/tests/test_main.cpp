@@ -456,6 +456,18 @@ struct PitchPlant {
   }
 };
 
+// A started, linked Nano on the pitch plant, run 4 s until the distance settles at the setpoint.
+struct SettledPitch {
+  FakeHal h;
+  fw::Firmware f{h};
+  PitchPlant pl;
+  SettledPitch() {
+    f.begin();
+    h.send(kHello, 0, {1, 1, 0, 0, 0});
+    for (int ms = 0; ms < 4000; ++ms) pl.step(f, h, ms, 0.0f, 0.0f);
+  }
+};
+
 static int count_fault(const std::vector<Packet>& v, uint8_t code) {
   int n = 0;
   for (const Packet& p : v)
@@ -466,12 +478,10 @@ static int count_fault(const std::vector<Packet>& v, uint8_t code) {
 static void test_tof_jump_is_held() {
   // A 10 mm step nearer for 200 ms (a stake or a leaf stalk in the beam) must not move the pitch:
   // without the gate the PID answers it with its full output (Kp x 10 mm = 200 of 255 counts).
-  FakeHal h;
-  fw::Firmware f(h);
-  f.begin();
-  h.send(kHello, 0, {1, 1, 0, 0, 0});
-  PitchPlant pl;
-  for (int ms = 0; ms < 4000; ++ms) pl.step(f, h, ms, 0.0f, 0.0f);
+  SettledPitch rig;
+  FakeHal& h = rig.h;
+  fw::Firmware& f = rig.f;
+  PitchPlant& pl = rig.pl;
   CHECK(fabsf(pl.d - 20.0f) < 0.5f);
   float before = pl.pitch;
   float worst = 0.0f;
@@ -519,12 +529,10 @@ static void test_tof_jump_is_held() {
 static void test_slow_tof_change_is_followed() {
   // The stem surface receding 10 mm over 1 s (0.11 mm a tick, e.g. a thinning stem seen at an
   // angle) is real: the PID follows it, the distance read returns to the setpoint, nothing held.
-  FakeHal h;
-  fw::Firmware f(h);
-  f.begin();
-  h.send(kHello, 0, {1, 1, 0, 0, 0});
-  PitchPlant pl;
-  for (int ms = 0; ms < 4000; ++ms) pl.step(f, h, ms, 0.0f, 0.0f);
+  SettledPitch rig;
+  FakeHal& h = rig.h;
+  fw::Firmware& f = rig.f;
+  PitchPlant& pl = rig.pl;
   pl.out.clear();
   for (int ms = 4000; ms < 8000; ++ms) {
     float shift = ms < 5000 ? 10.0f * (ms - 4000) / 1000.0f : 10.0f;
