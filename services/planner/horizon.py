@@ -100,6 +100,9 @@ class Output:
     status: StatusReport | None = None
 
 
+_VIEW_WAIT = "at a view of the target; waiting for a map that holds a frame from it"
+
+
 class RecedingHorizon:
     """Plan, send the first action, wait for done + a newer pose, replan."""
 
@@ -359,12 +362,16 @@ class RecedingHorizon:
         spent = self._inspect_budget(now_ns)
         if spent is not None:
             return spent
+        if self._awaiting_view_map():  # standing at a view: nothing to decide until a map from it
+            return self._wait(_VIEW_WAIT, PlannerCause.NOT_YET_MAPPED)
         p, n, b = state_from_camera_pose(self._pose[1], self.config.camera)
         step = self._decide(p, n, b, ahead=False)
         self._done_ns = None
-        if isinstance(step, _Stop) and step.cause == PlannerCause.GOAL_REACHED and not self._view_confirmed():
-            return self._wait("at a view of the target; waiting for a map that holds a frame from it",
-                              PlannerCause.NOT_YET_MAPPED)
+        if isinstance(step, _Stop) and step.cause == PlannerCause.GOAL_REACHED and self._view_seq is None \
+                and self._confirms_views():
+            self._view_seq = self._pose_seq  # the first pose here: the map must hold this frame or a later one
+            if self._awaiting_view_map():
+                return self._wait(_VIEW_WAIT, PlannerCause.NOT_YET_MAPPED)
         if isinstance(step, _Stop):
             out = self._stop(step.state, step.reason, step.cause, send_stop=False)
             out.plan = step.plan
@@ -659,17 +666,16 @@ class RecedingHorizon:
                      f"{math.degrees(abs(angle)):.0f} deg to face the branch before climbing into it "
                      f"({ahead})", PlannerCause.EXECUTING, radius_m=radius, plan=result)
 
-    def _view_confirmed(self) -> bool:
-        """A visibility goal's "reached" stands on a map that fused a frame from this very view
-        (``horizon.confirm_view``): one at or after the first pose here, kept while the robot stands
-        (later poses come faster than fusions); without frame numbers (offline, tests) it stands."""
-        if not isinstance(self.goal, VisibilityGoal) or not self.config.horizon.confirm_view:
-            return True
-        if self._pose_seq is None or self._map_frame_seq is None:
-            return True
-        if self._view_seq is None:
-            self._view_seq = self._pose_seq
-        return self._map_frame_seq >= self._view_seq
+    def _confirms_views(self) -> bool:
+        """A visibility goal's "reached" must stand on a map that fused a frame from the view
+        (``horizon.confirm_view``); without frame numbers (offline, tests) the map decides as it is."""
+        return isinstance(self.goal, VisibilityGoal) and self.config.horizon.confirm_view \
+            and self._pose_seq is not None and self._map_frame_seq is not None
+
+    def _awaiting_view_map(self) -> bool:
+        """At a view (``_view_seq``: its first pose's frame, kept while the robot stands, since
+        later poses come faster than fusions) whose frame no installed map holds yet."""
+        return self._view_seq is not None and self._map_frame_seq is not None and self._map_frame_seq < self._view_seq
 
     def _camera_sees(self, p: np.ndarray, n: np.ndarray, b: np.ndarray) -> bool:
         """A visibility goal's test on the robot's own measured state: the target in its camera's
