@@ -23,6 +23,7 @@ import numpy as np
 from common.config import ConfigSection
 from common.errors import ConfigError
 from common.robot_geometry import pitch_from_tof
+from common.se3 import inv, make_T, rot_y
 
 
 @dataclass(frozen=True)
@@ -72,11 +73,8 @@ class StartEstimate:
 def pitched_start(T_world_camera: np.ndarray, T_body_camera: np.ndarray, delta_pitch_rad: float) -> np.ndarray:
     """``T_world_camera`` with the body pitched by ``delta_pitch_rad`` more about the drive
     wheels (body y through the body origin): T_wc T_bc^-1 R_y(delta) T_bc."""
-    c, s = np.cos(delta_pitch_rad), np.sin(delta_pitch_rad)
-    Ry = np.eye(4)
-    Ry[:3, :3] = [[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]]
     T_bc = np.asarray(T_body_camera, float)
-    return np.asarray(T_world_camera, float) @ np.linalg.inv(T_bc) @ Ry @ T_bc
+    return np.asarray(T_world_camera, float) @ inv(T_bc) @ make_T(rot_y(delta_pitch_rad), (0.0, 0.0, 0.0)) @ T_bc
 
 
 class StartPose:
